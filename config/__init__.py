@@ -1,0 +1,1 @@
+"""Vehicle description and typed settings: the physics and configuration every part shares."""

@@ -1,0 +1,65 @@
+"""Generate `docs/configuration.md` from the settings declarations (`python -m config.docs`)."""
+
+from __future__ import annotations
+
+import sys
+
+from config.schema import iter_fields
+from config.settings import Settings
+
+HEADER = """# Configuration reference
+
+One TOML file describes one vehicle; `config/medusa.toml` is the shipped Medusa profile and
+every key below has the default shown. Unknown keys, wrong types and out-of-range values are
+errors that name the key path, the value and what is allowed (exit status 2 from `fathom`).
+Sections may be left out; a missing key takes its default.
+
+This page is generated from `config/settings.py` by `python -m config.docs`; a test fails when
+it is out of date.
+"""
+
+
+def _allowed(meta: dict[str, object], hint: object) -> str:
+    if "choices" in meta:
+        return " \\| ".join(f"`{c}`" for c in meta["choices"])  # type: ignore[attr-defined]
+    if "lo" in meta:
+        return f"[{meta['lo']}, {meta['hi']}]"
+    if hint is bool:
+        return "true \\| false"
+    if hint is str:
+        return "string"
+    return "list of strings"
+
+
+def render() -> str:
+    """The whole reference page as Markdown."""
+    out = [HEADER]
+    current = ""
+    defaults = Settings()
+    for path, field, hint in iter_fields(Settings):
+        table, key = path.rsplit(".", 1)
+        if table != current:
+            current = table
+            out.append(f"\n## `[{table}]`\n\n| key | default | allowed | unit | meaning |\n"
+                       "|---|---|---|---|---|")
+        value: object = defaults
+        for part in path.split("."):
+            value = getattr(value, part)
+        shown = list(value) if isinstance(value, tuple) else value
+        if isinstance(shown, bool):
+            shown = str(shown).lower()
+        meta = dict(field.metadata)
+        unit = meta.get("unit", "")
+        out.append(f"| `{key}` | `{shown!r}` | {_allowed(meta, hint)} | {unit} | "
+                   f"{meta.get('doc', '')} |".replace("`'", "`\"").replace("'`", "\"`"))
+    return "\n".join(out) + "\n"
+
+
+def main() -> int:
+    """Print the reference page."""
+    sys.stdout.write(render())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,250 @@
+"""The typed settings tree of one Fathom vehicle: one dataclass per TOML table.
+
+Each field declares its range and doc (see `config.schema`); `docs/configuration.md` is
+generated from these declarations (`python -m config.docs`), so code and docs cannot drift.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from config.schema import choice, flag, integer, num, section, strings, text
+from config.vehicle import HeaveModel, ThrusterCurve
+
+CONTROLLERS = ("simple", "precise", "altitude")
+
+
+@dataclass(frozen=True)
+class VehicleSettings:
+    """Which vehicle this is and its believed physics."""
+
+    name: str = text("medusa", "vehicle id: the Zenoh key segment fathom/<name>/…")
+    model: HeaveModel = section(HeaveModel, "heave model, SPEC §2 (thesis eq. 3)")
+    thrusters: ThrusterCurve = section(ThrusterCurve, "thruster curve, SPEC §3 (thesis eq. 5)")
+
+
+@dataclass(frozen=True)
+class ObserverSettings:
+    """Kalman filter of SPEC §5: noise, gating and health limits."""
+
+    fusion: bool = flag(True, "fuse depth cell and echo sounder with a sea-floor depth state "
+                              "(false: the thesis's 3-state filters)")
+    drag_input: bool = flag(True, "feed the quadratic drag β ż|ż| into the prediction "
+                                  "(the precise-following variant)")
+    depth_noise_m: float = num(0.03, 1e-4, 10.0, "depth cell noise (1σ)", "m")
+    altitude_noise_m: float = num(0.10, 1e-3, 10.0, "echo sounder noise (1σ)", "m")
+    process_accel: float = num(0.02, 1e-6, 100.0,
+                               "unmodelled heave acceleration spectral density", "m²/s³")
+    process_delta: float = num(1e-4, 1e-9, 10.0, "random-walk density of the bias δ", "m²/s⁵")
+    process_floor: float = num(0.01, 1e-6, 100.0, "random-walk density of the floor depth",
+                               "m²/s")
+    gate_sigma: float = num(4.0, 1.0, 100.0,
+                            "innovations beyond this many σ are rejected as outliers")
+    max_rejects: int = integer(10, 1, 1000,
+                               "consecutive rejected depth samples before the filter resets "
+                               "on the measurement and says it lost confidence")
+    max_coast_s: float = num(1.5, 0.1, 60.0,
+                             "predict-only time without an accepted depth sample before "
+                             "the filter is unhealthy", "s")
+    max_position_std_m: float = num(0.5, 0.01, 100.0,
+                                    "depth standard deviation above which the filter is "
+                                    "unhealthy", "m")
+    max_altitude_coast_s: float = num(3.0, 0.1, 60.0,
+                                      "time without an accepted altimeter sample before the "
+                                      "altitude estimate is unhealthy", "s")
+
+
+@dataclass(frozen=True)
+class ReferenceSettings:
+    """Reference generator of SPEC §6."""
+
+    max_speed_mps: float = num(0.4, 0.01, 5.0, "largest reference vertical speed |ṙ|", "m/s")
+    max_accel_mps2: float = num(0.08, 0.001, 5.0, "largest reference acceleration |r̈|",
+                                "m/s²")
+
+
+@dataclass(frozen=True)
+class LqrWeights:
+    """Bryson normalisation for the LQR design of one controller (SPEC §7)."""
+
+    max_integral: float = num(12.5, 1e-6, 1e6, "maximum acceptable integral error", "m·s")
+    max_position: float = num(2.5, 1e-6, 1e6, "maximum acceptable position error", "m")
+    max_velocity: float = num(0.5, 1e-6, 1e6, "maximum acceptable velocity error", "m/s")
+    max_command: float = num(1.0, 1e-9, 1e6, "maximum acceptable command (thrust N for "
+                                             "simple, acceleration m/s² for precise)")
+    weight_integral: float = num(10.0, 0.0, 1e6, "weight wi of the integral state")
+    weight_position: float = num(4.0, 0.0, 1e6, "weight wp of the position state")
+    weight_velocity: float = num(0.6, 0.0, 1e6, "weight wd of the velocity state")
+
+
+def _lqr_precise() -> LqrWeights:
+    return LqrWeights(max_integral=2.5, max_position=1.0, max_velocity=0.5, max_command=1.0,
+                      weight_integral=0.08, weight_position=0.3, weight_velocity=20.0)
+
+
+@dataclass(frozen=True)
+class SimpleGains:
+    """Controller A: PID on the linearised model, T = −(kp e + ki ∫e + kd ż)."""
+
+    kp: float = num(17.1174, 0.0, 1e5, "proportional gain", "N/m")
+    ki: float = num(3.3645, 0.0, 1e5, "integral gain", "N/(m·s)")
+    kd: float = num(48.2326, 0.0, 1e5, "derivative gain (on the measured velocity)", "N·s/m")
+    antiwindup: float = num(0.5, 0.0, 100.0, "back-calculation gain 1/Tt", "1/s")
+    use_delta_estimate: bool = flag(False, "add the observer's buoyancy estimate as "
+                                           "feed-forward thrust −δ̂/γ")
+    lqr: LqrWeights = section(LqrWeights, "LQR weights these gains came from")
+
+
+@dataclass(frozen=True)
+class PreciseGains:
+    """Controllers B and C: feedback linearisation, gains on the error dynamics."""
+
+    kp: float = num(0.3015, 0.0, 1e3, "proportional gain", "1/s²")
+    ki: float = num(0.0327, 0.0, 1e3, "integral gain", "1/s³")
+    kd: float = num(1.2387, 0.0, 1e3, "derivative gain", "1/s")
+    antiwindup: float = num(0.5, 0.0, 100.0, "back-calculation gain 1/Tt", "1/s")
+    use_delta_estimate: bool = flag(True, "cancel the observer's buoyancy estimate δ̂ "
+                                          "(the thesis leaves it to the integral)")
+    lqr: LqrWeights = section(LqrWeights, "LQR weights these gains came from")
+
+
+def _precise() -> PreciseGains:
+    return PreciseGains(lqr=_lqr_precise())
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """The three controllers of SPEC §7 and which one runs by default."""
+
+    default: str = choice("precise", CONTROLLERS, "controller selected at start")
+    bumpless_s: float = num(2.0, 0.0, 60.0, "time constant over which the thrust applied at "
+                                            "engage or mode switch hands over to the law", "s")
+    simple: SimpleGains = section(SimpleGains, "controller A, simple depth")
+    precise: PreciseGains = section(_precise, "controller B, precise-following depth")
+    altitude: PreciseGains = section(_precise, "controller C, precise-following altitude")
+
+
+@dataclass(frozen=True)
+class SafetySettings:
+    """The safety envelope, timeouts and failsafe reactions."""
+
+    max_depth_m: float = num(20.0, 0.1, 6000.0, "deepest allowed depth: references are "
+                                                "clamped, a breach surfaces the vehicle", "m")
+    surface_margin_m: float = num(1.0, 0.0, 100.0, "after a depth breach, climb until this "
+                                                   "much shallower than max_depth_m", "m")
+    min_altitude_m: float = num(1.0, 0.0, 1000.0, "closest allowed height above the floor",
+                                "m")
+    altitude_hysteresis_m: float = num(0.5, 0.0, 100.0, "bottom-clearance hold releases only "
+                                                        "this far above min_altitude_m", "m")
+    max_vertical_speed_mps: float = num(1.0, 0.05, 10.0, "estimated |ż| above this is a "
+                                                         "fault", "m/s")
+    depth_timeout_s: float = num(1.0, 0.05, 60.0, "depth older than this is stale", "s")
+    depth_frozen_s: float = num(10.0, 0.5, 3600.0, "identical depth readings for this long "
+                                                   "while thrust acts mean a frozen sensor",
+                                "s")
+    altitude_timeout_s: float = num(3.0, 0.1, 60.0, "altimeter older than this is lost", "s")
+    autopilot_timeout_s: float = num(3.0, 0.1, 60.0, "autopilot heartbeat older than this "
+                                                     "is lost", "s")
+    gcs_timeout_s: float = num(30.0, 1.0, 3600.0, "ground-station heartbeat older than this "
+                                                  "is lost", "s")
+    gcs_lost_action: str = choice("continue", ("continue", "hold", "surface"),
+                                  "what to do when the ground station is lost")
+    overrun_limit: int = integer(5, 1, 1000, "consecutive overrunning ticks that fail safe")
+
+
+@dataclass(frozen=True)
+class MavlinkSettings:
+    """The two MAVLink links, the vehicle identity and the thruster sink."""
+
+    autopilot_url: str = text("tcp:127.0.0.1:5760",
+                              "autopilot link: udpin:H:P, udpout:H:P, tcp:H:P, tcpin:H:P or "
+                              "/dev/ttyX:BAUD")
+    gcs_url: str = text("udpout:127.0.0.1:14550", "ground-station link (same forms)")
+    system_id: int = integer(1, 1, 255, "the vehicle's MAVLink system id")
+    component_id: int = integer(191, 1, 255, "Fathom's component id (ONBOARD_COMPUTER)")
+    autopilot_component_id: int = integer(1, 1, 255, "the autopilot's component id")
+    sink: str = choice("rc_override", ("rc_override", "manual_control"),
+                       "how thruster commands reach the autopilot")
+    sink_system_id: int = integer(255, 1, 255, "source system id of sink messages (the "
+                                               "autopilot's GCS id, SYSID_MYGCS)")
+    throttle_channel: int = integer(3, 1, 18, "RC channel of vertical thrust (rc_override)")
+    pwm_neutral: int = integer(1500, 1000, 2000, "neutral PWM (rc_override)", "µs")
+    pwm_span: int = integer(400, 1, 500, "PWM change at 100 % command; lower PWM descends",
+                            "µs")
+    depth_source: str = choice("pressure", ("pressure", "vfr_hud", "global_position"),
+                               "where depth comes from")
+    water_density: float = num(1025.0, 990.0, 1050.0, "water density for pressure → depth",
+                               "kg/m³")
+    gravity: float = num(9.80665, 9.7, 9.9, "local gravity", "m/s²")
+    sensor_rate_hz: float = num(10.0, 0.5, 100.0, "rate asked of the autopilot's depth, "
+                                                  "attitude and rangefinder messages", "Hz")
+    tick_hz: float = num(10.0, 1.0, 100.0, "control tick rate", "Hz")
+    telemetry_hz: float = num(2.0, 0.1, 50.0, "NAMED_VALUE_FLOAT rate to the ground station",
+                              "Hz")
+    signing_key_file: str = text("", "file holding the 32-byte signing key (hex or raw) for "
+                                     "the ground-station link; empty: no signing")
+    param_file: str = text("", "where accepted parameter sets persist; empty: "
+                               "<state_dir>/params.json")
+
+
+@dataclass(frozen=True)
+class TelemetrySettings:
+    """Zenoh telemetry to the shore console (INTERFACES §3)."""
+
+    enabled: bool = flag(True, "publish over Zenoh")
+    mode: str = choice("peer", ("peer", "client", "router"), "zenoh session mode")
+    listen: tuple[str, ...] = strings((), "zenoh endpoints to listen on, e.g. tcp/0.0.0.0:7447")
+    connect: tuple[str, ...] = strings((), "zenoh endpoints to connect to")
+    scouting: bool = flag(False, "multicast scouting (off on radio links)")
+    rate_hz: float = num(5.0, 0.1, 100.0, "telemetry record rate (decimated from the tick)",
+                         "Hz")
+    lease_s: float = num(10.0, 1.0, 3600.0, "zenoh transport lease", "s")
+    history: int = integer(1000, 1, 100000, "events kept for late joiners and recovery")
+    queue: int = integer(256, 1, 100000, "records queued off the tick before the oldest drop")
+    tls_root_ca: str = text("", "TLS root CA file (tls/ endpoints)")
+    tls_cert: str = text("", "TLS certificate file")
+    tls_key: str = text("", "TLS private key file")
+    user: str = text("", "zenoh user name (user/password authentication)")
+    password_file: str = text("", "file holding the zenoh password")
+
+
+@dataclass(frozen=True)
+class RecorderSettings:
+    """Flight recorder: the tlog and the per-tick controller log."""
+
+    enabled: bool = flag(True, "record every MAVLink message and every tick")
+    directory: str = text("", "where recordings go; empty: <state_dir>/recordings")
+    max_bytes: int = integer(50_000_000, 100_000, 10_000_000_000,
+                             "rotate a file once it reaches this size", "bytes")
+    keep_files: int = integer(20, 1, 10000, "rotated files kept per kind")
+
+
+@dataclass(frozen=True)
+class ServiceSettings:
+    """Process-level settings of `fathom run`."""
+
+    state_dir: str = text("", "persisted state (surface pressure, parameters); empty: "
+                              "$STATE_DIRECTORY or ~/.local/state/fathom")
+    log_level: str = choice("info", ("debug", "info", "warning", "error"), "journal log level")
+
+
+@dataclass(frozen=True)
+class Settings:
+    """A whole vehicle configuration (one TOML file)."""
+
+    vehicle: VehicleSettings = section(VehicleSettings, "the vehicle and its physics")
+    observer: ObserverSettings = section(ObserverSettings, "the Kalman filter")
+    reference: ReferenceSettings = section(ReferenceSettings, "the reference generator")
+    controllers: ControllerSettings = section(ControllerSettings, "the three controllers")
+    safety: SafetySettings = section(SafetySettings, "the safety envelope and failsafes")
+    mavlink: MavlinkSettings = section(MavlinkSettings, "MAVLink links and thruster sink")
+    telemetry: TelemetrySettings = section(TelemetrySettings, "Zenoh telemetry")
+    recorder: RecorderSettings = section(RecorderSettings, "the flight recorder")
+    service: ServiceSettings = section(ServiceSettings, "the onboard process")
+
+    def gains(self, controller: str) -> SimpleGains | PreciseGains:
+        """The gains table of a controller by name."""
+        if controller not in CONTROLLERS:
+            raise ValueError(f"controller: got {controller!r}; expected one of {CONTROLLERS}")
+        gains: SimpleGains | PreciseGains = getattr(self.controllers, controller)
+        return gains

@@ -1,0 +1,132 @@
+"""The vehicle description: heave model (SPEC §2) and thruster curve (SPEC §3).
+
+This is the physics both the brain (believed parameters) and the simulated world (true
+parameters) use, so it lives below both. Pure functions, SI units, SPEC §1 signs:
+depth z positive down, thrust T positive pushes down, command u in rpm % positive down.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from config.schema import num
+
+
+@dataclass(frozen=True)
+class HeaveModel:
+    """z¨ = α ż + β ż|ż| + γ T + δ   (thesis eq. 3)."""
+
+    alpha: float = num(-0.1300, -10.0, 0.0, "linear drag / (m + Ma), α", "1/s")
+    beta: float = num(-2.4338, -100.0, 0.0, "quadratic drag / (m + Ma), β", "1/m")
+    gamma: float = num(0.0202, 1e-4, 1.0, "1 / (m + Ma), γ", "1/kg")
+    delta: float = num(-0.0222, -20.0, 20.0,
+                       "net buoyancy (W + B)/(m + Ma), δ; positive sinks (SPEC §2)", "m/s²")
+    mass: float = num(30.0, 0.1, 10000.0, "dry mass m, for the derived added mass", "kg")
+
+    def acceleration(self, w: float, thrust: float) -> float:
+        """Heave acceleration z¨ for heave velocity w (m/s) and thrust T (N)."""
+        return self.alpha * w + self.beta * w * abs(w) + self.gamma * thrust + self.delta
+
+    def hold_thrust(self) -> float:
+        """Thrust that holds the vehicle still (z¨ = 0 at ż = 0): T = −δ/γ."""
+        return -self.delta / self.gamma
+
+    def scaled(self, alpha: float = 1.0, beta: float = 1.0, gamma: float = 1.0,
+               delta: float = 1.0) -> HeaveModel:
+        """The same vehicle with each parameter multiplied (mismatch experiments)."""
+        return replace(self, alpha=self.alpha * alpha, beta=self.beta * beta,
+                       gamma=self.gamma * gamma, delta=self.delta * delta)
+
+    # Physical parameters derived from (α, β, γ, δ), SPEC §2.
+    @property
+    def total_mass(self) -> float:
+        """m + Ma = 1/γ (kg)."""
+        return 1.0 / self.gamma
+
+    @property
+    def added_mass(self) -> float:
+        """Ma = 1/γ − m (kg)."""
+        return 1.0 / self.gamma - self.mass
+
+    @property
+    def z_w(self) -> float:
+        """Linear drag coefficient Zw = α/γ (kg/s)."""
+        return self.alpha / self.gamma
+
+    @property
+    def z_ww(self) -> float:
+        """Quadratic drag coefficient Zw|w| = β/γ (kg/m)."""
+        return self.beta / self.gamma
+
+    @property
+    def net_buoyancy(self) -> float:
+        """W + B = δ/γ (N), positive sinks."""
+        return self.delta / self.gamma
+
+    def terminal_speed(self, thrust: float) -> float:
+        """Steady heave speed under a constant thrust (m/s, positive down)."""
+        force = self.gamma * thrust + self.delta  # acceleration the drag must cancel
+        if force == 0.0:
+            return 0.0
+        a, b = -self.beta, -self.alpha  # drag: b w + a w|w| = force
+        sign = 1.0 if force > 0 else -1.0
+        f = abs(force)
+        if a == 0.0:
+            return sign * f / b
+        return sign * (-b + math.sqrt(b * b + 4.0 * a * f)) / (2.0 * a)
+
+
+@dataclass(frozen=True)
+class ThrusterCurve:
+    """Command ↔ thrust of the vertical thrusters (thesis eq. 5 and its inverse, eq. 9).
+
+    T(u) = up_a u² + up_b u for u < 0 (pushing up, T < 0), down_a u² + down_b u for u ≥ 0.
+    Each branch is a quadratic through the origin; the inverse solves the branch that matches
+    the sign of T after saturating T to the range the commands can give.
+    """
+
+    up_a: float = num(-8.9241e-3, -1.0, 1.0, "u² coefficient of the up branch (u < 0)", "N/%²")
+    up_b: float = num(-2.2773e-3, -1.0, 1.0, "u coefficient of the up branch (u < 0)", "N/%")
+    down_a: float = num(8.4661e-3, -1.0, 1.0, "u² coefficient of the down branch (u ≥ 0)",
+                        "N/%²")
+    down_b: float = num(18.9623e-3, -1.0, 1.0, "u coefficient of the down branch (u ≥ 0)", "N/%")
+    u_min: float = num(-100.0, -100.0, 0.0, "most negative (upward) command", "%")
+    u_max: float = num(100.0, 0.0, 100.0, "most positive (downward) command", "%")
+
+    def thrust(self, u: float) -> float:
+        """Thrust (N) produced by command u (rpm %); u is saturated to the range first."""
+        u = min(max(u, self.u_min), self.u_max)
+        if u < 0.0:
+            # The fitted up-branch crosses zero at u = −b/a ≈ −0.26 %: below that magnitude the
+            # curve would push (a hair) downward, so clip it to zero to keep T(u) monotonic.
+            return min(self.up_a * u * u + self.up_b * u, 0.0)
+        return max(self.down_a * u * u + self.down_b * u, 0.0)
+
+    @property
+    def t_min(self) -> float:
+        """Most upward thrust (N, negative)."""
+        return self.thrust(self.u_min)
+
+    @property
+    def t_max(self) -> float:
+        """Most downward thrust (N, positive)."""
+        return self.thrust(self.u_max)
+
+    def saturate(self, thrust: float) -> float:
+        """Thrust clipped to what the thrusters can give; NaN is treated as no thrust."""
+        if math.isnan(thrust):
+            return 0.0
+        return min(max(thrust, self.t_min), self.t_max)
+
+    def command(self, thrust: float) -> float:
+        """Command u (rpm %) for a demanded thrust (eq. 9): saturate, then invert the branch."""
+        t = self.saturate(thrust)
+        if t == 0.0:
+            return 0.0
+        a, b = (self.down_a, self.down_b) if t > 0.0 else (self.up_a, self.up_b)
+        # a u² + b u − t = 0; for both branches the root on the branch's side is
+        # u = (−b + √(b² + 4 a t)) / 2a (a > 0, t > 0 gives u > 0; a < 0, t < 0 gives u < 0).
+        disc = max(b * b + 4.0 * a * t, 0.0)
+        u = t / b if a == 0.0 else (-b + math.sqrt(disc)) / (2.0 * a)
+        return min(max(u, self.u_min), self.u_max)

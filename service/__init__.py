@@ -1,0 +1,1 @@
+"""The Fathom service: control core, runtime, offline tools and the `fathom` CLI."""

@@ -1,0 +1,76 @@
+"""The `fathom` command line (INTERFACES §1): one subcommand per module, imported on demand.
+
+Each subcommand module defines `add_arguments(parser)` and `run(args) -> int`. Exit codes:
+0 ok, 1 runtime failure, 2 usage or configuration error (one line, no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+from collections.abc import Sequence
+
+from config.schema import ConfigError
+
+# name → (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("service.runtime.app", "the onboard service (the daemon systemd starts)"),
+    "demo": ("service.runtime.demo",
+             "SITL vehicle + service + console view on the default profile; summary and plot"),
+    "sitl": ("sim.autopilot", "the simulated vehicle behind a MAVLink endpoint (ArduSub-like)"),
+    "sim": ("service.offline.sim_cli", "in-process closed-loop simulation with metrics"),
+    "gains": ("service.offline.design", "LQR gain design: gains, closed-loop poles, margins"),
+    "identify": ("service.offline.identify",
+                 "least-squares model identification from a trial log (.tlog or CSV)"),
+    "replay": ("service.offline.replay",
+               "re-run observer and controller over a recorded flight"),
+    "gcs": ("service.gcs.cli", "operator commands over MAVLink from shore"),
+    "console": ("service.console.cli", "live view of the vehicles' telemetry over Zenoh"),
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with exit status 2 and a one-line message for usage errors."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The top-level parser; only `command`'s module is imported (keeps start-up fast)."""
+    parser = _Parser(prog="fathom", description="Fathom: depth and altitude hold for AUVs.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name, (module, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name == command:
+            importlib.import_module(module).add_arguments(p)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the `fathom` console script."""
+    os.environ.setdefault("MAVLINK20", "1")  # before any pymavlink dialect import
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    command = next((a for a in args_list if not a.startswith("-")), None)
+    if command not in COMMANDS:
+        command = None
+    parser = build_parser(command)
+    args = parser.parse_args(args_list)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    module = importlib.import_module(COMMANDS[args.command][0])
+    try:
+        return int(module.run(args))
+    except ConfigError as exc:
+        sys.stderr.write(f"fathom {args.command}: config error: {exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

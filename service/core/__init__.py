@@ -1,0 +1,1 @@
+"""The pure control core: observer, reference, controllers, safety governor, the tick."""

@@ -1,0 +1,177 @@
+"""The three vertical controllers of SPEC §7; each maps (reference, estimate) to thrust T (N).
+
+Every law is written as `T = law(reference, y, ẏ, δ̂, I)` with an explicit integral state I.
+The integral is advanced only after the safety governor decided what thrust was applied, and
+back-calculation feeds the saturation excess into the integrator input, so the integral
+unwinds as soon as the error changes sign.
+
+Bumpless transfer (`align`): the integral is seeded with what holding still needs (the δ̂
+estimate), and the difference between the thrust already applied and what the law asks is
+carried by a transfer offset that decays with time constant τ. Engaging or switching thus
+never jumps the thrust, and no slow integral has to unwind a transfer bias.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+from config.settings import PreciseGains, SimpleGains
+from config.vehicle import HeaveModel
+
+
+@dataclass(frozen=True)
+class Feedback:
+    """What a controller needs each tick, in its own frame (depth or altitude)."""
+
+    r: float  # filtered reference
+    r_dot: float
+    r_ddot: float
+    y: float  # estimated depth z, or altitude h
+    y_dot: float  # estimated ż, or ḣ
+    delta_hat: float  # observer's buoyancy estimate δ̂ (m/s²)
+
+
+class Controller(ABC):
+    """An integral controller with bumpless transfer and back-calculation anti-windup."""
+
+    name: str
+    frame: str
+
+    def __init__(self, model: HeaveModel, transfer_s: float = 2.0) -> None:
+        self.model = model
+        self.transfer_s = transfer_s
+        self.integral = 0.0
+        self.offset = 0.0  # bumpless-transfer thrust offset (N), decays with τ = transfer_s
+
+    @abstractmethod
+    def law(self, fb: Feedback, integral: float) -> float:
+        """Thrust the law asks for with integral state `integral` (no saturation)."""
+
+    @abstractmethod
+    def integral_rate(self, fb: Feedback, t_wanted: float, t_applied: float) -> float:
+        """dI/dt: the error term plus the back-calculated saturation excess."""
+
+    @abstractmethod
+    def integral_seed(self, fb: Feedback) -> float:
+        """The integral that holds the vehicle still given the δ̂ estimate."""
+
+    def thrust(self, fb: Feedback) -> float:
+        """Thrust wanted now (N)."""
+        return self.law(fb, self.integral) + self.offset
+
+    def advance(self, fb: Feedback, t_wanted: float, t_applied: float, dt: float) -> None:
+        """Integrate over dt once the applied (saturated, governed) thrust is known."""
+        self.integral += dt * self.integral_rate(fb, t_wanted, t_applied)
+        self.offset *= math.exp(-dt / self.transfer_s) if self.transfer_s > 0.0 else 0.0
+
+    def align(self, fb: Feedback, thrust: float) -> None:
+        """Bumpless transfer: the next output equals `thrust`, then the law takes over."""
+        self.integral = self.integral_seed(fb)
+        self.offset = thrust - self.law(fb, self.integral)
+
+
+class SimpleDepthController(Controller):
+    """Controller A (thesis IV-A): T = −(kp e + ki ∫e + kd ż), e = z − r.
+
+    The integral is kept in thrust units, I = ki ∫e. The derivative acts on the measured
+    velocity, so a setpoint step never kicks the thrusters.
+    """
+
+    name = "simple"
+    frame = "depth"
+
+    def __init__(self, model: HeaveModel, gains: SimpleGains, transfer_s: float = 2.0) -> None:
+        super().__init__(model, transfer_s)
+        self.gains = gains
+
+    def _feed_forward(self, fb: Feedback) -> float:
+        return -fb.delta_hat / self.model.gamma if self.gains.use_delta_estimate else 0.0
+
+    def law(self, fb: Feedback, integral: float) -> float:
+        g = self.gains
+        e = fb.y - fb.r
+        return -(g.kp * e + integral + g.kd * fb.y_dot) + self._feed_forward(fb)
+
+    def integral_rate(self, fb: Feedback, t_wanted: float, t_applied: float) -> float:
+        return self.gains.ki * (fb.y - fb.r) + self.gains.antiwindup * (t_wanted - t_applied)
+
+    def integral_seed(self, fb: Feedback) -> float:
+        # hold: T = −δ̂/γ = −I + feed-forward
+        return 0.0 if self.gains.use_delta_estimate else fb.delta_hat / self.model.gamma
+
+
+class PreciseDepthController(Controller):
+    """Controller B (thesis eq. 14), feedback linearisation:
+
+    T = (1/γ)(r̈ + kp (r − z) + kd (ṙ − ż) + ki ∫(r − z) − α ż − β ż|ż| − δ̂)
+    The integral is kept in acceleration units, I = ki ∫(r − z).
+    """
+
+    name = "precise"
+    frame = "depth"
+
+    def __init__(self, model: HeaveModel, gains: PreciseGains, transfer_s: float = 2.0) -> None:
+        super().__init__(model, transfer_s)
+        self.gains = gains
+
+    def _acceleration(self, fb: Feedback, integral: float) -> float:
+        g, m = self.gains, self.model
+        d = fb.delta_hat if g.use_delta_estimate else 0.0
+        return (fb.r_ddot + g.kp * (fb.r - fb.y) + g.kd * (fb.r_dot - fb.y_dot) + integral
+                - m.alpha * fb.y_dot - m.beta * fb.y_dot * abs(fb.y_dot) - d)
+
+    def law(self, fb: Feedback, integral: float) -> float:
+        return self._acceleration(fb, integral) / self.model.gamma
+
+    def integral_rate(self, fb: Feedback, t_wanted: float, t_applied: float) -> float:
+        excess = self.model.gamma * (t_applied - t_wanted)
+        return self.gains.ki * (fb.r - fb.y) + self.gains.antiwindup * excess
+
+    def integral_seed(self, fb: Feedback) -> float:
+        # hold: γT = −δ̂ = I − δ̂ (used) or I (not used)
+        return 0.0 if self.gains.use_delta_estimate else -fb.delta_hat
+
+
+class PreciseAltitudeController(Controller):
+    """Controller C (thesis eq. 21), in the altitude frame h = f − z (ḣ = −ż):
+
+    T = −(1/γ)(r̈ + kp (r − h) + kd (ṙ − ḣ) + ki ∫(r − h) − α ḣ − β ḣ|ḣ| + δ̂)
+    """
+
+    name = "altitude"
+    frame = "altitude"
+
+    def __init__(self, model: HeaveModel, gains: PreciseGains, transfer_s: float = 2.0) -> None:
+        super().__init__(model, transfer_s)
+        self.gains = gains
+
+    def _acceleration(self, fb: Feedback, integral: float) -> float:
+        g, m = self.gains, self.model
+        d = fb.delta_hat if g.use_delta_estimate else 0.0
+        return (fb.r_ddot + g.kp * (fb.r - fb.y) + g.kd * (fb.r_dot - fb.y_dot) + integral
+                - m.alpha * fb.y_dot - m.beta * fb.y_dot * abs(fb.y_dot) + d)
+
+    def law(self, fb: Feedback, integral: float) -> float:
+        return -self._acceleration(fb, integral) / self.model.gamma
+
+    def integral_rate(self, fb: Feedback, t_wanted: float, t_applied: float) -> float:
+        excess = self.model.gamma * (t_wanted - t_applied)
+        return self.gains.ki * (fb.r - fb.y) + self.gains.antiwindup * excess
+
+    def integral_seed(self, fb: Feedback) -> float:
+        # hold: −γT = δ̂ = I + δ̂ (used) or I (not used)
+        return 0.0 if self.gains.use_delta_estimate else fb.delta_hat
+
+
+def make_controller(name: str, model: HeaveModel, gains: SimpleGains | PreciseGains,
+                    transfer_s: float = 2.0) -> Controller:
+    """The controller called `name` (simple, precise, altitude) with its gains."""
+    if name == "simple" and isinstance(gains, SimpleGains):
+        return SimpleDepthController(model, gains, transfer_s)
+    if name == "precise" and isinstance(gains, PreciseGains):
+        return PreciseDepthController(model, gains, transfer_s)
+    if name == "altitude" and isinstance(gains, PreciseGains):
+        return PreciseAltitudeController(model, gains, transfer_s)
+    raise ValueError(f"controller {name!r} with {type(gains).__name__}: no such controller")

@@ -1,0 +1,303 @@
+"""Heave observers (SPEC §5): Kalman filters on filterpy with gating, coasting and health.
+
+Three layouts share one discretisation and one gated update:
+- ``depth``    x = [z, ż, δ], y = z                (thesis eq. 6–8, corrected rows)
+- ``altitude`` x = [h, ḣ, δ], y = h                (thesis IV-C)
+- ``fused``    x = [z, ż, δ, f], y = z and y = f − z (beyond the thesis: the fast depth cell
+  carries heave, the slow echo sounder only the floor)
+The drag input L = β ż|ż| Ts (precise-following variant) is optional.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+from filterpy.kalman import KalmanFilter
+
+from config.settings import ObserverSettings
+from config.vehicle import HeaveModel
+from service.core.types import Estimate
+
+Layout = Literal["depth", "altitude", "fused"]
+Matrix = npt.NDArray[np.float64]
+
+LATE_SAMPLE_S = 0.3  # samples up to this much older than the filter are applied now
+
+
+def continuous_model(model: HeaveModel, layout: Layout) -> tuple[Matrix, Matrix]:
+    """Continuous (Ac, Bc) of the heave model linearised about zero speed, per layout."""
+    a, g = model.alpha, model.gamma
+    if layout == "depth":
+        ac = np.array([[0.0, 1.0, 0.0], [0.0, a, 1.0], [0.0, 0.0, 0.0]])
+        bc = np.array([[0.0], [g], [0.0]])
+    elif layout == "altitude":  # ḧ = α ḣ + β ḣ|ḣ| − γ T − δ
+        ac = np.array([[0.0, 1.0, 0.0], [0.0, a, -1.0], [0.0, 0.0, 0.0]])
+        bc = np.array([[0.0], [-g], [0.0]])
+    else:
+        ac = np.zeros((4, 4))
+        ac[0, 1], ac[1, 1], ac[1, 2] = 1.0, a, 1.0
+        bc = np.array([[0.0], [g], [0.0], [0.0]])
+    return ac, bc
+
+
+def discretise(ac: Matrix, bc: Matrix, dt: float) -> tuple[Matrix, Matrix]:
+    """Forward-Euler discretisation, the form of thesis eq. 6: A = I + Ac Ts, B = Bc Ts."""
+    return np.eye(ac.shape[0]) + ac * dt, bc * dt
+
+
+def process_noise(settings: ObserverSettings, layout: Layout, dt: float) -> Matrix:
+    """Q for white acceleration on the heave pair and random walks on δ (and f)."""
+    qa = settings.process_accel
+    n = 4 if layout == "fused" else 3
+    q = np.zeros((n, n))
+    q[0, 0], q[0, 1], q[1, 0], q[1, 1] = qa * dt**3 / 3, qa * dt**2 / 2, qa * dt**2 / 2, qa * dt
+    q[2, 2] = settings.process_delta * dt
+    if n == 4:
+        q[3, 3] = settings.process_floor * dt
+    return q
+
+
+@dataclass
+class GateStats:
+    """Counters of one measurement channel."""
+
+    accepted: int = 0
+    rejected: int = 0  # gated out as outliers, or not finite
+    consecutive_rejects: int = 0
+    late_dropped: int = 0
+    since_accept_s: float = math.inf  # filter time since the last accepted sample
+
+
+class HeaveObserver:
+    """One gated Kalman filter over a layout; its internals stay public for logging."""
+
+    def __init__(self, model: HeaveModel, settings: ObserverSettings, layout: Layout,
+                 drag_input: bool | None = None) -> None:
+        self.model = model
+        self.settings = settings
+        self.layout: Layout = layout
+        self.drag_input = settings.drag_input if drag_input is None else drag_input
+        n = 4 if layout == "fused" else 3
+        self.kf = KalmanFilter(dim_x=n, dim_z=1, dim_u=1)
+        self._ac, self._bc = continuous_model(model, layout)
+        self._p_max = np.array([1e4, 4.0, 4.0, 1e6][:n])
+        self.t: float | None = None  # filter time
+        self.initialised = False
+        self.floor_initialised = False
+        self.resets = 0
+        self.primary = GateStats()  # depth (or altitude, for the altitude layout)
+        self.secondary = GateStats()  # altimeter of the fused layout
+        self.last_nis = 0.0
+
+    # -- time update -------------------------------------------------------------------
+    def predict(self, dt: float, thrust: float) -> None:
+        """Advance the filter by dt seconds under thrust T (predict-only when no sample)."""
+        if dt <= 0.0 or not self.initialised:
+            return
+        f, b = discretise(self._ac, self._bc, dt)
+        v = float(self.kf.x[1, 0])
+        self.kf.predict(u=np.array([[thrust]]), B=b, F=f,
+                        Q=process_noise(self.settings, self.layout, dt))
+        if self.drag_input:  # x_{k+1} += L(x_k), L = β v|v| Ts on the velocity row (SPEC §5)
+            self.kf.x[1, 0] += self.model.beta * v * abs(v) * dt
+        self._bound_covariance()
+        self.primary.since_accept_s += dt
+        self.secondary.since_accept_s += dt
+
+    def advance_to(self, t: float, thrust: float) -> None:
+        """Predict up to time t (no-op for t in the past)."""
+        if self.t is None:
+            self.t = t
+            return
+        if t > self.t:
+            self.predict(t - self.t, thrust)
+            self.t = t
+
+    def _bound_covariance(self) -> None:
+        p = self.kf.P
+        d = np.sqrt(np.minimum(1.0, self._p_max / np.maximum(np.diag(p), 1e-300)))
+        if np.any(d < 1.0):
+            self.kf.P = p * np.outer(d, d)
+
+    # -- measurement update ------------------------------------------------------------
+    def reset(self, value: float, velocity: float = 0.0) -> None:
+        """(Re)start the filter on a measurement: the state it lost confidence in is dropped."""
+        n = self.kf.dim_x
+        x = np.zeros((n, 1))
+        x[0, 0] = value
+        x[1, 0] = velocity
+        x[2, 0] = self.model.delta
+        p = np.diag([self._noise_primary() ** 2, 0.1**2, 0.05**2, 1e4][:n])
+        if self.layout == "fused" and self.floor_initialised:
+            x[3, 0], p[3, 3] = self.kf.x[3, 0], self.kf.P[3, 3]
+        if self.initialised:
+            self.resets += 1
+        self.kf.x, self.kf.P = x, p
+        self.initialised = True
+        self.primary.consecutive_rejects = 0
+        self.primary.since_accept_s = 0.0
+
+    def _noise_primary(self) -> float:
+        s = self.settings
+        return s.altitude_noise_m if self.layout == "altitude" else s.depth_noise_m
+
+    def _gated_update(self, y: float, h: Matrix, r: float, stats: GateStats) -> bool:
+        if not math.isfinite(y):
+            stats.rejected += 1
+            stats.consecutive_rejects += 1
+            return False
+        innovation = y - float((h @ self.kf.x)[0, 0])
+        s = float((h @ self.kf.P @ h.T)[0, 0]) + r
+        nis = innovation * innovation / s
+        self.last_nis = nis
+        if nis > self.settings.gate_sigma**2:
+            stats.rejected += 1
+            stats.consecutive_rejects += 1
+            return False
+        self.kf.update(np.array([[y]]), R=np.array([[r]]), H=h)
+        stats.accepted += 1
+        stats.consecutive_rejects = 0
+        stats.since_accept_s = 0.0
+        return True
+
+    def update_primary(self, y: float) -> bool:
+        """Depth sample (altitude sample for the altitude layout); False when gated out.
+
+        After `max_rejects` consecutive rejections the filter restarts on the sample: it is
+        then the filter, not the sensor, that was wrong, and `resets` tells the caller.
+        """
+        if not self.initialised:
+            if not math.isfinite(y):
+                self.primary.rejected += 1
+                return False
+            self.reset(y)
+            self.primary.accepted += 1
+            return True
+        h = np.zeros((1, self.kf.dim_x))
+        h[0, 0] = 1.0
+        ok = self._gated_update(y, h, self._noise_primary() ** 2, self.primary)
+        if not ok and math.isfinite(y) and \
+                self.primary.consecutive_rejects >= self.settings.max_rejects:
+            self.reset(y, float(self.kf.x[1, 0]))
+            self.primary.accepted += 1
+        return ok
+
+    def update_altitude(self, h_meas: float) -> bool:
+        """Altimeter sample of the fused layout: y = f − z."""
+        if self.layout != "fused":
+            raise ValueError("update_altitude is for the fused layout")
+        if not self.initialised or not math.isfinite(h_meas):
+            if not math.isfinite(h_meas):
+                self.secondary.rejected += 1
+            return False
+        r = self.settings.altitude_noise_m**2
+        if not self.floor_initialised or \
+                self.secondary.consecutive_rejects >= self.settings.max_rejects:
+            self.kf.x[3, 0] = float(self.kf.x[0, 0]) + h_meas
+            self.kf.P[3, :] = 0.0
+            self.kf.P[:, 3] = 0.0
+            self.kf.P[3, 3] = r + float(self.kf.P[0, 0])
+            self.floor_initialised = True
+            self.secondary.accepted += 1
+            self.secondary.consecutive_rejects = 0
+            self.secondary.since_accept_s = 0.0
+            return True
+        h = np.array([[-1.0, 0.0, 0.0, 1.0]])
+        return self._gated_update(h_meas, h, r, self.secondary)
+
+    # -- what the controllers see ---------------------------------------------------------
+    @property
+    def healthy(self) -> bool:
+        """Confidence in the primary state: initialised, recent samples, small covariance."""
+        s = self.settings
+        return (self.initialised
+                and self.primary.since_accept_s <= s.max_coast_s
+                and self.primary.consecutive_rejects < s.max_rejects
+                and math.sqrt(float(self.kf.P[0, 0])) <= s.max_position_std_m)
+
+    def state(self) -> tuple[float, float, float]:
+        """(position, velocity, δ̂) of the primary frame."""
+        x = self.kf.x
+        return float(x[0, 0]), float(x[1, 0]), float(x[2, 0])
+
+
+class Observer:
+    """The core's estimator: fused depth + floor, or the thesis's separate filters."""
+
+    def __init__(self, model: HeaveModel, settings: ObserverSettings) -> None:
+        self.settings = settings
+        if settings.fusion:
+            self.depth = HeaveObserver(model, settings, "fused")
+            self.alt: HeaveObserver | None = None
+        else:
+            self.depth = HeaveObserver(model, settings, "depth")
+            self.alt = HeaveObserver(model, settings, "altitude")
+
+    def advance_to(self, t: float, thrust: float) -> None:
+        """Predict every filter up to time t."""
+        self.depth.advance_to(t, thrust)
+        if self.alt is not None:
+            self.alt.advance_to(t, thrust)
+
+    def _at(self, obs: HeaveObserver, t: float, thrust: float) -> bool:
+        """Bring `obs` to sample time t; False when the sample is too late to use."""
+        if obs.t is not None and t < obs.t - LATE_SAMPLE_S:
+            return False
+        obs.advance_to(t, thrust)
+        return True
+
+    def add_depth(self, t: float, z: float, thrust: float) -> bool:
+        """Feed one depth sample taken at t; False when gated out or too late."""
+        if not self._at(self.depth, t, thrust):
+            self.depth.primary.late_dropped += 1
+            return False
+        return self.depth.update_primary(z)
+
+    def add_altitude(self, t: float, h: float, thrust: float) -> bool:
+        """Feed one altimeter sample taken at t; False when gated out or too late."""
+        obs = self.alt if self.alt is not None else self.depth
+        stats = obs.primary if self.alt is not None else obs.secondary
+        if not self._at(obs, t, thrust):
+            stats.late_dropped += 1
+            return False
+        return obs.update_primary(h) if self.alt is not None else obs.update_altitude(h)
+
+    @property
+    def altitude_stats(self) -> GateStats:
+        """Counters of the altimeter channel."""
+        return self.alt.primary if self.alt is not None else self.depth.secondary
+
+    def estimate(self) -> Estimate | None:
+        """The current estimate, None before the first depth sample."""
+        d = self.depth
+        if not d.initialised:
+            return None
+        z, w, delta = d.state()
+        z_std = math.sqrt(float(d.kf.P[0, 0]))
+        alt_ok = self.altitude_stats.since_accept_s <= self.settings.max_altitude_coast_s
+        if self.alt is None:
+            if not d.floor_initialised:
+                return Estimate(z, w, delta, z_std, d.healthy)
+            f = float(d.kf.x[3, 0])
+            p = d.kf.P
+            var_h = float(p[3, 3] + p[0, 0] - 2 * p[0, 3])
+            return Estimate(z, w, delta, z_std, d.healthy, altitude=f - z,
+                            altitude_std=math.sqrt(max(var_h, 0.0)),
+                            altitude_healthy=alt_ok and d.healthy, floor=f)
+        a = self.alt
+        if not a.initialised:
+            return Estimate(z, w, delta, z_std, d.healthy)
+        h, _, _ = a.state()
+        return Estimate(z, w, delta, z_std, d.healthy, altitude=h,
+                        altitude_std=math.sqrt(float(a.kf.P[0, 0])),
+                        altitude_healthy=alt_ok and a.healthy, floor=h + z)
+
+    def altitude_rate(self) -> float | None:
+        """ḣ: −ż in the fused layout (flat-floor assumption), the filter's own otherwise."""
+        if self.alt is None:
+            return -self.depth.state()[1] if self.depth.floor_initialised else None
+        return self.alt.state()[1] if self.alt.initialised else None

@@ -1,0 +1,360 @@
+"""The tick: one deterministic step of the control core (ARCHITECTURE "the data path").
+
+`ControlCore.tick(inputs)` takes the measurements since the last tick, the autopilot's state
+and the time (all supplied by the caller: no clock, no I/O here) and returns the thruster
+command, the telemetry record and the events. Operator requests (engage, mode, setpoint)
+are methods that answer at once with a refusal reason or None, so a MAVLink ACK can be sent
+immediately; their events come out with the next tick.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from config.settings import Settings
+from service.core.controllers import Controller, Feedback, make_controller
+from service.core.observer import Observer
+from service.core.reference import ReferenceGenerator
+from service.core.safety import (
+    FAILSAFE,
+    AutopilotView,
+    clamp_target,
+    health_reasons,
+    saturate_thrust,
+    target_allowed,
+)
+from service.core.types import (
+    Command,
+    Estimate,
+    Frame,
+    Measurement,
+    Mode,
+    Reason,
+    ReferenceState,
+    Setpoint,
+    TelemetryRecord,
+)
+
+DEPTH_PLAUSIBLE = (-2.0, 11000.0)  # m: readings outside are sensor garbage
+ALTITUDE_PLAUSIBLE = (0.0, 1000.0)  # m
+FROZEN_THRUST_FRACTION = 0.1  # thrust above this share of full scale "acts" on the depth
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something the operator must be told (STATUSTEXT, Zenoh event, journal)."""
+
+    t: float
+    code: str  # engaged, disengaged, failsafe, mode, setpoint, fallback, observer_reset, …
+    text: str  # ≤ 50 characters fit one STATUSTEXT
+    severity: int = 6  # syslog / MAV_SEVERITY: 2 critical … 4 warning, 5 notice, 6 info
+
+
+@dataclass(frozen=True)
+class TickInputs:
+    """Everything one tick consumes."""
+
+    now: float
+    measurements: tuple[Measurement, ...] = ()
+    autopilot: AutopilotView | None = None  # None: no autopilot to check (offline runs)
+    faults: int = 0  # runtime-detected Reason bits (task failed, tick overrun, …)
+
+
+@dataclass(frozen=True)
+class TickOutput:
+    """Everything one tick produces."""
+
+    command: Command
+    record: TelemetryRecord
+    events: tuple[Event, ...] = ()
+
+
+@dataclass
+class _Targets:
+    depth: float | None = None
+    altitude: float | None = None
+    velocity_ff: float = 0.0
+    accel_ff: float = 0.0
+
+
+@dataclass
+class _DepthWatch:
+    last_value: float | None = None
+    changed_t: float | None = None
+    thrust_acted: bool = False
+    last_t: float | None = None
+
+
+@dataclass
+class ControlCore:
+    """Observer → reference → controller → thruster map → safety governor, one tick at a time."""
+
+    settings: Settings
+    mode: Mode = Mode.OFF
+    engaged: bool = False
+    observer: Observer = field(init=False)
+    reference: ReferenceGenerator = field(init=False)
+    controller: Controller | None = field(init=False, default=None)
+    applied_thrust: float = 0.0
+    latched: int = 0  # failsafe reasons that disengaged us, until the next engage
+    _targets: _Targets = field(default_factory=_Targets)
+    _watch: _DepthWatch = field(default_factory=_DepthWatch)
+    _last_t: float | None = None
+    _last_altitude: float | None = None
+    _pending: list[Event] = field(default_factory=list)
+    _now: float = 0.0
+
+    def __post_init__(self) -> None:
+        s = self.settings
+        self.observer = Observer(s.vehicle.model, s.observer)
+        self.reference = ReferenceGenerator(s.reference)
+        self.mode = Mode.for_controller(s.controllers.default)
+        self.controller = self._make(self.mode)
+
+    # -- configuration -------------------------------------------------------------------
+    def _make(self, mode: Mode) -> Controller | None:
+        if mode is Mode.OFF:
+            return None
+        s = self.settings
+        return make_controller(mode.controller, s.vehicle.model, s.gains(mode.controller),
+                               s.controllers.bumpless_s)
+
+    def apply_settings(self, settings: Settings) -> None:
+        """Take new gains and limits in flight; the controller keeps its output (bumpless)."""
+        self.settings = settings
+        self.reference.settings = settings.reference
+        self.observer.settings = settings.observer
+        self.observer.depth.settings = settings.observer
+        if self.observer.alt is not None:
+            self.observer.alt.settings = settings.observer
+        self._switch(self.mode, announce=False)
+
+    # -- operator requests ----------------------------------------------------------------
+    def _emit(self, code: str, text: str, severity: int = 6) -> None:
+        self._pending.append(Event(self._now, code, text, severity))
+
+    def engage_refusal(self, now: float, autopilot: AutopilotView | None = None) -> str | None:
+        """Why engaging is impossible now (None: it would be accepted)."""
+        if self.mode is Mode.OFF:
+            return "mode is off: choose a controller first"
+        bits = health_reasons(self.settings.safety, now, self.observer.estimate(),
+                              self._watch.last_t, autopilot)
+        if bits:
+            return "cannot engage: " + ", ".join(Reason.names(bits))
+        est = self.observer.estimate()
+        if self.mode is Mode.ALTITUDE and (est is None or not est.altitude_healthy):
+            return "cannot engage altitude: no altimeter fix"
+        return None
+
+    def engage(self, now: float, autopilot: AutopilotView | None = None) -> str | None:
+        """Start controlling (bumpless); returns the refusal reason, or None when engaged."""
+        self._now = now
+        refusal = self.engage_refusal(now, autopilot)
+        if refusal is not None:
+            return refusal
+        if not self.engaged:
+            self.engaged = True
+            self.latched = 0
+            self._bumpless(self.applied_thrust)
+            self._emit("engaged", f"engaged {self.mode.controller}", 5)
+        return None
+
+    def disengage(self, now: float, why: str = "operator") -> None:
+        """Stop controlling and release the thrusters."""
+        self._now = now
+        if self.engaged:
+            self.engaged = False
+            self._emit("disengaged", f"disengaged: {why}", 5)
+
+    def set_mode(self, now: float, mode: Mode) -> str | None:
+        """Select a controller; bumpless when engaged. Returns a refusal reason or None."""
+        self._now = now
+        if mode is Mode.OFF:
+            self.disengage(now, "mode off")
+            self.mode, self.controller = Mode.OFF, None
+            self._emit("mode", "mode off", 5)
+            return None
+        if mode is Mode.ALTITUDE:
+            est = self.observer.estimate()
+            if self.engaged and (est is None or not est.altitude_healthy):
+                return "no altimeter fix for altitude mode"
+        if mode is not self.mode:
+            self._switch(mode)
+        return None
+
+    def _switch(self, mode: Mode, announce: bool = True) -> None:
+        self.mode = mode
+        self.controller = self._make(mode)
+        if self.engaged:
+            self._bumpless(self.applied_thrust)
+        if announce:
+            self._emit("mode", f"mode {mode.controller}", 5)
+
+    def set_setpoint(self, now: float, sp: Setpoint) -> str | None:
+        """Take a target; an altitude target selects altitude mode and a depth target in
+        altitude mode selects the default depth controller. Refusal reason or None."""
+        self._now = now
+        refusal = target_allowed(self.settings.safety, sp.frame, sp.value)
+        if refusal is not None:
+            return refusal
+        if sp.frame == "altitude":
+            if self.mode is not Mode.ALTITUDE:
+                refusal = self.set_mode(now, Mode.ALTITUDE)
+                if refusal is not None:
+                    return refusal
+            self._targets.altitude = sp.value
+        else:
+            if self.mode in (Mode.ALTITUDE, Mode.OFF):
+                default = self.settings.controllers.default
+                self._switch(Mode.DEPTH_PRECISE if default == "altitude"
+                             else Mode.for_controller(default))
+            self._targets.depth = sp.value
+        self._targets.velocity_ff = sp.velocity or 0.0
+        self._targets.accel_ff = sp.acceleration or 0.0
+        return None
+
+    @property
+    def frame(self) -> Frame:
+        """The frame the current mode regulates."""
+        return self.mode.frame
+
+    def target(self) -> float | None:
+        """The current target in the current frame."""
+        return self._targets.altitude if self.frame == "altitude" else self._targets.depth
+
+    # -- the tick ---------------------------------------------------------------------------
+    def _feedback(self, est: Estimate) -> Feedback | None:
+        ref = self.reference
+        if self.frame == "depth":
+            return Feedback(ref.r, ref.r_dot, ref.r_ddot, est.z, est.w, est.delta)
+        h_dot = self.observer.altitude_rate()
+        if est.altitude is None or h_dot is None:
+            return None
+        return Feedback(ref.r, ref.r_dot, ref.r_ddot, est.altitude, h_dot, est.delta)
+
+    def _bumpless(self, thrust: float) -> None:
+        """Reference from where the vehicle is, controller output equal to `thrust`."""
+        est = self.observer.estimate()
+        if est is None:
+            return
+        if self.frame == "depth":
+            self.reference.reset(est.z, est.w)
+            if self._targets.depth is None:
+                self._targets.depth = clamp_target(self.settings.safety, "depth", est.z)[0]
+        elif est.altitude is not None:
+            self.reference.reset(est.altitude, -est.w)
+            if self._targets.altitude is None:
+                self._targets.altitude = clamp_target(
+                    self.settings.safety, "altitude", est.altitude)[0]
+        fb = self._feedback(est)
+        if fb is not None and self.controller is not None:
+            self.controller.align(fb, thrust)
+
+    def _ingest(self, inputs: TickInputs) -> int:
+        """Feed the samples to the observer in time order; returns Reason bits seen."""
+        bits = 0
+        obs = self.observer
+        for m in sorted(inputs.measurements, key=lambda m: m.t):
+            lo, hi = DEPTH_PLAUSIBLE if m.kind == "depth" else ALTITUDE_PLAUSIBLE
+            ok = m.valid and math.isfinite(m.value) and lo <= m.value <= hi
+            if m.kind == "depth":
+                if not ok:
+                    bits |= Reason.DEPTH_INVALID
+                    obs.depth.primary.rejected += 1
+                    continue
+                self._watch_depth(m.t, m.value)
+                before = obs.depth.resets
+                if not obs.add_depth(m.t, m.value, self.applied_thrust):
+                    bits |= Reason.DEPTH_INVALID
+                if obs.depth.resets != before:
+                    self._emit("observer_reset",
+                               "observer reset: depth jumped, filter restarted", 4)
+            else:
+                if not ok:
+                    obs.altitude_stats.rejected += 1
+                    continue
+                if obs.add_altitude(m.t, m.value, self.applied_thrust):
+                    self._last_altitude = m.value
+        return bits
+
+    def _watch_depth(self, t: float, z: float) -> None:
+        w = self._watch
+        w.last_t = t if w.last_t is None else max(w.last_t, t)
+        if w.last_value is None or z != w.last_value:
+            w.last_value, w.changed_t, w.thrust_acted = z, t, False
+
+    def _frozen(self, now: float) -> bool:
+        w = self._watch
+        t_full = self.settings.vehicle.thrusters.t_max
+        if abs(self.applied_thrust) > FROZEN_THRUST_FRACTION * t_full:
+            w.thrust_acted = True
+        return (self.engaged and w.changed_t is not None and w.thrust_acted
+                and now - w.changed_t > self.settings.safety.depth_frozen_s)
+
+    def tick(self, inputs: TickInputs) -> TickOutput:
+        """One control step at time `inputs.now`."""
+        now = inputs.now
+        self._now = now
+        dt = 0.0 if self._last_t is None else max(now - self._last_t, 0.0)
+        self._last_t = now
+        s = self.settings
+        bits = self._ingest(inputs)
+        self.observer.advance_to(now, self.applied_thrust)
+        est = self.observer.estimate()
+
+        health = health_reasons(s.safety, now, est, self._watch.last_t, inputs.autopilot)
+        health |= inputs.faults
+        if self._frozen(now):
+            health |= Reason.DEPTH_FROZEN
+        if self.engaged and health & FAILSAFE:
+            self.latched = health & FAILSAFE
+            self.engaged = False
+            self._emit("failsafe", "failsafe: " + ", ".join(Reason.names(self.latched)), 2)
+        bits |= health
+
+        if self.engaged and self.mode is Mode.ALTITUDE and (est is None
+                                                            or not est.altitude_healthy):
+            bits |= Reason.ALTITUDE_LOST
+            self._targets.depth = est.z if est is not None else self._targets.depth
+            self._switch(Mode.DEPTH_PRECISE, announce=False)
+            self._emit("fallback", "altimeter lost: holding current depth", 4)
+
+        command, ref_state = self._control(dt, est, bits)
+        self.applied_thrust = command.thrust_n
+        record = TelemetryRecord(
+            t=now, mode=int(self.mode), engaged=self.engaged,
+            depth=self._watch.last_value, altitude=self._last_altitude, estimate=est,
+            reference=ref_state, thrust_n=command.thrust_n, rpm_pct=command.rpm_pct,
+            reasons=command.reasons | self.latched,
+            depth_rejected=self.observer.depth.primary.rejected,
+            altitude_rejected=self.observer.altitude_stats.rejected)
+        events, self._pending = tuple(self._pending), []
+        return TickOutput(command, record, events)
+
+    def _control(self, dt: float, est: Estimate | None,
+                 bits: int) -> tuple[Command, ReferenceState | None]:
+        s = self.settings
+        fb = self._feedback(est) if est is not None else None
+        if not self.engaged or self.controller is None or fb is None:
+            if est is not None and fb is not None:  # track the vehicle for a bumpless engage
+                self.reference.reset(fb.y, fb.y_dot)
+            target = self.target()
+            ref = None if fb is None else ReferenceState(
+                self.frame, target if target is not None else fb.y,
+                self.reference.r, self.reference.r_dot, self.reference.r_ddot)
+            return Command(0.0, 0.0, False, bits | Reason.NOT_ENGAGED), ref
+        target = self.target()
+        if target is None:
+            target = fb.y
+        target, clamp_bits = clamp_target(s.safety, self.frame, target)
+        self.reference.step(dt, target, self._targets.velocity_ff)
+        fb = self._feedback(est) if est is not None else None
+        assert fb is not None
+        wanted = self.controller.thrust(fb)
+        applied, sat_bits = saturate_thrust(s.vehicle.thrusters, wanted)
+        self.controller.advance(fb, wanted if math.isfinite(wanted) else applied, applied, dt)
+        rpm = s.vehicle.thrusters.command(applied)
+        ref = ReferenceState(self.frame, target, self.reference.r, self.reference.r_dot,
+                             self.reference.r_ddot)
+        return Command(rpm, applied, True, bits | clamp_bits | sat_bits), ref
