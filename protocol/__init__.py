@@ -1,0 +1,1 @@
+"""The wire: MAVLink links and microservices, thruster sinks, the recorder, Zenoh telemetry."""

@@ -1,0 +1,1 @@
+"""MAVLink: asyncio links, message mapping, thruster sinks and the component's microservices."""

@@ -1,0 +1,49 @@
+"""The port through which MAVLink microservices act on the vehicle: the runtime implements it.
+
+Protocol code never imports the service; it talks to this interface, and a refusal carries
+the MAVLink ACK it maps to (INTERFACES §2: DENIED, TEMPORARILY_REJECTED, FAILED, …).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+from config.settings import Settings
+
+RefusalKind = Literal["denied", "temporarily_rejected", "failed", "unsupported"]
+
+
+@dataclass(frozen=True)
+class Refusal:
+    """Why a request was not carried out, and which ACK result says so."""
+
+    kind: RefusalKind
+    text: str  # the STATUSTEXT reason (≤ 50 characters fit one message)
+
+
+class VehicleControl(Protocol):
+    """What a ground station may ask of the vehicle; each call answers at once."""
+
+    def engage(self) -> Refusal | None:
+        """Start the vertical controller."""
+
+    def disengage(self, why: str) -> Refusal | None:
+        """Stop it and release the thrusters."""
+
+    def set_mode(self, mode: int) -> Refusal | None:
+        """Select the Fathom mode (0 off, 1 depth-simple, 2 depth-precise, 3 altitude)."""
+
+    def set_target(self, frame: Literal["depth", "altitude"], value: float,
+                   velocity: float | None = None,
+                   acceleration: float | None = None) -> Refusal | None:
+        """A depth (m, down) or altitude (m above the floor) target, optional feed-forward."""
+
+    def settings(self) -> Settings:
+        """The settings in force."""
+
+    def apply_settings(self, settings: Settings) -> Refusal | None:
+        """Take new settings in flight (gains, limits, timeouts)."""
+
+    def status_text(self, text: str, severity: int) -> None:
+        """Tell the operator (STATUSTEXT, event log, Zenoh events)."""
