@@ -25,19 +25,21 @@ class Mode(IntEnum):
     @property
     def controller(self) -> str:
         """Name of the controller that runs in this mode (settings key)."""
-        return {Mode.OFF: "off", Mode.DEPTH_SIMPLE: "simple", Mode.DEPTH_PRECISE: "precise",
-                Mode.ALTITUDE: "altitude"}[self]
+        return _CONTROLLER_OF[self.value]
 
     @property
     def frame(self) -> Frame:
         """Which quantity this mode regulates."""
-        return "altitude" if self is Mode.ALTITUDE else "depth"
+        return "altitude" if self.value == 3 else "depth"
 
     @classmethod
     def for_controller(cls, name: str) -> Mode:
         """The mode that runs controller `name` (simple, precise, altitude)."""
         return {"simple": cls.DEPTH_SIMPLE, "precise": cls.DEPTH_PRECISE,
                 "altitude": cls.ALTITUDE}[name]
+
+
+_CONTROLLER_OF = ("off", "simple", "precise", "altitude")
 
 
 @dataclass(frozen=True)
