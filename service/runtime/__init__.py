@@ -1,0 +1,1 @@
+"""The onboard daemon: the asyncio runtime wiring the MAVLink links and Zenoh to the core."""
