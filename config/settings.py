@@ -229,6 +229,41 @@ class ServiceSettings:
 
 
 @dataclass(frozen=True)
+class IdentificationSettings:
+    """Online identification (SPEC §4, beyond the thesis): RLS with forgetting, drift alarms."""
+
+    enabled: bool = flag(False, "run recursive least squares on the tick's data and publish "
+                                "estimates (off: no cost, no events)")
+    forgetting: float = num(0.998, 0.9, 1.0, "RLS forgetting factor λ per update; memory "
+                                             "≈ 1/((1−λ)·update_hz) seconds")
+    update_hz: float = num(5.0, 0.5, 50.0, "rate of regression rows (the differentiation "
+                                           "grid)", "Hz")
+    window_s: float = num(2.2, 0.4, 30.0, "Savitzky–Golay window of the depth "
+                                          "differentiator (online and `fathom identify`)", "s")
+    polyorder: int = integer(2, 2, 5, "Savitzky–Golay polynomial order")
+    min_depth_m: float = num(0.3, 0.0, 100.0, "rows whose window reaches shallower than this "
+                                              "are skipped (the surface is not in the model)",
+                             "m")
+    warmup_s: float = num(60.0, 0.0, 3600.0, "no drift verdict before this much data", "s")
+    drift_relative: float = num(0.3, 0.01, 10.0, "α, β or γ further than this fraction from "
+                                                 "the configured model is drift")
+    drift_delta: float = num(0.02, 0.001, 10.0, "δ further than this from the configured "
+                                                "model is drift", "m/s²")
+    drift_hold_s: float = num(10.0, 0.0, 3600.0, "a drift must persist this long before the "
+                                                 "event", "s")
+    drift_clear: float = num(0.5, 0.0, 1.0, "hysteresis: a drift clears once below this "
+                                            "fraction of its threshold")
+    adapt_controller: bool = flag(False, "hand the confident estimates to the controllers "
+                                         "(within the bounds below, with an event)")
+    adapt_relative: float = num(0.3, 0.0, 1.0, "adapted α, β, γ stay within this fraction of "
+                                               "the configured model")
+    adapt_delta: float = num(0.05, 0.0, 10.0, "adapted δ stays within this of the configured "
+                                              "model", "m/s²")
+    adapt_period_s: float = num(30.0, 1.0, 3600.0, "at most one adaptation per this period",
+                                "s")
+
+
+@dataclass(frozen=True)
 class Settings:
     """A whole vehicle configuration (one TOML file)."""
 
@@ -241,6 +276,8 @@ class Settings:
     telemetry: TelemetrySettings = section(TelemetrySettings, "Zenoh telemetry")
     recorder: RecorderSettings = section(RecorderSettings, "the flight recorder")
     service: ServiceSettings = section(ServiceSettings, "the onboard process")
+    identification: IdentificationSettings = section(
+        IdentificationSettings, "online identification (RLS) and drift alarms")
 
     def gains(self, controller: str) -> SimpleGains | PreciseGains:
         """The gains table of a controller by name."""
