@@ -1,0 +1,378 @@
+"""The simulator's truth world: heave plant, thruster physics, sea floor, disturbances, sensors.
+
+The plant is its own instance of the vehicle description (SPEC §2, §3) with the *true*
+parameters; Fathom's core only ever sees it through the sensors below. Everything here is
+deterministic: randomness comes from the `numpy.random.Generator` the caller passes in.
+
+Signs follow SPEC §1: depth z positive down, altitude h = f − z positive up, thrust positive
+pushes down, disturbance forces positive push down.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Generic, Literal, TypeVar
+
+import numpy as np
+
+from config.vehicle import HeaveModel, ThrusterCurve
+
+MAX_STEP_S = 0.01  # the plant integrates with RK4 at ≥ 100 Hz whatever step the caller asks
+FloorKind = Literal["flat", "steps", "slope", "rough"]
+
+
+# -- sea floor ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SeaFloor:
+    """Sea-floor depth f (m, down) under the vehicle, which moves along track at `speed_mps`.
+
+    kinds: ``flat`` (f = depth); ``steps`` (f starts at depth and becomes each `(x_m, depth_m)`
+    of `steps` past x, with a raised-cosine ramp `smooth_m` long — the thesis's smoothed steps);
+    ``slope`` (f = depth + grade·x); ``rough`` (flat plus a seeded sum of sinusoids of about
+    `rough_wavelength_m` and total amplitude `roughness_m`). Roughness adds to any kind.
+    """
+
+    kind: FloorKind = "flat"
+    depth: float = 10.0
+    steps: tuple[tuple[float, float], ...] = ()
+    smooth_m: float = 5.0
+    grade: float = 0.0
+    roughness_m: float = 0.0
+    rough_wavelength_m: float = 8.0
+    seed: int = 0
+    speed_mps: float = 1.0
+    _waves: tuple[tuple[float, float, float], ...] = field(init=False, repr=False,
+                                                           compare=False, default=())
+
+    def __post_init__(self) -> None:
+        if self.kind == "rough" or self.roughness_m > 0.0:
+            rng = np.random.default_rng(self.seed)
+            n = 6
+            k = 2.0 * math.pi / (self.rough_wavelength_m * rng.uniform(0.4, 2.0, n))
+            phase = rng.uniform(0.0, 2.0 * math.pi, n)
+            amp = rng.uniform(0.5, 1.0, n)
+            amp *= self.roughness_m / amp.sum()
+            waves = tuple((float(a), float(kk), float(p)) for a, kk, p in zip(amp, k, phase,
+                                                                             strict=True))
+            object.__setattr__(self, "_waves", waves)
+
+    def depth_at_x(self, x: float) -> float:
+        """Floor depth at along-track position x (m)."""
+        f = self.depth
+        if self.kind == "steps":
+            for x0, level in self.steps:
+                if x <= x0:
+                    break
+                s = 1.0 if self.smooth_m <= 0.0 else min((x - x0) / self.smooth_m, 1.0)
+                f += (level - f) * 0.5 * (1.0 - math.cos(math.pi * s))
+        elif self.kind == "slope":
+            f += self.grade * x
+        for a, k, p in self._waves:
+            f += a * math.sin(k * x + p)
+        return f
+
+    def depth_at(self, t: float) -> float:
+        """Floor depth under the vehicle at time t (s)."""
+        return self.depth_at_x(self.speed_mps * t)
+
+
+# -- disturbances ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Disturbance:
+    """External vertical force (N, positive down): a step that starts and stays, a
+    rectangular pulse (a push), and a buoyancy bias that is there from `bias_t`."""
+
+    step_n: float = 0.0
+    step_t: float = 0.0
+    pulse_n: float = 0.0
+    pulse_t: float = 0.0
+    pulse_s: float = 1.0
+    bias_n: float = 0.0
+    bias_t: float = 0.0
+
+    def force_at(self, t: float) -> float:
+        """The force acting at time t (N)."""
+        f = 0.0
+        if self.step_n and t >= self.step_t:
+            f += self.step_n
+        if self.pulse_n and self.pulse_t <= t < self.pulse_t + self.pulse_s:
+            f += self.pulse_n
+        if self.bias_n and t >= self.bias_t:
+            f += self.bias_n
+        return f
+
+
+# -- attitude ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class AttitudeMotion:
+    """Small wave-induced roll and pitch (rad) the plant rides on; heave is unaffected."""
+
+    roll_amp: float = 0.03
+    pitch_amp: float = 0.05
+    roll_period_s: float = 6.0
+    pitch_period_s: float = 8.5
+
+    def roll_pitch(self, t: float) -> tuple[float, float]:
+        """(roll, pitch) at time t."""
+        return (self.roll_amp * math.sin(2.0 * math.pi * t / self.roll_period_s),
+                self.pitch_amp * math.sin(2.0 * math.pi * t / self.pitch_period_s + 1.0))
+
+
+def _rk4_lagged(m: HeaveModel, z: float, w: float, thr: float, tc: float, force: float,
+                lag: float, h: float) -> tuple[float, float, float]:
+    """One RK4 step of (z, w, T) with the thrust lag Ṫ = (Tc − T)/lag."""
+    def deriv(wv: float, tv: float) -> tuple[float, float]:
+        return m.acceleration(wv, tv + force), (tc - tv) / lag
+    a1, t1 = deriv(w, thr)
+    w2 = w + 0.5 * h * a1
+    a2, t2 = deriv(w2, thr + 0.5 * h * t1)
+    w3 = w + 0.5 * h * a2
+    a3, t3 = deriv(w3, thr + 0.5 * h * t2)
+    w4 = w + h * a3
+    a4, t4 = deriv(w4, thr + h * t3)
+    return (z + h * (w + 2.0 * w2 + 2.0 * w3 + w4) / 6.0,
+            w + h * (a1 + 2.0 * a2 + 2.0 * a3 + a4) / 6.0,
+            thr + h * (t1 + 2.0 * t2 + 2.0 * t3 + t4) / 6.0)
+
+
+# -- the plant ---------------------------------------------------------------------------
+class Plant:
+    """Truth heave plant (SPEC §2) driven through the thruster physics (SPEC §3).
+
+    The rpm % command passes a dead zone (|u| below it gives no thrust), a transport delay,
+    the thruster curve and a first-order thrust lag, then acts with the disturbance force on
+    z¨ = α ż + β ż|ż| + γ (T + F) + δ, integrated with RK4 at ≥ 100 Hz. The surface
+    (the vehicle floats at z = 0) and the sea floor are hard limits.
+    """
+
+    def __init__(self, model: HeaveModel, curve: ThrusterCurve, *, z0: float = 0.0,
+                 w0: float = 0.0, lag_s: float = 0.0, delay_s: float = 0.0,
+                 dead_zone_pct: float = 0.0, floor: SeaFloor | None = None,
+                 disturbance: Disturbance | None = None,
+                 attitude: AttitudeMotion | None = None) -> None:
+        self.model = model
+        self.curve = curve
+        self.lag_s = lag_s
+        self.delay_s = delay_s
+        self.dead_zone_pct = dead_zone_pct
+        self.floor = floor
+        self.disturbance = disturbance
+        self.attitude_motion = attitude
+        self.t = 0.0
+        self.z = max(z0, 0.0)
+        self.w = w0
+        self.thrust = 0.0  # thrust the thrusters actually give now (N)
+        self.rpm_pct = 0.0  # command acting on the thrusters now (after the delay)
+        self.floor_contacts = 0  # substeps spent pressed on the floor
+        self._queue: deque[tuple[float, float]] = deque()
+
+    def _thrust_demand(self, u: float) -> float:
+        if abs(u) < self.dead_zone_pct:
+            return 0.0
+        return self.curve.thrust(u)
+
+    def step(self, dt: float, rpm_pct: float) -> None:
+        """Advance dt seconds with `rpm_pct` commanded from now on (zero-order hold)."""
+        if dt <= 0.0:
+            return
+        if not math.isfinite(rpm_pct):
+            rpm_pct = 0.0
+        self._queue.append((self.t + self.delay_s, rpm_pct))
+        n = max(1, math.ceil(dt / MAX_STEP_S - 1e-9))
+        h = dt / n
+        m = self.model
+        a, b, g, d = m.alpha, m.beta, m.gamma, m.delta
+        lag = self.lag_s
+        queue = self._queue
+        t0 = self.t
+        for i in range(n):
+            ts = t0 + i * h
+            while queue and queue[0][0] <= ts + 1e-9:
+                self.rpm_pct = queue.popleft()[1]
+            tc = self._thrust_demand(self.rpm_pct)
+            force = self.disturbance.force_at(ts) if self.disturbance is not None else 0.0
+            z, w, thr = self.z, self.w, self.thrust
+            if lag <= 0.0:
+                thr = tc
+                k = g * (thr + force) + d
+                # RK4 on (z, w) with constant thrust over the substep
+                a1 = a * w + b * w * abs(w) + k
+                w2 = w + 0.5 * h * a1
+                a2 = a * w2 + b * w2 * abs(w2) + k
+                w3 = w + 0.5 * h * a2
+                a3 = a * w3 + b * w3 * abs(w3) + k
+                w4 = w + h * a3
+                a4 = a * w4 + b * w4 * abs(w4) + k
+                z += h * (w + 2.0 * w2 + 2.0 * w3 + w4) / 6.0
+                w += h * (a1 + 2.0 * a2 + 2.0 * a3 + a4) / 6.0
+            else:
+                z, w, thr = _rk4_lagged(m, z, w, thr, tc, force, lag, h)
+            if z <= 0.0:  # the surface: the vehicle floats there
+                z = 0.0
+                w = max(w, 0.0)
+            if self.floor is not None:
+                f = self.floor.depth_at(ts + h)
+                if z >= f:
+                    z = f
+                    w = min(w, 0.0)
+                    self.floor_contacts += 1
+            self.z, self.w, self.thrust = z, w, thr
+        self.t = t0 + dt
+
+    def altitude(self) -> float | None:
+        """True height above the floor h = f − z (m), None without a floor."""
+        if self.floor is None:
+            return None
+        return self.floor.depth_at(self.t) - self.z
+
+    def floor_depth(self) -> float | None:
+        """True floor depth under the vehicle now (m), None without a floor."""
+        return None if self.floor is None else self.floor.depth_at(self.t)
+
+    def roll_pitch(self) -> tuple[float, float]:
+        """True (roll, pitch) now (rad); level without an attitude motion."""
+        if self.attitude_motion is None:
+            return 0.0, 0.0
+        return self.attitude_motion.roll_pitch(self.t)
+
+
+# -- sensors -----------------------------------------------------------------------------
+R = TypeVar("R")
+
+
+@dataclass
+class _Periodic(Generic[R]):
+    """Sampling, dropouts and latency shared by every sensor.
+
+    `sample(t, plant, rng)` is called as time advances (at least at the sensor's rate). When a
+    sample is due it measures the plant's truth now; the reading is delivered `latency_s`
+    later. It returns the reading delivered at this call, or None (nothing due, dropped).
+    Outages are (start, end) windows of silence; `dropout_prob` drops single samples.
+    """
+
+    rate_hz: float = 5.0
+    latency_s: float = 0.0
+    dropout_prob: float = 0.0
+    outages: tuple[tuple[float, float], ...] = ()
+    phase_s: float = 0.0
+    samples: int = field(default=0, init=False)
+    dropped: int = field(default=0, init=False)
+    _next_t: float | None = field(default=None, init=False, repr=False)
+    _pipe: deque[tuple[float, R]] = field(default_factory=deque, init=False, repr=False)
+
+    def _measure(self, plant: Plant, rng: np.random.Generator) -> R | None:
+        """One reading of the plant's truth now (None: the sensor sees nothing)."""
+        raise NotImplementedError
+
+    def _due(self, t: float) -> bool:
+        if self._next_t is None:
+            self._next_t = t + self.phase_s
+        if t + 1e-9 < self._next_t:
+            return False
+        period = 1.0 / self.rate_hz
+        self._next_t += period
+        if self._next_t <= t:  # called too rarely: resynchronise rather than burst
+            self._next_t = t + period
+        return True
+
+    def _silent(self, t: float, rng: np.random.Generator) -> bool:
+        if any(a <= t < b for a, b in self.outages):
+            return True
+        return self.dropout_prob > 0.0 and rng.random() < self.dropout_prob
+
+    def sample(self, t: float, plant: Plant, rng: np.random.Generator) -> R | None:
+        """The reading delivered at time t, or None."""
+        if self._due(t):
+            self.samples += 1
+            if self._silent(t, rng):
+                self.dropped += 1
+            else:
+                reading = self._measure(plant, rng)
+                if reading is not None:
+                    self._pipe.append((t + self.latency_s, reading))
+        out: R | None = None
+        while self._pipe and self._pipe[0][0] <= t + 1e-9:
+            out = self._pipe.popleft()[1]
+        return out
+
+
+@dataclass
+class DepthSensor(_Periodic[float]):
+    """Pressure depth cell: Gaussian noise, spikes, dropouts, quantisation, latency, NaNs.
+
+    Readings are depth (m); an invalid reading is NaN. `bias_m` offsets every reading
+    (a mis-zeroed cell); readings beyond `max_depth_m` are NaN (over range).
+    """
+
+    noise_m: float = 0.0
+    spike_prob: float = 0.0
+    spike_m: float = 2.0
+    quantum_m: float = 0.0
+    nan_prob: float = 0.0
+    bias_m: float = 0.0
+    max_depth_m: float = 300.0
+
+    def _measure(self, plant: Plant, rng: np.random.Generator) -> float | None:
+        y = plant.z + self.bias_m
+        if self.noise_m > 0.0:
+            y += self.noise_m * float(rng.standard_normal())
+        if self.spike_prob > 0.0 and rng.random() < self.spike_prob:
+            y += self.spike_m * (1.0 if rng.random() < 0.5 else -1.0)
+        if self.quantum_m > 0.0:
+            y = self.quantum_m * round(y / self.quantum_m)
+        if (self.nan_prob > 0.0 and rng.random() < self.nan_prob) or y > self.max_depth_m:
+            y = math.nan
+        return y
+
+
+@dataclass
+class Altimeter(_Periodic[float]):
+    """Downward echo sounder: slant range to the floor along the tilted beam (m).
+
+    Noise, dropouts, latency; outside [min_range_m, max_range_m] or with probability
+    `invalid_prob` the reading is invalid (NaN), as a DISTANCE_SENSOR with no echo.
+    Nothing is read without a floor.
+    """
+
+    noise_m: float = 0.0
+    min_range_m: float = 0.3
+    max_range_m: float = 30.0
+    invalid_prob: float = 0.0
+    quantum_m: float = 0.0
+
+    def _measure(self, plant: Plant, rng: np.random.Generator) -> float | None:
+        h = plant.altitude()
+        if h is None:
+            return None
+        roll, pitch = plant.roll_pitch()
+        y = h / max(math.cos(roll) * math.cos(pitch), 1e-3)
+        if self.noise_m > 0.0:
+            y += self.noise_m * float(rng.standard_normal())
+        if self.quantum_m > 0.0:
+            y = self.quantum_m * round(y / self.quantum_m)
+        if not self.min_range_m <= y <= self.max_range_m or (
+                self.invalid_prob > 0.0 and rng.random() < self.invalid_prob):
+            y = math.nan
+        return y
+
+
+@dataclass
+class AttitudeSensor(_Periodic[tuple[float, float]]):
+    """Attitude (roll, pitch) in rad with Gaussian noise, for the altimeter's tilt."""
+
+    rate_hz: float = 10.0
+    noise_rad: float = 0.0
+
+    def _measure(self, plant: Plant, rng: np.random.Generator) -> tuple[float, float] | None:
+        roll, pitch = plant.roll_pitch()
+        if self.noise_rad > 0.0:
+            roll += self.noise_rad * float(rng.standard_normal())
+            pitch += self.noise_rad * float(rng.standard_normal())
+        return roll, pitch
+
+
+def tilt_compensate(slant_m: float, roll: float, pitch: float) -> float:
+    """Vertical height from a downward beam's slant range: h = r cos(roll) cos(pitch)."""
+    return slant_m * math.cos(roll) * math.cos(pitch)
