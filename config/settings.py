@@ -61,6 +61,9 @@ class ReferenceSettings:
     max_speed_mps: float = num(0.4, 0.01, 5.0, "largest reference vertical speed |ṙ|", "m/s")
     max_accel_mps2: float = num(0.08, 0.001, 5.0, "largest reference acceleration |r̈|",
                                 "m/s²")
+    profile_tolerance_m: float = num(0.1, 0.005, 10.0, "a reference-profile item is reached "
+                                     "when the estimate is this close to its value (and the "
+                                     "reference has arrived)", "m")
 
 
 @dataclass(frozen=True)
@@ -185,6 +188,9 @@ class MavlinkSettings:
                                      "the ground-station link; empty: no signing")
     param_file: str = text("", "where accepted parameter sets persist; empty: "
                                "<state_dir>/params.json")
+    setpoint_timeout_s: float = num(1.0, 0.1, 60.0, "a SET_POSITION_TARGET_LOCAL_NED stream "
+                                    "silent this long is stale: the last value is held",
+                                    "s")
 
 
 @dataclass(frozen=True)
@@ -206,6 +212,14 @@ class TelemetrySettings:
     tls_key: str = text("", "TLS private key file")
     user: str = text("", "zenoh user name (user/password authentication)")
     password_file: str = text("", "file holding the zenoh password")
+    tls_mtls: bool = flag(False, "TLS listeners require a client certificate (mutual TLS)")
+    auth_dictionary_file: str = text("", "file of user:password lines accepted from peers "
+                                         "(the listening side of user/password auth)")
+    heartbeat_s: float = num(1.0, 0.1, 60.0, "events publisher heartbeat: how soon a "
+                                             "subscriber notices missed events and recovers "
+                                             "them", "s")
+    retry_max_s: float = num(2.0, 0.1, 60.0, "longest wait between reconnection attempts "
+                                             "after a link cut", "s")
 
 
 @dataclass(frozen=True)
