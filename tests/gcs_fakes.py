@@ -1,0 +1,79 @@
+"""Shared test doubles for the ground-station microservices: a VehicleControl on real
+Settings and a GCS-side pymavlink encoder whose messages are decoded like on the wire."""
+
+from __future__ import annotations
+
+import os
+
+os.environ["MAVLINK20"] = "1"
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from config.load import load
+from config.settings import Settings
+from protocol.mavlink.control_port import Refusal
+
+
+@dataclass
+class FakeControl:
+    """VehicleControl that records what it was asked and keeps the settings it was given."""
+
+    current: Settings = field(default_factory=load)
+    texts: list[tuple[str, int]] = field(default_factory=list)
+    targets: list[tuple[str, float, float | None, float | None]] = field(default_factory=list)
+    modes: list[int] = field(default_factory=list)
+    refuse_settings: Refusal | None = None
+
+    def engage(self) -> Refusal | None:
+        return None
+
+    def disengage(self, why: str) -> Refusal | None:
+        return None
+
+    def set_mode(self, mode: int) -> Refusal | None:
+        self.modes.append(mode)
+        return None
+
+    def set_target(self, frame: str, value: float, velocity: float | None = None,
+                   acceleration: float | None = None) -> Refusal | None:
+        if frame == "depth" and not 0.0 <= value <= self.current.safety.max_depth_m:
+            return Refusal("denied", f"depth {value:g} out of range")
+        self.targets.append((frame, value, velocity, acceleration))
+        return None
+
+    def settings(self) -> Settings:
+        return self.current
+
+    def apply_settings(self, settings: Settings) -> Refusal | None:
+        if self.refuse_settings is not None:
+            return self.refuse_settings
+        self.current = settings
+        return None
+
+    def status_text(self, text: str, severity: int) -> None:
+        self.texts.append((text, severity))
+
+
+class Wire:
+    """A GCS encoder and a vehicle encoder; `to_vehicle` gives what the vehicle decodes."""
+
+    def __init__(self) -> None:
+        self.gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.vehicle = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+        self.parser = mavlink.MAVLink(None, srcSystem=9, srcComponent=9)
+        self.sent: list[Any] = []
+
+    def to_vehicle(self, msg: Any) -> Any:
+        """Pack a GCS message and decode it as the vehicle would."""
+        return self.parser.decode(bytearray(msg.pack(self.gcs)))
+
+    def send(self, msg: Any) -> None:
+        """The vehicle's send: keep what went out (decoded back)."""
+        self.sent.append(self.parser.decode(bytearray(msg.pack(self.vehicle))))
+
+    def of_type(self, kind: str) -> list[Any]:
+        """Sent messages of one type."""
+        return [m for m in self.sent if m.get_type() == kind]

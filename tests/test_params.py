@@ -1,0 +1,154 @@
+"""Parameter microservice: table, list/read/set with echo, refusals, persistence."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from gcs_fakes import FakeControl, Wire
+
+from config.load import load
+from protocol.mavlink.control_port import Refusal
+from protocol.mavlink.params import (
+    BY_NAME,
+    PARAMS,
+    ParamService,
+    apply_persisted,
+    markdown_table,
+    read_persisted,
+)
+
+
+def _service(tmp_path: Path) -> tuple[ParamService, FakeControl, Wire]:
+    control, wire = FakeControl(), Wire()
+    svc = ParamService(wire.vehicle, wire.send, control, tmp_path / "params.json")
+    return svc, control, wire
+
+
+def _set(wire: Wire, svc: ParamService, name: str, value: float) -> None:
+    assert svc.handle(wire.to_vehicle(wire.gcs.param_set_encode(1, 191, name.encode(), value, 9)))
+
+
+def test_every_name_fits_sixteen_characters_and_names_a_settings_field() -> None:
+    settings = load()
+    assert len({p.name for p in PARAMS}) == len(PARAMS)
+    for p in PARAMS:
+        assert p.name.startswith("FTH_") and len(p.name) <= 16
+        node: object = settings
+        for part in p.key.split("."):
+            node = getattr(node, part)
+    keys = {p.key for p in PARAMS}
+    for ctl in ("simple", "precise", "altitude"):
+        for g in ("kp", "ki", "kd", "antiwindup"):
+            assert f"controllers.{ctl}.{g}" in keys
+    assert "FTH_MODE" in BY_NAME and "safety.max_depth_m" in keys
+    assert "| `FTH_P_KP` |" in markdown_table()
+
+
+def test_list_sends_every_parameter_as_real32_with_count_and_index(tmp_path: Path) -> None:
+    svc, _, wire = _service(tmp_path)
+    assert svc.handle(wire.to_vehicle(wire.gcs.param_request_list_encode(1, 191)))
+    values = wire.of_type("PARAM_VALUE")
+    assert [v.param_id for v in values] == [p.name for p in PARAMS]
+    assert {v.param_count for v in values} == {len(PARAMS)}
+    assert [v.param_index for v in values] == list(range(len(PARAMS)))
+    assert {v.param_type for v in values} == {9}
+    kp = values[PARAMS.index(BY_NAME["FTH_P_KP"])].param_value
+    assert math.isclose(kp, load().controllers.precise.kp, rel_tol=1e-6)
+
+
+def test_messages_for_another_component_are_not_answered(tmp_path: Path) -> None:
+    svc, _, wire = _service(tmp_path)
+    assert not svc.handle(wire.to_vehicle(wire.gcs.param_request_list_encode(1, 1)))
+    assert wire.sent == []
+
+
+def test_read_by_name_and_by_index(tmp_path: Path) -> None:
+    svc, _, wire = _service(tmp_path)
+    svc.handle(wire.to_vehicle(wire.gcs.param_request_read_encode(1, 191, b"FTH_MAX_DEPTH", -1)))
+    svc.handle(wire.to_vehicle(wire.gcs.param_request_read_encode(1, 191, b"", 0)))
+    got = wire.of_type("PARAM_VALUE")
+    assert got[0].param_id == "FTH_MAX_DEPTH" and got[0].param_value == 20.0
+    assert got[1].param_id == PARAMS[0].name and got[1].param_index == 0
+
+
+def test_accepted_set_applies_echoes_and_persists_across_restart(tmp_path: Path) -> None:
+    svc, control, wire = _service(tmp_path)
+    _set(wire, svc, "FTH_P_KP", 0.5)
+    echo = wire.of_type("PARAM_VALUE")[-1]
+    assert echo.param_id == "FTH_P_KP" and math.isclose(echo.param_value, 0.5)
+    assert control.current.controllers.precise.kp == 0.5
+    restarted, kept, notes = apply_persisted(load(), tmp_path / "params.json")
+    assert restarted.controllers.precise.kp == 0.5
+    assert kept == {"controllers.precise.kp": 0.5} and notes == []
+
+
+def test_choice_and_integer_parameters_map_to_their_settings(tmp_path: Path) -> None:
+    svc, control, wire = _service(tmp_path)
+    _set(wire, svc, "FTH_MODE", 1)
+    _set(wire, svc, "FTH_GCS_LOST", 2)
+    _set(wire, svc, "FTH_OVERRUN", 7)
+    assert control.current.controllers.default == "simple"
+    assert control.modes == [1]
+    assert control.current.safety.gcs_lost_action == "surface"
+    assert control.current.safety.overrun_limit == 7
+    _set(wire, svc, "FTH_OVERRUN", 7.5)
+    assert control.current.safety.overrun_limit == 7
+
+
+def test_out_of_range_set_echoes_old_value_and_says_why(tmp_path: Path) -> None:
+    svc, control, wire = _service(tmp_path)
+    _set(wire, svc, "FTH_MAX_DEPTH", 9000.0)
+    echo = wire.of_type("PARAM_VALUE")[-1]
+    assert echo.param_id == "FTH_MAX_DEPTH" and echo.param_value == 20.0
+    assert control.current.safety.max_depth_m == 20.0
+    assert control.texts[-1][0] == "FTH_MAX_DEPTH=9000 refused: 0.1..6000"
+    assert not (tmp_path / "params.json").exists()
+
+
+def test_nan_and_unknown_names_are_refused(tmp_path: Path) -> None:
+    svc, control, wire = _service(tmp_path)
+    _set(wire, svc, "FTH_P_KD", math.nan)
+    assert math.isclose(wire.of_type("PARAM_VALUE")[-1].param_value,
+                        control.current.controllers.precise.kd, rel_tol=1e-6)
+    assert control.texts[-1][0] == "FTH_P_KD refused: not a number"
+    before = len(wire.sent)
+    _set(wire, svc, "FTH_NOPE", 1.0)
+    assert len(wire.sent) == before  # no value to echo for a name that does not exist
+    assert control.texts[-1][0] == "unknown parameter FTH_NOPE"
+    assert svc.refused == 2
+
+
+def test_vehicle_refusal_keeps_old_value(tmp_path: Path) -> None:
+    svc, control, wire = _service(tmp_path)
+    control.refuse_settings = Refusal("temporarily_rejected", "busy")
+    _set(wire, svc, "FTH_S_KP", 10.0)
+    assert math.isclose(wire.of_type("PARAM_VALUE")[-1].param_value,
+                        control.current.controllers.simple.kp, rel_tol=1e-6)
+    assert control.texts[-1][0] == "FTH_S_KP: busy"
+
+
+def test_truncated_file_falls_back_to_the_last_good_copy(tmp_path: Path) -> None:
+    svc, _, wire = _service(tmp_path)
+    _set(wire, svc, "FTH_P_KP", 0.5)
+    _set(wire, svc, "FTH_P_KI", 0.04)
+    path = tmp_path / "params.json"
+    full = path.read_bytes()
+    path.write_bytes(full[: len(full) // 2])  # a torn write
+    values, source = read_persisted(path)
+    assert values == {"controllers.precise.kp": 0.5, "controllers.precise.ki": 0.04}
+    assert source.endswith(".last-good")
+    settings, _, notes = apply_persisted(load(), path)
+    assert settings.controllers.precise.ki == 0.04
+    assert "restored" in notes[0]
+
+
+def test_persisted_value_out_of_range_for_the_current_config_is_skipped(tmp_path: Path) -> None:
+    path = tmp_path / "params.json"
+    path.write_text('{"version": 1, "values": {"safety.max_depth_m": -3, '
+                    '"controllers.simple.kp": 12.0, "vehicle.name": "x"}}')
+    settings, kept, notes = apply_persisted(load(), path)
+    assert settings.controllers.simple.kp == 12.0
+    assert settings.safety.max_depth_m == 20.0
+    assert kept == {"controllers.simple.kp": 12.0}
+    assert len(notes) == 2
