@@ -1,0 +1,146 @@
+"""Which MAVLink messages carry what (INTERFACES §2), as pure functions in SI units.
+
+Depth is positive down (SPEC §1). ArduSub reports depth three ways, whose datums differ by
+centimetres (LIBRARIES.md): the external pressure sensor `SCALED_PRESSURE2.press_abs` (hPa),
+`VFR_HUD.alt` (−depth, m) and `GLOBAL_POSITION_INT.relative_alt` (−depth, mm). Altitude above
+the floor comes from a downward `DISTANCE_SENSOR` (orientation 25, cm), tilt-compensated with
+`ATTITUDE`. Every function returns None for a reading that is not valid, never raises.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any
+
+os.environ["MAVLINK20"] = "1"  # before any pymavlink dialect import (LIBRARIES.md)
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from config.settings import MavlinkSettings
+
+ORIENTATION_DOWN = mavlink2.MAV_SENSOR_ROTATION_PITCH_270  # 25: a downward rangefinder
+SIGNAL_QUALITY_INVALID = 1  # DISTANCE_SENSOR.signal_quality: 0 unknown, 1 invalid, 100 best
+STANDARD_SURFACE_HPA = 1013.25
+
+DEPTH_MESSAGES: dict[str, str] = {
+    "pressure": "SCALED_PRESSURE2",
+    "vfr_hud": "VFR_HUD",
+    "global_position": "GLOBAL_POSITION_INT",
+}
+
+MSG_ID: dict[str, int] = {
+    "HEARTBEAT": mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+    "SCALED_PRESSURE2": mavlink2.MAVLINK_MSG_ID_SCALED_PRESSURE2,
+    "VFR_HUD": mavlink2.MAVLINK_MSG_ID_VFR_HUD,
+    "GLOBAL_POSITION_INT": mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    "DISTANCE_SENSOR": mavlink2.MAVLINK_MSG_ID_DISTANCE_SENSOR,
+    "ATTITUDE": mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+}
+
+
+def _finite(x: Any) -> float | None:
+    """x as a float when it is a finite number, else None."""
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def pressure_to_depth(press_hpa: float, surface_hpa: float, density: float,
+                      gravity: float) -> float:
+    """Hydrostatic depth (m) for an absolute pressure: (p − p₀) / (ρ g), hPa → Pa."""
+    return (press_hpa - surface_hpa) * 100.0 / (density * gravity)
+
+
+def depth_to_pressure(depth_m: float, surface_hpa: float, density: float,
+                      gravity: float) -> float:
+    """Absolute pressure (hPa) at a depth: the inverse of `pressure_to_depth` (the SITL's)."""
+    return surface_hpa + depth_m * density * gravity / 100.0
+
+
+def depth_from_scaled_pressure(msg: Any, surface_hpa: float,
+                               settings: MavlinkSettings) -> float | None:
+    """Depth from `SCALED_PRESSURE2.press_abs` with the configured density and gravity."""
+    press = _finite(getattr(msg, "press_abs", None))
+    if press is None or press <= 0.0:
+        return None
+    return pressure_to_depth(press, surface_hpa, settings.water_density, settings.gravity)
+
+
+def depth_from_vfr_hud(msg: Any) -> float | None:
+    """Depth from `VFR_HUD.alt` (ArduSub reports −depth)."""
+    alt = _finite(getattr(msg, "alt", None))
+    return None if alt is None else -alt
+
+
+def depth_from_global_position(msg: Any) -> float | None:
+    """Depth from `GLOBAL_POSITION_INT.relative_alt` (mm above the surface, so negated)."""
+    rel = _finite(getattr(msg, "relative_alt", None))
+    return None if rel is None else -rel / 1000.0
+
+
+def depth_from(msg: Any, settings: MavlinkSettings, surface_hpa: float) -> float | None:
+    """Depth from whichever message the configured `depth_source` names; None otherwise."""
+    kind = msg.get_type()
+    if kind != DEPTH_MESSAGES[settings.depth_source]:
+        return None
+    if kind == "SCALED_PRESSURE2":
+        return depth_from_scaled_pressure(msg, surface_hpa, settings)
+    if kind == "VFR_HUD":
+        return depth_from_vfr_hud(msg)
+    return depth_from_global_position(msg)
+
+
+def tilt_compensate(distance_m: float, roll: float, pitch: float) -> float:
+    """Vertical height under a body-fixed downward beam: h = d·cos(roll)·cos(pitch)."""
+    return distance_m * math.cos(roll) * math.cos(pitch)
+
+
+def altitude_from_distance_sensor(msg: Any, roll: float = 0.0,
+                                  pitch: float = 0.0) -> float | None:
+    """Altitude above the floor (m) from a downward `DISTANCE_SENSOR`, or None if invalid.
+
+    Valid only for orientation 25, `min_distance ≤ current_distance ≤ max_distance` and
+    `signal_quality != 1`; roll/pitch (rad, from ATTITUDE) tilt-compensate the slant range.
+    """
+    if getattr(msg, "orientation", None) != ORIENTATION_DOWN:
+        return None
+    if getattr(msg, "signal_quality", 0) == SIGNAL_QUALITY_INVALID:
+        return None
+    d = _finite(getattr(msg, "current_distance", None))
+    lo = _finite(getattr(msg, "min_distance", None))
+    hi = _finite(getattr(msg, "max_distance", None))
+    if d is None or lo is None or hi is None or not lo <= d <= hi:
+        return None
+    r, p = _finite(roll), _finite(pitch)
+    if r is None or p is None or abs(r) >= math.pi / 2 or abs(p) >= math.pi / 2:
+        return None
+    return tilt_compensate(d / 100.0, r, p)
+
+
+def attitude_from(msg: Any) -> tuple[float, float] | None:
+    """(roll, pitch) in rad from ATTITUDE, or None when not finite."""
+    r, p = _finite(getattr(msg, "roll", None)), _finite(getattr(msg, "pitch", None))
+    return None if r is None or p is None else (r, p)
+
+
+def is_armed(heartbeat: Any) -> bool:
+    """The autopilot's armed flag from its HEARTBEAT base_mode."""
+    return bool(int(heartbeat.base_mode) & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+def is_autopilot_heartbeat(msg: Any, settings: MavlinkSettings) -> bool:
+    """A HEARTBEAT from the configured autopilot (our system id, autopilot component)."""
+    return bool(msg.get_type() == "HEARTBEAT"
+            and msg.get_srcSystem() == settings.system_id
+            and msg.get_srcComponent() == settings.autopilot_component_id
+            and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID)
+
+
+def sensor_intervals_us(settings: MavlinkSettings) -> dict[int, int]:
+    """Message id → interval (µs) to ask with MAV_CMD_SET_MESSAGE_INTERVAL at start/reboot."""
+    interval = round(1e6 / settings.sensor_rate_hz)
+    names = [DEPTH_MESSAGES[settings.depth_source], "ATTITUDE", "DISTANCE_SENSOR"]
+    return {MSG_ID[name]: interval for name in names}
