@@ -61,6 +61,9 @@ class ReferenceSettings:
     max_speed_mps: float = num(0.4, 0.01, 5.0, "largest reference vertical speed |ṙ|", "m/s")
     max_accel_mps2: float = num(0.08, 0.001, 5.0, "largest reference acceleration |r̈|",
                                 "m/s²")
+    smoothing_s: float = num(1.0, 0.0, 30.0, "time constant of the smoother after the "
+                                             "time-optimal profile (continuous r̈); 0: none",
+                             "s")
     profile_tolerance_m: float = num(0.1, 0.005, 10.0, "a reference-profile item is reached "
                                      "when the estimate is this close to its value (and the "
                                      "reference has arrived)", "m")
@@ -153,6 +156,9 @@ class SafetySettings:
     gcs_lost_action: str = choice("continue", ("continue", "hold", "surface"),
                                   "what to do when the ground station is lost")
     overrun_limit: int = integer(5, 1, 1000, "consecutive overrunning ticks that fail safe")
+    surface_speed_mps: float = num(0.3, 0.05, 5.0, "ascent speed of a max-depth surfacing "
+                                                   "(never above max_vertical_speed_mps)",
+                                   "m/s")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,1 @@
+"""Offline tools: closed-loop simulation, metrics, plots, Monte-Carlo, design, identification, replay."""

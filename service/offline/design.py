@@ -1,0 +1,149 @@
+"""LQR gain design (SPEC §7) = `fathom gains`: gains from Bryson-normalised weights, with the
+evidence — closed-loop poles of the designed and of the configured gains, and the simple
+controller's loop margins.
+
+The simple controller is designed on the linearised heave model with states [∫z, z, ż]; the
+precise-following controllers on the triple integrator [∫e, e, ė] that feedback
+linearisation leaves. `T = −K x` (simple) and `a = −K x` (precise) give K = [ki, kp, kd].
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import asdict, dataclass
+
+import control
+import numpy as np
+import numpy.typing as npt
+
+from config.load import load, update_file
+from config.settings import CONTROLLERS, LqrWeights, Settings
+from config.vehicle import HeaveModel
+
+Matrix = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Margins:
+    """Stability margins of a loop broken at the plant input."""
+
+    gain_margins: list[float]  # every gain factor at which the loop reaches −180°
+    phase_margin_deg: float
+    crossover_rad_s: float
+
+
+@dataclass(frozen=True)
+class Design:
+    """One controller's LQR design and what proves it."""
+
+    controller: str
+    designed: dict[str, float]  # ki, kp, kd from the weights
+    configured: dict[str, float]  # ki, kp, kd in the config (the thesis's by default)
+    designed_poles: list[complex]
+    configured_poles: list[complex]
+    configured_margins: Margins | None  # simple controller only
+
+
+def plant_matrices(controller: str, model: HeaveModel) -> tuple[Matrix, Matrix]:
+    """(A, B) of the design model: linearised heave (simple) or triple integrator."""
+    if controller == "simple":
+        a = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, model.alpha]])
+        return a, np.array([[0.0], [0.0], [model.gamma]])
+    a = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    return a, np.array([[0.0], [0.0], [1.0]])
+
+
+def bryson(w: LqrWeights) -> tuple[Matrix, Matrix]:
+    """Q = diag(wᵢ / max_errᵢ²), R = 1 / max_command² (Bryson's rule with weights)."""
+    q = np.diag([w.weight_integral / w.max_integral**2,
+                 w.weight_position / w.max_position**2,
+                 w.weight_velocity / w.max_velocity**2])
+    return q, np.array([[1.0 / w.max_command**2]])
+
+
+def loop_margins(a: Matrix, b: Matrix, k: Matrix) -> Margins:
+    """Margins of L(s) = K (sI − A)⁻¹ B, the state-feedback loop broken at the input."""
+    loop = control.ss(a, b, k, np.zeros((1, 1)))
+    gm, pm, _sm, _wpc, wgc, _wms = control.stability_margins(loop, returnall=True)
+    pms = [float(p) for p in np.atleast_1d(pm) if math.isfinite(p)]
+    wgcs = [float(w) for w in np.atleast_1d(wgc) if math.isfinite(w)]
+    return Margins(gain_margins=sorted(float(g) for g in np.atleast_1d(gm) if math.isfinite(g)),
+                   phase_margin_deg=min(pms) if pms else math.inf,
+                   crossover_rad_s=wgcs[0] if wgcs else math.nan)
+
+
+def design(settings: Settings, controller: str) -> Design:
+    """Design `controller`'s gains from its configured LQR weights."""
+    gains = settings.gains(controller)
+    a, b = plant_matrices(controller, settings.vehicle.model)
+    q, r = bryson(gains.lqr)
+    k, _s, poles = control.lqr(a, b, q, r)
+    k = np.asarray(k, dtype=float)
+    k_cfg = np.array([[gains.ki, gains.kp, gains.kd]])
+    cfg_poles = np.linalg.eigvals(a - b @ k_cfg)
+    return Design(
+        controller=controller,
+        designed={"ki": float(k[0, 0]), "kp": float(k[0, 1]), "kd": float(k[0, 2])},
+        configured={"ki": gains.ki, "kp": gains.kp, "kd": gains.kd},
+        designed_poles=sorted((complex(p) for p in poles), key=lambda p: (p.real, p.imag)),
+        configured_poles=sorted((complex(p) for p in cfg_poles),
+                                key=lambda p: (p.real, p.imag)),
+        configured_margins=loop_margins(a, b, k_cfg) if controller == "simple" else None)
+
+
+def _pole(p: complex) -> str:
+    if abs(p.imag) < 1e-9:
+        return f"{p.real:.4f}"
+    return f"{p.real:.4f} {'+' if p.imag > 0 else '-'} {abs(p.imag):.4f}j"
+
+
+def render(d: Design) -> str:
+    """A human-readable report of one design."""
+    lines = [f"controller {d.controller}",
+             "            ki          kp          kd",
+             "designed    " + "".join(f"{d.designed[k]:<12.4f}" for k in ("ki", "kp", "kd")),
+             "configured  " + "".join(f"{d.configured[k]:<12.4f}" for k in ("ki", "kp", "kd")),
+             "closed-loop poles, designed:   " + ", ".join(_pole(p) for p in d.designed_poles),
+             "closed-loop poles, configured: " + ", ".join(_pole(p) for p in d.configured_poles)]
+    m = d.configured_margins
+    if m is not None:
+        gms = ", ".join(f"{g:.3f} ({20 * math.log10(g):+.1f} dB)" for g in m.gain_margins)
+        lines.append(f"margins, configured: gain {gms or 'infinite'}; "
+                     f"phase {m.phase_margin_deg:.1f}° at {m.crossover_rad_s:.3f} rad/s")
+    return "\n".join(lines)
+
+
+def _jsonable(d: Design) -> dict[str, object]:
+    out = asdict(d)
+    for key in ("designed_poles", "configured_poles"):
+        out[key] = [[p.real, p.imag] for p in getattr(d, key)]
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `fathom gains`."""
+    parser.add_argument("--controller", choices=(*CONTROLLERS, "all"), default="all",
+                        help="which controller to design (default: all)")
+    parser.add_argument("--config", help="settings file (default: the shipped Medusa profile)")
+    parser.add_argument("--json", metavar="FILE", help="also write the designs as JSON")
+    parser.add_argument("--write", metavar="FILE",
+                        help="write the designed gains into this config file (atomic)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Print the designs; optionally write them."""
+    settings = load(args.config)
+    names = CONTROLLERS if args.controller == "all" else (args.controller,)
+    designs = [design(settings, n) for n in names]
+    sys.stdout.write("\n\n".join(render(d) for d in designs) + "\n")
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump([_jsonable(d) for d in designs], fh, indent=2)
+    if args.write:
+        update_file(args.write, {f"controllers.{d.controller}.{k}": v
+                                 for d in designs for k, v in d.designed.items()})
+        sys.stdout.write(f"designed gains written to {args.write}\n")
+    return 0

@@ -1,0 +1,52 @@
+"""LQR design (`fathom gains`): thesis poles, margins, designed gains, writing a config."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from config.load import load
+from config.settings import Settings
+from service.offline.design import bryson, design
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_thesis_precise_gains_give_the_thesis_poles() -> None:
+    d = design(Settings(), "precise")
+    poles = d.configured_poles
+    assert any(abs(p - (-0.96)) < 0.01 for p in poles)
+    assert any(abs(p - complex(-0.14, 0.12)) < 0.01 for p in poles)
+    assert any(abs(p - complex(-0.14, -0.12)) < 0.01 for p in poles)
+
+
+def test_designed_gains_solve_the_riccati_problem() -> None:
+    import control
+
+    d = design(Settings(), "simple")
+    a = np.array([[0, 1, 0], [0, 0, 1], [0, 0, -0.13]])
+    b = np.array([[0], [0], [0.0202]])
+    q, r = bryson(Settings().controllers.simple.lqr)
+    k, _, _ = control.lqr(a, b, q, r)
+    assert np.allclose([d.designed["ki"], d.designed["kp"], d.designed["kd"]], k[0])
+    assert all(p.real < 0 for p in d.designed_poles + d.configured_poles)
+
+
+def test_simple_controller_reports_margins() -> None:
+    m = design(Settings(), "simple").configured_margins
+    assert m is not None and m.phase_margin_deg > 30.0 and m.gain_margins
+
+
+def test_cli_prints_and_writes_designed_gains(tmp_path: Path) -> None:
+    cfg = tmp_path / "v.toml"
+    cfg.write_text("[safety]\nmax_depth_m = 5.0\n")
+    proc = subprocess.run([sys.executable, "-m", "service", "gains", "--controller",
+                           "precise", "--write", str(cfg)], capture_output=True, text=True,
+                          cwd=ROOT, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "-0.9602" in proc.stdout and "-0.1393" in proc.stdout
+    written = load(cfg)
+    d = design(Settings(), "precise")
+    assert written.controllers.precise.kp == d.designed["kp"]
+    assert written.safety.max_depth_m == 5.0

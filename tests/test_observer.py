@@ -1,0 +1,146 @@
+"""Kalman observers (SPEC §5): convergence, δ estimate, gating, coasting, health, layouts."""
+
+import math
+
+import numpy as np
+import pytest
+
+from config.settings import ObserverSettings
+from config.vehicle import HeaveModel, ThrusterCurve
+from service.core.observer import HeaveObserver, Observer, continuous_model, discretise
+
+MODEL = HeaveModel()
+SETTINGS = ObserverSettings()
+
+
+def simulate(observer: Observer, seconds: float, *, true_delta: float = MODEL.delta,
+             thrust: float = 0.0, noise: float = 0.02, floor: float | None = None,
+             seed: int = 1, rate_hz: float = 5.0, z0: float = 2.0) -> tuple[float, float]:
+    """Drive a truth plant with constant thrust and feed 5 Hz noisy depth; return (z, w)."""
+    rng = np.random.default_rng(seed)
+    plant = HeaveModel(delta=true_delta)
+    z, w, dt = z0, 0.0, 0.01
+    period = round(1.0 / rate_hz / dt)
+    for k in range(int(seconds / dt)):
+        t = k * dt
+        if k % period == 0:
+            observer.add_depth(t, z + rng.normal(0, noise), thrust)
+            if floor is not None:
+                observer.add_altitude(t, floor - z + rng.normal(0, 0.05), thrust)
+        w += plant.acceleration(w, thrust) * dt
+        z += w * dt
+    observer.advance_to(seconds, thrust)
+    return z, w
+
+
+def test_discretisation_is_the_thesis_form() -> None:
+    a, b = discretise(*continuous_model(MODEL, "depth"), 0.2)
+    assert np.allclose(a, [[1, 0.2, 0], [0, 1 + MODEL.alpha * 0.2, 0.2], [0, 0, 1]])
+    assert np.allclose(b, [[0], [MODEL.gamma * 0.2], [0]])
+    a, b = discretise(*continuous_model(MODEL, "altitude"), 0.2)
+    assert np.allclose(a, [[1, 0.2, 0], [0, 1 + MODEL.alpha * 0.2, -0.2], [0, 0, 1]])
+    assert np.allclose(b, [[0], [-MODEL.gamma * 0.2], [0]])
+
+
+@pytest.mark.parametrize("fusion", [True, False])
+def test_tracks_depth_velocity_and_estimates_buoyancy(fusion: bool) -> None:
+    obs = Observer(MODEL, ObserverSettings(fusion=fusion))
+    thrust = ThrusterCurve().thrust(40.0)
+    z, w = simulate(obs, 40.0, true_delta=-0.30, thrust=thrust)
+    est = obs.estimate()
+    assert est is not None and est.healthy
+    assert abs(est.z - z) < 0.03 and abs(est.w - w) < 0.03
+    assert abs(est.delta - (-0.30)) < 0.03  # configured −0.0222, truth −0.30
+
+
+def test_spike_is_gated_and_counted() -> None:
+    obs = Observer(MODEL, SETTINGS)
+    simulate(obs, 10.0)
+    est = obs.estimate()
+    assert est is not None
+    assert not obs.add_depth(10.2, est.z + 50.0, 0.0)
+    after = obs.estimate()
+    assert after is not None and abs(after.z - est.z) < 0.05
+    assert obs.depth.primary.rejected == 1
+
+
+def test_nan_is_rejected_and_never_enters_the_state() -> None:
+    obs = Observer(MODEL, SETTINGS)
+    simulate(obs, 5.0)
+    assert not obs.add_depth(5.2, math.nan, 0.0)
+    est = obs.estimate()
+    assert est is not None and math.isfinite(est.z) and math.isfinite(est.w)
+
+
+def test_missing_samples_predict_only_then_unhealthy() -> None:
+    obs = Observer(MODEL, SETTINGS)
+    simulate(obs, 10.0)
+    std0 = obs.estimate().z_std  # type: ignore[union-attr]
+    obs.advance_to(10.0 + SETTINGS.max_coast_s / 2, 1.0)
+    mid = obs.estimate()
+    assert mid is not None and mid.healthy and mid.z_std > std0
+    obs.advance_to(10.0 + SETTINGS.max_coast_s + 0.5, 1.0)
+    assert not obs.estimate().healthy  # type: ignore[union-attr]
+
+
+def test_covariance_stays_bounded_over_a_long_blackout() -> None:
+    obs = Observer(MODEL, SETTINGS)
+    simulate(obs, 5.0)
+    obs.advance_to(1e5, 0.0)
+    p = obs.depth.kf.P
+    assert np.all(np.isfinite(p)) and p[0, 0] <= 1e4 * (1 + 1e-9)
+    assert np.all(np.linalg.eigvalsh((p + p.T) / 2) > -1e-6)
+
+
+def test_irregular_and_late_samples() -> None:
+    obs = Observer(MODEL, SETTINGS)
+    rng = np.random.default_rng(3)
+    t = 0.0
+    for _ in range(200):
+        t += rng.uniform(0.05, 0.6)
+        obs.add_depth(t, 3.0, 1.1)
+    assert obs.add_depth(t - 0.1, 3.0, 1.1)  # slightly late: used
+    assert not obs.add_depth(t - 5.0, 3.0, 1.1)  # far too late: dropped and counted
+    assert obs.depth.primary.late_dropped == 1
+    est = obs.estimate()
+    assert est is not None and abs(est.z - 3.0) < 0.02
+
+
+def test_persistent_jump_restarts_the_filter_and_says_so() -> None:
+    settings = ObserverSettings(max_rejects=5)
+    obs = Observer(MODEL, settings)
+    simulate(obs, 10.0)
+    for k in range(5):
+        obs.add_depth(10.2 + 0.2 * k, 8.0, 0.0)
+    assert obs.depth.resets == 1
+    est = obs.estimate()
+    assert est is not None and abs(est.z - 8.0) < 0.1
+
+
+def test_fused_layout_estimates_altitude_and_floor() -> None:
+    obs = Observer(MODEL, ObserverSettings(fusion=True))
+    z, _ = simulate(obs, 30.0, floor=12.0)
+    est = obs.estimate()
+    assert est is not None and est.altitude_healthy and est.floor is not None
+    assert est.altitude is not None and abs(est.altitude - (12.0 - z)) < 0.1
+    assert abs(est.floor - 12.0) < 0.1
+    # the echo sounder's noise does not reach the depth estimate's precision
+    assert est.altitude_std is not None and est.altitude_std > est.z_std
+
+
+def test_altimeter_outlier_is_gated() -> None:
+    obs = Observer(MODEL, ObserverSettings(fusion=True))
+    simulate(obs, 10.0, floor=12.0)
+    assert not obs.add_altitude(10.2, 0.2, 0.0)
+    assert obs.altitude_stats.rejected >= 1
+
+
+def test_thesis_altitude_layout_runs_on_the_altimeter() -> None:
+    obs = HeaveObserver(MODEL, SETTINGS, "altitude")
+    for k in range(100):
+        obs.advance_to(k * 0.2, 0.0)
+        obs.update_primary(5.0)
+    h, h_dot, _ = obs.state()
+    assert abs(h - 5.0) < 0.05 and abs(h_dot) < 0.05 and obs.healthy
+    with pytest.raises(ValueError):
+        obs.update_altitude(5.0)
