@@ -1,0 +1,194 @@
+"""Mission-protocol server: uploads (incl. failed ones), download, clear, current, commands."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from gcs_fakes import FakeControl, Wire
+
+from protocol.mavlink import mission as m
+from protocol.mavlink.mission import MissionServer
+from service.core.profile import ProfileRunner, RunState
+
+
+def _server() -> tuple[MissionServer, ProfileRunner, FakeControl, Wire]:
+    control, wire, runner = FakeControl(), Wire(), ProfileRunner()
+    return MissionServer(wire.vehicle, wire.send, control, runner), runner, control, wire
+
+
+def _item(wire: Wire, seq: int, z: float, hold: float = 1.0,
+          frame: int = m.MAV_FRAME_LOCAL_NED, command: int = m.MAV_CMD_NAV_LOITER_TIME,
+          comp: int = 191) -> Any:
+    return wire.to_vehicle(wire.gcs.mission_item_int_encode(
+        1, comp, seq, frame, command, 0, 1, hold, 0, 0, 0, 0, 0, z, 0))
+
+
+def _home(wire: Wire) -> Any:
+    return wire.to_vehicle(wire.gcs.mission_item_int_encode(
+        1, 191, 0, m.MAV_FRAME_GLOBAL, m.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
+        387000000, -91000000, 0.0, 0))
+
+
+def _upload(srv: MissionServer, wire: Wire, items: list[Any], now: float = 0.0) -> None:
+    srv.handle(wire.to_vehicle(wire.gcs.mission_count_encode(1, 191, len(items), 0)), now)
+    for it in items:
+        assert wire.sent[-1].get_type() == "MISSION_REQUEST_INT"
+        assert wire.sent[-1].seq == it.seq
+        srv.handle(it, now)
+
+
+def test_upload_with_home_item_loads_the_profile_in_each_items_frame() -> None:
+    srv, runner, control, wire = _server()
+    _upload(srv, wire, [
+        _home(wire),
+        _item(wire, 1, 2.0, 3.0),
+        _item(wire, 2, -4.0, 1.0, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m.MAV_CMD_NAV_WAYPOINT),
+        _item(wire, 3, 5.0, 0.5, m.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT),
+    ])
+    ack = wire.sent[-1]
+    assert ack.get_type() == "MISSION_ACK" and ack.type == m.MAV_MISSION_ACCEPTED
+    assert ack.target_system == 255 and ack.target_component == 190
+    assert [(i.frame, i.value, i.hold_s) for i in runner.items] == [
+        ("depth", 2.0, 3.0), ("depth", 4.0, 1.0), ("altitude", 5.0, 0.5)]
+    assert srv.offset == 1
+    assert control.texts[-1][0] == "profile of 3 items loaded"
+
+
+def test_download_returns_what_was_uploaded() -> None:
+    srv, _, _, wire = _server()
+    _upload(srv, wire, [_home(wire), _item(wire, 1, 2.0, 3.0)])
+    srv.handle(wire.to_vehicle(wire.gcs.mission_request_list_encode(1, 191, 0)), 1.0)
+    assert wire.sent[-1].get_type() == "MISSION_COUNT" and wire.sent[-1].count == 2
+    srv.handle(wire.to_vehicle(wire.gcs.mission_request_int_encode(1, 191, 0, 0)), 1.0)
+    home = wire.sent[-1]
+    assert home.frame == m.MAV_FRAME_GLOBAL and home.x == 387000000
+    srv.handle(wire.to_vehicle(wire.gcs.mission_request_int_encode(1, 191, 1, 0)), 1.0)
+    item = wire.sent[-1]
+    assert (item.seq, item.frame, item.z, item.param1) == (1, m.MAV_FRAME_LOCAL_NED, 2.0, 3.0)
+    srv.handle(wire.to_vehicle(wire.gcs.mission_request_encode(1, 191, 1, 0)), 1.0)
+    assert wire.sent[-1].get_type() == "MISSION_ITEM" and wire.sent[-1].z == 2.0
+
+
+def test_uploads_to_another_component_are_ignored() -> None:
+    srv, runner, _, wire = _server()
+    count = wire.to_vehicle(wire.gcs.mission_count_encode(1, 1, 2, 0))
+    assert not srv.handle(count, 0.0)
+    assert not srv.handle(_item(wire, 0, 2.0, comp=1), 0.0)
+    assert wire.sent == [] and runner.state is RunState.EMPTY
+
+
+def _loaded() -> tuple[MissionServer, ProfileRunner, FakeControl, Wire]:
+    srv, runner, control, wire = _server()
+    _upload(srv, wire, [_home(wire), _item(wire, 1, 2.0), _item(wire, 2, 3.0)])
+    return srv, runner, control, wire
+
+
+def test_a_bad_item_fails_the_upload_and_keeps_the_previous_profile() -> None:
+    srv, runner, control, wire = _loaded()
+    before = runner.items
+    _upload(srv, wire, [_home(wire), _item(wire, 1, 1.0), _item(wire, 2, 500.0)])
+    ack = wire.sent[-1]
+    assert ack.get_type() == "MISSION_ACK" and ack.type == m.MAV_MISSION_INVALID_PARAM7
+    assert runner.items == before and len(srv.items) == 3
+    assert control.texts[-1][0] == "upload refused: item 2: depth 500 not in 0..20"
+    for bad, result in ((_item(wire, 0, 1.0, command=22), m.MAV_MISSION_UNSUPPORTED),
+                        (_item(wire, 0, 1.0, frame=8), m.MAV_MISSION_UNSUPPORTED_FRAME),
+                        (_item(wire, 0, 1.0, hold=-2.0), m.MAV_MISSION_INVALID_PARAM1),
+                        (_item(wire, 0, 0.5, frame=m.MAV_FRAME_GLOBAL_TERRAIN_ALT),
+                         m.MAV_MISSION_INVALID_PARAM7)):
+        _upload(srv, wire, [bad])
+        assert wire.sent[-1].type == result
+        assert runner.items == before
+    assert srv.failed_uploads == 5
+
+
+def test_a_wrong_sequence_number_fails_the_upload_and_keeps_the_previous_profile() -> None:
+    srv, runner, _, wire = _loaded()
+    before = runner.items
+    srv.handle(wire.to_vehicle(wire.gcs.mission_count_encode(1, 191, 3, 0)), 0.0)
+    srv.handle(_home(wire), 0.0)
+    srv.handle(_item(wire, 2, 1.0), 0.0)
+    assert wire.sent[-1].get_type() == "MISSION_ACK"
+    assert wire.sent[-1].type == m.MAV_MISSION_INVALID_SEQUENCE
+    assert runner.items == before and srv.upload is None
+
+
+def test_a_duplicate_item_is_asked_for_again_not_failed() -> None:
+    srv, runner, _, wire = _server()
+    srv.handle(wire.to_vehicle(wire.gcs.mission_count_encode(1, 191, 2, 0)), 0.0)
+    srv.handle(_item(wire, 0, 1.0), 0.0)
+    srv.handle(_item(wire, 0, 1.0), 0.0)
+    assert wire.sent[-1].get_type() == "MISSION_REQUEST_INT" and wire.sent[-1].seq == 1
+    srv.handle(_item(wire, 1, 2.0), 0.0)
+    assert wire.sent[-1].type == m.MAV_MISSION_ACCEPTED and len(runner.items) == 2
+
+
+def test_a_silent_gcs_is_asked_again_then_the_upload_times_out_keeping_the_profile() -> None:
+    srv, runner, control, wire = _loaded()
+    before = runner.items
+    wire.sent.clear()
+    srv.handle(wire.to_vehicle(wire.gcs.mission_count_encode(1, 191, 3, 0)), 10.0)
+    srv.handle(_home(wire), 10.0)
+    t = 10.0
+    while srv.upload is not None and t < 30.0:
+        t += 0.1
+        srv.poll(t)
+    requests = [x for x in wire.of_type("MISSION_REQUEST_INT") if x.seq == 1]
+    assert len(requests) == m.ITEM_RETRIES
+    assert wire.of_type("MISSION_ACK")[-1].type == m.MAV_MISSION_OPERATION_CANCELLED
+    assert runner.items == before
+    assert any("timed out" in text for text, _ in control.texts)
+
+
+def test_a_retried_request_completes_the_upload() -> None:
+    srv, runner, _, wire = _server()
+    srv.handle(wire.to_vehicle(wire.gcs.mission_count_encode(1, 191, 1, 0)), 0.0)
+    srv.poll(m.ITEM_TIMEOUT_S + 0.01)  # the first request was lost: asked again
+    assert len(wire.of_type("MISSION_REQUEST_INT")) == 2
+    srv.handle(_item(wire, 0, 1.0), 2.0)
+    assert wire.of_type("MISSION_ACK")[-1].type == m.MAV_MISSION_ACCEPTED
+    assert len(runner.items) == 1
+
+
+def test_other_mission_types_are_refused() -> None:
+    srv, _, _, wire = _server()
+    srv.handle(wire.to_vehicle(wire.gcs.mission_count_encode(1, 191, 2, 1)), 0.0)
+    ack = wire.sent[-1]
+    assert ack.type == m.MAV_MISSION_UNSUPPORTED and ack.mission_type == 1
+    assert srv.upload is None
+
+
+def test_clear_empties_the_profile() -> None:
+    srv, runner, _, wire = _loaded()
+    srv.handle(wire.to_vehicle(wire.gcs.mission_clear_all_encode(1, 191, 0)), 0.0)
+    assert wire.sent[-1].type == m.MAV_MISSION_ACCEPTED
+    assert runner.state is RunState.EMPTY and srv.items == []
+
+
+def test_start_pause_continue_through_commands_and_progress_messages() -> None:
+    srv, runner, _, wire = _loaded()
+    refusal = srv.command(m.MAV_CMD_DO_PAUSE_CONTINUE, (0.0,), 0.0)
+    assert refusal is not None and refusal.kind == "temporarily_rejected"
+    assert srv.command(m.MAV_CMD_MISSION_START, (0.0, 0.0), 0.0) is None
+    assert runner.state is RunState.RUNNING
+    assert wire.sent[-1].get_type() == "MISSION_CURRENT" and wire.sent[-1].seq == 1
+    assert srv.command(m.MAV_CMD_DO_PAUSE_CONTINUE, (0.0,), 0.0) is None
+    assert runner.state is RunState.PAUSED and wire.sent[-1].mission_state == 4
+    assert srv.command(m.MAV_CMD_DO_PAUSE_CONTINUE, (1.0,), 0.0) is None
+    bad = srv.command(m.MAV_CMD_DO_PAUSE_CONTINUE, (7.0,), 0.0)
+    assert bad is not None and bad.kind == "denied"
+    runner.reached.append(0)
+    runner.current = 1
+    srv.poll(1.0)
+    reached = wire.of_type("MISSION_ITEM_REACHED")
+    assert [r.seq for r in reached] == [1]
+    assert wire.sent[-1].get_type() == "MISSION_CURRENT" and wire.sent[-1].seq == 2
+    srv.poll(1.1)
+    assert len(wire.of_type("MISSION_ITEM_REACHED")) == 1
+
+
+def test_set_current_selects_an_item_by_mission_seq() -> None:
+    srv, runner, _, wire = _loaded()
+    srv.handle(wire.to_vehicle(wire.gcs.mission_set_current_encode(1, 191, 2)), 0.0)
+    assert runner.current == 1
+    assert wire.sent[-1].get_type() == "MISSION_CURRENT" and wire.sent[-1].seq == 2
