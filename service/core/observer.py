@@ -87,7 +87,6 @@ class HeaveObserver:
         self.kf = KalmanFilter(dim_x=n, dim_z=1, dim_u=1)
         self._ac, self._bc = continuous_model(model, layout)
         self._p_max = np.array([1e4, 4.0, 4.0, 1e6][:n])
-        self._eye = np.eye(n)
         self.t: float | None = None  # filter time
         self.initialised = False
         self.floor_initialised = False
@@ -163,24 +162,25 @@ class HeaveObserver:
             stats.rejected += 1
             stats.consecutive_rejects += 1
             return False
-        self._scalar_update(innovation, s, h, r)
+        self._scalar_update(innovation, s, h)
         stats.accepted += 1
         stats.consecutive_rejects = 0
         stats.since_accept_s = 0.0
         return True
 
-    def _scalar_update(self, innovation: float, s: float, h: Matrix, r: float) -> None:
-        """Joseph-form update for one scalar measurement, leaving filterpy's y, S, K set.
+    def _scalar_update(self, innovation: float, s: float, h: Matrix) -> None:
+        """Kalman update for one scalar measurement, leaving filterpy's y, S, K set.
 
-        Same algebra as `KalmanFilter.update`, without its per-call matrix inverse and
-        deep copies (a 4× cheaper tick; the Monte-Carlo runs millions of them).
+        Same algebra as `KalmanFilter.update` (P⁺ = P − K S Kᵀ, symmetrised), without its
+        per-call matrix inverse and deep copies: the Monte-Carlo runs millions of these.
         """
         kf = self.kf
-        k = (kf.P @ h.T) / s
+        pht = kf.P @ h.T
+        k = pht / s
         kf.x = kf.x + k * innovation
-        i_kh = self._eye - k @ h
-        kf.P = i_kh @ kf.P @ i_kh.T + (k * r) @ k.T
-        kf.y, kf.S, kf.K = np.array([[innovation]]), np.array([[s]]), k
+        p = kf.P - k @ pht.T
+        kf.P = (p + p.T) * 0.5
+        kf.y, kf.S, kf.K = innovation, s, k
 
     def update_primary(self, y: float) -> bool:
         """Depth sample (altitude sample for the altitude layout); False when gated out.

@@ -25,12 +25,12 @@ class Mode(IntEnum):
     @property
     def controller(self) -> str:
         """Name of the controller that runs in this mode (settings key)."""
-        return _CONTROLLER_OF[self.value]
+        return _CONTROLLER_OF[self]
 
     @property
     def frame(self) -> Frame:
         """Which quantity this mode regulates."""
-        return "altitude" if self.value == 3 else "depth"
+        return "altitude" if self == 3 else "depth"
 
     @classmethod
     def for_controller(cls, name: str) -> Mode:
