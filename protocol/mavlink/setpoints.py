@@ -1,0 +1,84 @@
+"""Streaming setpoints for external guidance: SET_POSITION_TARGET_LOCAL_NED addressed to 191.
+
+z is the depth target (LOCAL_NED: positive down); vz and afz go along as feed-forward when
+the type_mask does not ignore them. A stream that falls silent for
+`[mavlink].setpoint_timeout_s` is stale: the last depth is held without feed-forward and the
+operator is told once (and again once the stream resumes).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from protocol.mavlink.control_port import VehicleControl
+
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_LOCAL_OFFSET_NED = 7  # not taken: guidance sends absolute depths
+IGNORE_Z = 1 << 2
+IGNORE_VZ = 1 << 5
+IGNORE_AZ = 1 << 8
+FORCE_SET = 1 << 9  # afz would be a force, not an acceleration: not taken as feed-forward
+MAV_SEVERITY_WARNING = 4
+MAV_SEVERITY_INFO = 6
+REFUSAL_REPEAT_S = 5.0  # the same refusal is said at most this often (streams run at 10 Hz+)
+
+
+class SetpointStream:
+    """Turns a setpoint stream into targets; watches it for staleness."""
+
+    def __init__(self, control: VehicleControl, system_id: int = 1,
+                 component_id: int = 191) -> None:
+        self.control, self.system_id, self.component_id = control, system_id, component_id
+        self.last_z: float | None = None
+        self.last_t: float | None = None
+        self.stale = False
+        self.accepted = 0
+        self.refused = 0
+        self._said: dict[str, float] = {}
+
+    def _say_limited(self, text: str, now: float) -> None:
+        if now - self._said.get(text, -math.inf) >= REFUSAL_REPEAT_S:
+            self._said[text] = now
+            self.control.status_text(text[:50], MAV_SEVERITY_WARNING)
+
+    def handle(self, msg: Any, now: float) -> bool:
+        """Take one SET_POSITION_TARGET_LOCAL_NED for us; True when it was one."""
+        if msg.get_type() != "SET_POSITION_TARGET_LOCAL_NED":
+            return False
+        if msg.target_system != self.system_id or msg.target_component != self.component_id:
+            return False
+        mask = msg.type_mask
+        if msg.coordinate_frame != MAV_FRAME_LOCAL_NED:
+            self.refused += 1
+            self._say_limited(f"setpoint frame {msg.coordinate_frame}: only LOCAL_NED (1)", now)
+            return True
+        if mask & IGNORE_Z or not math.isfinite(msg.z):
+            self.refused += 1
+            self._say_limited("setpoint without z ignored", now)
+            return True
+        vz = None if mask & IGNORE_VZ or not math.isfinite(msg.vz) else float(msg.vz)
+        az = None if mask & (IGNORE_AZ | FORCE_SET) or not math.isfinite(msg.afz) \
+            else float(msg.afz)
+        refusal = self.control.set_target("depth", float(msg.z), vz, az)
+        if refusal is not None:
+            self.refused += 1
+            self._say_limited(f"setpoint refused: {refusal.text}", now)
+            return True
+        self.accepted += 1
+        self.last_z, self.last_t = float(msg.z), now
+        if self.stale:
+            self.stale = False
+            self.control.status_text("setpoint stream resumed", MAV_SEVERITY_INFO)
+        return True
+
+    def poll(self, now: float) -> None:
+        """Per tick: a silent stream holds its last depth (no feed-forward) and says so once."""
+        if self.last_t is None or self.stale or self.last_z is None:
+            return
+        if now - self.last_t < self.control.settings().mavlink.setpoint_timeout_s:
+            return
+        self.stale = True
+        self.control.set_target("depth", self.last_z)
+        self.control.status_text(f"setpoint stream stale: holding {self.last_z:.2f} m",
+                                 MAV_SEVERITY_WARNING)
