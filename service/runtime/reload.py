@@ -64,6 +64,7 @@ REFUSED: tuple[tuple[str, str], ...] = (
     ("mavlink.param_file", "the parameter store is opened at start; restart to apply"),
     ("telemetry", "the Zenoh session is opened at start; restart to apply"),
     ("recorder", "recording files are open; restart to apply"),
+    ("identification", "the online identifier is set up at start; restart to apply"),
     ("service.state_dir", "persisted state is opened at start; restart to apply"),
 )
 
