@@ -1,0 +1,283 @@
+"""The vehicle's Zenoh telemetry publisher: state records, events, status queryable, liveliness.
+
+The control tick only ever calls `offer()` and `event()`, which append to bounded in-memory
+queues in microseconds; zenoh's synchronous `put()` (tens of µs, up to 1 ms when its queue is
+full, seconds for a BLOCK put on a stuck link) runs on two worker threads of its own:
+- telemetry: latest-value, best effort, congestion DROP, priority DATA, decimated to
+  `[telemetry].rate_hz`; when the radio is slower than the records the oldest drop (counted).
+- events: reliable, congestion BLOCK on the higher priority DATA_HIGH (so a blocked event never
+  stalls the DROP telemetry queue), through zenoh's advanced publisher with a history cache and
+  heartbeat miss detection: a console that joins late or was cut off recovers what it missed.
+Opening the session never raises into the caller: failures are logged and retried.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import json
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from importlib import metadata
+from typing import Any
+
+import zenoh
+from zenoh import ext as zext
+
+from config.load import digest
+from config.settings import Settings
+from protocol.telemetry_schema import (
+    SCHEMA_VERSION,
+    EventMessage,
+    TelemetrySample,
+    encode_event,
+    encode_record,
+    key,
+)
+from protocol.zenoh_session import session_config
+
+log = logging.getLogger("fathom.telemetry")
+
+EVENT_QUEUE_MAX = 100_000  # events are rare; this only bounds memory if zenoh never opens
+DECIMATION_SLACK = 0.1  # a record up to 10 % of a period early still counts as due
+OPEN_RETRY_S = (0.5, 5.0)  # first and longest wait between failed session opens
+# The workers poll their queues: waking a thread from the tick (a futex syscall, ~25 µs in
+# this VM) would cost more than the whole offer(); 10 ms adds at most that much latency.
+POLL_S = 0.01
+
+
+def software_version() -> str:
+    """The installed Fathom version (status queryable)."""
+    try:
+        return metadata.version("fathom")
+    except metadata.PackageNotFoundError:
+        return "0+unknown"
+
+
+@dataclass
+class TelemetryStats:
+    """Publisher counters (status queryable, logs, tests)."""
+
+    offered: int = 0  # samples handed to offer()
+    decimated: int = 0  # skipped to keep rate_hz
+    queued: int = 0  # accepted into the record queue
+    published: int = 0  # records put on the wire
+    dropped: int = 0  # records dropped oldest-first because the queue was full
+    put_errors: int = 0  # records or events zenoh refused
+    events: int = 0  # events handed to event()
+    events_published: int = 0  # events put on the wire
+    sessions: int = 0  # sessions opened (more than one: reopened after a failure)
+    open_failures: int = 0
+
+
+class TelemetryPublisher:
+    """Mirrors the service's state to shore over Zenoh without ever blocking the tick."""
+
+    def __init__(self, settings: Settings, status: Callable[[], dict[str, object]]) -> None:
+        self._settings = settings
+        self._cfg = settings.telemetry
+        self._vehicle = settings.vehicle.name
+        self._status = status
+        self._digest = digest(settings)
+        self._version = software_version()
+        self._period = 1.0 / self._cfg.rate_hz
+        self._due = -math.inf
+        self._seq = itertools.count()
+        self._event_seq = itertools.count()
+        self._records: deque[tuple[int, TelemetrySample]] = deque(maxlen=self._cfg.queue)
+        self._events: deque[EventMessage] = deque()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._session: zenoh.Session | None = None
+        self._entities: list[Any] = []
+        self._token: zenoh.LivelinessToken | None = None
+        self._telemetry_pub: zenoh.Publisher | None = None
+        self._event_pub: zext.AdvancedPublisher | None = None
+        self._started_mono = time.monotonic()
+        self._lock = threading.Lock()  # guards the session objects between threads
+        self.stats = TelemetryStats()
+
+    @property
+    def vehicle(self) -> str:
+        """The vehicle name in this publisher's keys."""
+        return self._vehicle
+
+    @property
+    def connected(self) -> bool:
+        """A session is open and its publishers declared."""
+        return self._event_pub is not None
+
+    def start(self) -> None:
+        """Open the session in the background; never raises (failures are logged, retried)."""
+        if not self._cfg.enabled or self._threads:
+            return
+        t = threading.Thread(target=self._run_telemetry, name="fathom-telemetry", daemon=True)
+        self._threads.append(t)
+        t.start()
+
+    def offer(self, sample: TelemetrySample) -> None:
+        """Queue a record if one is due at `rate_hz`; O(µs), never blocks, drops oldest."""
+        st = self.stats
+        st.offered += 1
+        t = sample.t
+        if t < self._due - DECIMATION_SLACK * self._period:
+            st.decimated += 1
+            return
+        self._due = self._due + self._period if t - self._due < self._period else t + self._period
+        if len(self._records) == self._records.maxlen:
+            st.dropped += 1
+        self._records.append((next(self._seq), sample))
+        st.queued += 1
+
+    def event(self, t: float, code: str, text: str, severity: int) -> None:
+        """Queue an event for reliable, ordered delivery with history; O(µs), never blocks."""
+        self.stats.events += 1
+        if len(self._events) >= EVENT_QUEUE_MAX:
+            self._events.popleft()
+        self._events.append(EventMessage(next(self._event_seq), t, time.time(), code, text,
+                                         int(severity)))
+
+    def close(self) -> None:
+        """Flush what the link takes within a second, undeclare the token, close the session."""
+        if not self._threads:
+            return
+        deadline = time.monotonic() + 1.0
+        while self._events and self.connected and time.monotonic() < deadline:
+            time.sleep(0.01)
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=3.0)
+        self._threads.clear()
+        self._teardown()
+
+    # ---------------------------------------------------------------- worker side
+
+    def _run_telemetry(self) -> None:
+        """Open the session (retrying), start the event worker, then drain records."""
+        wait = OPEN_RETRY_S[0]
+        while not self._stop.is_set() and not self._open():
+            self._stop.wait(wait)
+            wait = min(wait * 2.0, OPEN_RETRY_S[1])
+        if self._stop.is_set():
+            return
+        ev = threading.Thread(target=self._run_events, name="fathom-events", daemon=True)
+        self._threads.append(ev)
+        ev.start()
+        pub = self._telemetry_pub
+        assert pub is not None
+        while not self._stop.wait(POLL_S):
+            while self._records and not self._stop.is_set():
+                seq, sample = self._records.popleft()
+                try:
+                    pub.put(encode_record(sample, seq))
+                    self.stats.published += 1
+                except Exception as exc:  # zenoh raises ZError; never let the worker die
+                    self.stats.put_errors += 1
+                    log.warning("telemetry put failed: %s", exc)
+
+    def _run_events(self) -> None:
+        """Drain events in order; an event leaves the queue only once zenoh took it."""
+        pub = self._event_pub
+        assert pub is not None
+        while not self._stop.wait(POLL_S):
+            while self._events and not self._stop.is_set():
+                e = self._events[0]
+                try:
+                    pub.put(encode_event(e))
+                except Exception as exc:
+                    self.stats.put_errors += 1
+                    log.warning("event put failed (will retry): %s", exc)
+                    self._stop.wait(0.5)
+                    continue
+                self._events.popleft()
+                self.stats.events_published += 1
+
+    def _open(self) -> bool:
+        """Open the session and declare everything; False (logged) when zenoh refuses."""
+        c = self._cfg
+        try:
+            session = zenoh.open(session_config(c))
+        except Exception as exc:
+            self.stats.open_failures += 1
+            log.warning("zenoh session did not open (retrying): %s", exc)
+            return False
+        try:
+            telemetry_pub = session.declare_publisher(
+                key(self._vehicle, "telemetry"), encoding=zenoh.Encoding.APPLICATION_OCTET_STREAM,
+                congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA,
+                reliability=zenoh.Reliability.BEST_EFFORT, express=True)
+            event_pub = zext.declare_advanced_publisher(
+                session, key(self._vehicle, "events"), encoding=zenoh.Encoding.APPLICATION_JSON,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                priority=zenoh.Priority.DATA_HIGH, reliability=zenoh.Reliability.RELIABLE,
+                cache=zext.CacheConfig(c.history, replies_config=zext.RepliesConfig(
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                    priority=zenoh.Priority.DATA_HIGH)),
+                sample_miss_detection=zext.MissDetectionConfig(heartbeat=c.heartbeat_s,
+                                                               sporadic_heartbeat=None),
+                publisher_detection=True)
+            queryable = session.declare_queryable(key(self._vehicle, "status"), self._on_query)
+            token = session.liveliness().declare_token(key(self._vehicle, "alive"))
+        except Exception as exc:
+            self.stats.open_failures += 1
+            log.warning("zenoh declarations failed (retrying): %s", exc)
+            with contextlib.suppress(Exception):
+                session.close()  # type: ignore[no-untyped-call]
+            return False
+        with self._lock:
+            self._session = session
+            self._telemetry_pub = telemetry_pub
+            self._event_pub = event_pub
+            self._token = token
+            self._entities = [queryable]
+        self.stats.sessions += 1
+        log.info("zenoh telemetry up: fathom/%s (mode %s, listen %s, connect %s)",
+                 self._vehicle, c.mode, list(c.listen), list(c.connect))
+        return True
+
+    def _teardown(self) -> None:
+        """Undeclare the liveliness token first (the console sees the vehicle leave), then all."""
+        with self._lock:
+            token, self._token = self._token, None
+            entities = [self._telemetry_pub, self._event_pub, *self._entities]
+            self._telemetry_pub = self._event_pub = None
+            self._entities = []
+            session, self._session = self._session, None
+        for obj in (token, *entities):
+            if obj is not None:
+                with contextlib.suppress(Exception):
+                    obj.undeclare()
+        if session is not None:
+            with contextlib.suppress(Exception):
+                session.close()  # type: ignore[no-untyped-call]
+
+    def status_payload(self) -> dict[str, object]:
+        """What the status queryable answers: identity, config digest, uptime, health, counts."""
+        try:
+            extra = dict(self._status())
+        except Exception as exc:  # the runtime's callback must never break the queryable
+            extra = {"health": "unknown", "status_error": str(exc)}
+        out: dict[str, object] = {
+            "v": SCHEMA_VERSION, "vehicle": self._vehicle, "version": self._version,
+            "config_digest": self._digest, "uptime_s": round(time.monotonic()
+                                                             - self._started_mono, 3),
+            "health": extra.pop("health", "ok"),
+            "counters": asdict(self.stats) | {"queue": len(self._records),
+                                             "events_queued": len(self._events)},
+        }
+        out.update(extra)
+        return out
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        """Answer `fathom/<vehicle>/status` (on a zenoh thread)."""
+        try:
+            query.reply(key(self._vehicle, "status"),
+                        json.dumps(self.status_payload(), default=str).encode(),
+                        encoding=zenoh.Encoding.APPLICATION_JSON)
+        except Exception as exc:
+            log.warning("status reply failed: %s", exc)

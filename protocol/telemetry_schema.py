@@ -1,0 +1,201 @@
+"""The Zenoh telemetry wire schema (INTERFACES §3): keys, the packed state record, JSON events.
+
+The state record is a fixed 84-byte little-endian struct so a 5 Hz stream costs about
+6 kbit/s on the float-antenna radio including zenoh/TCP/IP headers; events and status are
+small JSON objects with short keys. Every payload carries `SCHEMA_VERSION`; a decoder refuses a
+version it does not know instead of misreading it. `docs/telemetry.md` documents each field.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from dataclasses import dataclass, field
+
+SCHEMA_VERSION = 1
+KEY_PREFIX = "fathom"
+
+# version, flags, mode, links, seq, t, 13 floats, reasons, depth_rejected, altitude_rejected,
+# autopilot age, gcs age
+_RECORD = struct.Struct("<BBBBId13fIHHff")
+RECORD_BYTES = _RECORD.size  # 84
+RECORD_BUDGET_BYTES = 96  # what a record may grow to in a later version (radio budget)
+
+# record flag bits
+ENGAGED = 1 << 0
+FRAME_ALTITUDE = 1 << 1
+ESTIMATE_HEALTHY = 1 << 2
+ALTITUDE_HEALTHY = 1 << 3
+# link-health bits
+LINK_AUTOPILOT = 1 << 0  # autopilot heartbeat fresh
+LINK_ARMED = 1 << 1  # autopilot armed
+LINK_GCS = 1 << 2  # ground station heard recently
+LINK_DEPTH = 1 << 3  # depth samples fresh
+LINK_ALTIMETER = 1 << 4  # echo sounder valid and fresh
+LINK_NAMES = {LINK_AUTOPILOT: "autopilot", LINK_ARMED: "armed", LINK_GCS: "gcs",
+              LINK_DEPTH: "depth", LINK_ALTIMETER: "altimeter"}
+
+
+class SchemaError(ValueError):
+    """A payload that is not a telemetry record or event of a known schema version."""
+
+
+def key(vehicle: str, what: str) -> str:
+    """The Zenoh key of one vehicle's `telemetry`, `events`, `status` or `alive`."""
+    return f"{KEY_PREFIX}/{vehicle}/{what}"
+
+
+def vehicle_of(key_expr: str) -> str:
+    """The vehicle segment of a `fathom/<vehicle>/…` key."""
+    parts = str(key_expr).split("/")
+    if len(parts) < 3 or parts[0] != KEY_PREFIX:
+        raise SchemaError(f"not a fathom key: {key_expr!r}")
+    return parts[1]
+
+
+@dataclass(slots=True)
+class LinkHealth:
+    """The service's view of its links when the record was made (for the operator)."""
+
+    bits: int = 0  # LINK_* flags
+    autopilot_age_s: float = math.nan  # since the last autopilot heartbeat
+    gcs_age_s: float = math.nan  # since the last ground-station message
+
+    def names(self) -> list[str]:
+        """The names of the healthy links."""
+        return [name for bit, name in LINK_NAMES.items() if self.bits & bit]
+
+
+@dataclass(slots=True)
+class TelemetrySample:
+    """One state record as it crosses the wire; None values travel as NaN.
+
+    Not frozen on purpose: a frozen dataclass's __init__ costs ~8 µs for these 24 fields,
+    a third of the tick-side budget; treat instances as immutable all the same.
+    """
+
+    t: float  # service monotonic time (s)
+    mode: int
+    engaged: bool
+    frame_altitude: bool  # the regulated quantity is altitude (else depth)
+    depth: float | None  # last accepted depth measurement (m, down)
+    altitude: float | None  # last accepted altitude measurement (m, up)
+    depth_est: float | None  # ẑ
+    altitude_est: float | None  # ĥ
+    velocity: float | None  # ŵ heave velocity (m/s, down)
+    delta: float | None  # δ̂ (m/s²)
+    depth_std: float | None  # 1σ of ẑ
+    r: float | None  # filtered reference in the regulated frame
+    r_dot: float | None
+    r_ddot: float | None
+    target: float | None  # raw (clamped) setpoint
+    thrust_n: float
+    rpm_pct: float
+    reasons: int  # service.core Reason bits
+    estimate_healthy: bool = False
+    altitude_healthy: bool = False
+    depth_rejected: int = 0
+    altitude_rejected: int = 0
+    link: LinkHealth = field(default_factory=LinkHealth)
+    seq: int = 0  # set by the publisher (counts records offered)
+
+
+def _f(v: float | None) -> float:
+    return math.nan if v is None else v
+
+
+def _opt(v: float) -> float | None:
+    return None if math.isnan(v) else v
+
+
+def encode_record(s: TelemetrySample, seq: int) -> bytes:
+    """The 84-byte wire form of one sample with its sequence number."""
+    flags = ((ENGAGED if s.engaged else 0) | (FRAME_ALTITUDE if s.frame_altitude else 0)
+             | (ESTIMATE_HEALTHY if s.estimate_healthy else 0)
+             | (ALTITUDE_HEALTHY if s.altitude_healthy else 0))
+    return _RECORD.pack(
+        SCHEMA_VERSION, flags, s.mode & 0xFF, s.link.bits & 0xFF, seq & 0xFFFFFFFF, s.t,
+        _f(s.depth), _f(s.altitude), _f(s.depth_est), _f(s.altitude_est), _f(s.velocity),
+        _f(s.delta), _f(s.depth_std), _f(s.r), _f(s.r_dot), _f(s.r_ddot), _f(s.target),
+        s.thrust_n, s.rpm_pct, s.reasons & 0xFFFFFFFF, min(s.depth_rejected, 0xFFFF),
+        min(s.altitude_rejected, 0xFFFF), s.link.autopilot_age_s, s.link.gcs_age_s)
+
+
+def decode_record(payload: bytes) -> TelemetrySample:
+    """A sample from its wire form; refuses unknown versions and wrong sizes."""
+    if len(payload) < 1 or payload[0] != SCHEMA_VERSION:
+        got = payload[0] if payload else None
+        raise SchemaError(f"telemetry schema version {got!r}; this build reads {SCHEMA_VERSION}")
+    if len(payload) != RECORD_BYTES:
+        raise SchemaError(f"telemetry record of {len(payload)} bytes; expected {RECORD_BYTES}")
+    (_, flags, mode, links, seq, t, depth, altitude, z_hat, h_hat, w_hat, delta, z_std, r,
+     r_dot, r_ddot, target, thrust, rpm, reasons, z_rej, h_rej, ap_age,
+     gcs_age) = _RECORD.unpack(payload)
+    return TelemetrySample(
+        t=t, mode=mode, engaged=bool(flags & ENGAGED),
+        frame_altitude=bool(flags & FRAME_ALTITUDE), depth=_opt(depth),
+        altitude=_opt(altitude), depth_est=_opt(z_hat), altitude_est=_opt(h_hat),
+        velocity=_opt(w_hat), delta=_opt(delta), depth_std=_opt(z_std), r=_opt(r),
+        r_dot=_opt(r_dot), r_ddot=_opt(r_ddot), target=_opt(target), thrust_n=thrust,
+        rpm_pct=rpm, reasons=reasons, estimate_healthy=bool(flags & ESTIMATE_HEALTHY),
+        altitude_healthy=bool(flags & ALTITUDE_HEALTHY), depth_rejected=z_rej,
+        altitude_rejected=h_rej, link=LinkHealth(links, ap_age, gcs_age), seq=seq)
+
+
+def record_dict(s: TelemetrySample) -> dict[str, object]:
+    """A JSON-ready view of a sample (console snapshots and recordings); NaN becomes null."""
+    out: dict[str, object] = {}
+    for name in TelemetrySample.__slots__:
+        v = getattr(s, name)
+        if isinstance(v, LinkHealth):
+            out["links"] = v.names()
+            out["autopilot_age_s"] = _json_float(v.autopilot_age_s)
+            out["gcs_age_s"] = _json_float(v.gcs_age_s)
+        else:
+            out[name] = _json_float(v) if isinstance(v, float) else v
+    return out
+
+
+def _json_float(v: float | None) -> float | None:
+    return None if v is None or not math.isfinite(v) else round(v, 6)
+
+
+@dataclass(frozen=True, slots=True)
+class EventMessage:
+    """One operator event on the wire: numbered by the publisher so gaps and order show."""
+
+    seq: int
+    t: float  # service monotonic time (s)
+    wall: float  # UNIX time when published (s), for the shore's log
+    code: str
+    text: str
+    severity: int  # syslog / MAV_SEVERITY
+
+
+def encode_event(e: EventMessage) -> bytes:
+    """Compact JSON: {"v", "n", "t", "w", "c", "x", "s"}."""
+    return json.dumps({"v": SCHEMA_VERSION, "n": e.seq, "t": round(e.t, 3),
+                       "w": round(e.wall, 3), "c": e.code, "x": e.text, "s": e.severity},
+                      separators=(",", ":"), ensure_ascii=False).encode()
+
+
+def decode_event(payload: bytes) -> EventMessage:
+    """An event from its JSON; refuses unknown versions and missing fields."""
+    try:
+        d = json.loads(payload)
+        if d.get("v") != SCHEMA_VERSION:
+            raise SchemaError(f"event schema version {d.get('v')!r}; "
+                              f"this build reads {SCHEMA_VERSION}")
+        return EventMessage(int(d["n"]), float(d["t"]), float(d["w"]), str(d["c"]),
+                            str(d["x"]), int(d["s"]))
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        if isinstance(exc, SchemaError):
+            raise
+        raise SchemaError(f"not a fathom event: {exc}") from None
+
+
+def event_dict(e: EventMessage) -> dict[str, object]:
+    """A JSON-ready view of an event with readable keys."""
+    return {"seq": e.seq, "t": e.t, "wall": e.wall, "code": e.code, "text": e.text,
+            "severity": e.severity}

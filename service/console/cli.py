@@ -1,0 +1,160 @@
+"""`fathom console`: the shore's live view of every vehicle's telemetry over Zenoh.
+
+Discovers vehicles by their liveliness tokens; per vehicle shows mode, engaged, depth or
+altitude against the reference, thrust, link health, the last events and a braille plot of the
+last minutes, and marks stale data and lost vehicles. `--once --json` prints one snapshot for
+scripts; `--record FILE` appends everything received as JSON lines; `--headless` receives
+(and records) without drawing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import curses
+import json
+import sys
+import threading
+import time
+
+from config.load import load
+from service.console.model import FleetView
+from service.console.render import Line, plain, snapshot_lines
+from service.console.subscriber import ConsoleSubscriber, Recording, console_config
+
+STATUS_PERIOD_S = 5.0
+FRAME_S = 0.25
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The console's options."""
+    p.add_argument("--config", metavar="FILE",
+                   help="Fathom config whose [telemetry] gives mode, lease, TLS and auth "
+                        "(default: the shipped profile)")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="zenoh endpoint to connect to, e.g. tcp/192.168.2.2:7447 (repeatable; "
+                        "default: [telemetry].connect of the config)")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="zenoh endpoint to listen on for vehicles that connect to shore")
+    p.add_argument("--mode", choices=("peer", "client"),
+                   help="zenoh session mode (default: the config's)")
+    p.add_argument("--vehicle", default="*", help="only this vehicle (default: all)")
+    p.add_argument("--once", action="store_true",
+                   help="wait --wait seconds, print one snapshot and exit")
+    p.add_argument("--json", action="store_true", help="with --once: the snapshot as JSON")
+    p.add_argument("--wait", type=float, default=3.0, metavar="S",
+                   help="with --once: how long to listen before the snapshot (default 3)")
+    p.add_argument("--record", metavar="FILE", help="append everything received (JSON lines)")
+    p.add_argument("--headless", action="store_true",
+                   help="receive (and record) without drawing; for logging and tests")
+    p.add_argument("--duration", type=float, metavar="S", help="exit after S seconds")
+    p.add_argument("--window", type=float, default=180.0, metavar="S",
+                   help="plot window (default 180 s)")
+    p.add_argument("--stale", type=float, default=2.0, metavar="S",
+                   help="mark a vehicle stale after S seconds without telemetry (default 2)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Open the session and show, print or record until told to stop."""
+    if args.json and not args.once:
+        sys.stderr.write("fathom console: --json needs --once\n")
+        return 2
+    settings = load(args.config)
+    view = FleetView(window_s=args.window, stale_s=args.stale)
+    rec = Recording(args.record) if args.record else None
+    conf = console_config(settings.telemetry, args.mode, args.listen, args.connect)
+    sub = ConsoleSubscriber(view, conf, args.vehicle, rec)
+    try:
+        sub.open()
+    except Exception as exc:
+        sys.stderr.write(f"fathom console: cannot open zenoh session: {exc}\n")
+        return 1
+    try:
+        if args.once:
+            return _once(sub, view, args)
+        stop = threading.Event()
+        poller = threading.Thread(target=_poll_status, args=(sub, stop), daemon=True)
+        poller.start()
+        end = time.monotonic() + args.duration if args.duration else None
+        try:
+            if args.headless or not sys.stdout.isatty():
+                while end is None or time.monotonic() < end:
+                    time.sleep(0.2)
+            else:
+                curses.wrapper(_dashboard, view, args, end)
+        finally:
+            stop.set()
+        return 0
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        sub.close()
+        if rec:
+            rec.close()
+
+
+def _once(sub: ConsoleSubscriber, view: FleetView, args: argparse.Namespace) -> int:
+    """Listen for `--wait` seconds, ask the status queryables, print one snapshot."""
+    time.sleep(max(0.0, args.wait))
+    sub.query_status()
+    now = time.monotonic()
+    snap = view.snapshot(now)
+    if args.json:
+        snap["time"] = time.time()
+        print(json.dumps(snap, indent=2, ensure_ascii=False))
+    else:
+        hist = {n: view.history(n) for n in view.names()}
+        print(plain(snapshot_lines(snap, hist, 100, 4, args.window)))
+    return 0
+
+
+def _poll_status(sub: ConsoleSubscriber, stop: threading.Event) -> None:
+    """Refresh every vehicle's status queryable now and then (off the drawing thread)."""
+    while not stop.is_set():
+        sub.query_status()
+        stop.wait(STATUS_PERIOD_S)
+
+
+def _dashboard(scr: curses.window, view: FleetView, args: argparse.Namespace,
+               end: float | None) -> None:
+    """The curses loop: redraw every frame, q or Ctrl-C to leave."""
+    curses.curs_set(0)
+    scr.nodelay(True)
+    styles = _styles()
+    while end is None or time.monotonic() < end:
+        if scr.getch() in (ord("q"), ord("Q"), 27):
+            return
+        height, width = scr.getmaxyx()
+        snap = view.snapshot(time.monotonic())
+        hist = {n: view.history(n) for n in view.names()}
+        lines: list[Line] = [[("title", f"fathom console — {len(hist)} vehicle(s)   "
+                                        f"{time.strftime('%H:%M:%S')}   q quits")], []]
+        lines += snapshot_lines(snap, hist, width - 1, 4, args.window)
+        scr.erase()
+        for y, line in enumerate(lines[:height - 1]):
+            x = 0
+            for style, text in line:
+                if x >= width - 1:
+                    break
+                with contextlib.suppress(curses.error):
+                    scr.addstr(y, x, text[:width - 1 - x], styles.get(style, 0))
+                x += len(text)
+        scr.refresh()
+        time.sleep(FRAME_S)
+
+
+def _styles() -> dict[str, int]:
+    """Curses attributes per render style (colours where the terminal has them)."""
+    plain_styles = {"title": curses.A_BOLD, "bad": curses.A_REVERSE | curses.A_BOLD,
+                    "warn": curses.A_BOLD, "dim": curses.A_DIM, "ref": curses.A_DIM}
+    if not curses.has_colors():
+        return plain_styles
+    curses.start_color()
+    curses.use_default_colors()
+    for i, colour in enumerate((curses.COLOR_GREEN, curses.COLOR_YELLOW, curses.COLOR_RED,
+                                curses.COLOR_CYAN), start=1):
+        curses.init_pair(i, colour, -1)
+    return {"title": curses.color_pair(1) | curses.A_BOLD,
+            "warn": curses.color_pair(2) | curses.A_BOLD,
+            "bad": curses.color_pair(3) | curses.A_BOLD | curses.A_REVERSE,
+            "ref": curses.color_pair(4), "dim": curses.A_DIM}

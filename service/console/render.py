@@ -1,0 +1,166 @@
+"""Text rendering of the console: per-vehicle panels and a braille plot of the last minutes.
+
+Pure functions from a snapshot (and plot history) to lines of text with a style tag each,
+so the curses dashboard, `--once` and the tests all show the same thing.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+
+# braille dot bits, indexed [row 0..3][column 0..1] within one character cell
+_DOTS = ((0x01, 0x08), (0x02, 0x10), (0x04, 0x20), (0x40, 0x80))
+Segment = tuple[str, str]  # (style, text); styles: title, ok, warn, bad, dim, plot, ref, text
+Line = list[Segment]
+
+
+def plain(lines: Sequence[Line]) -> str:
+    """The lines as plain text (no styles)."""
+    return "\n".join("".join(text for _, text in line).rstrip() for line in lines)
+
+
+def _fmt(v: object, unit: str = "", digits: int = 2, signed: bool = False) -> str:
+    if not isinstance(v, int | float) or (isinstance(v, float) and not math.isfinite(v)):
+        return "—"
+    return f"{v:+.{digits}f}{unit}" if signed else f"{v:.{digits}f}{unit}"
+
+
+def _seq(v: object) -> list[object]:
+    return list(v) if isinstance(v, list | tuple) else []
+
+
+def braille_plot(points: Sequence[tuple[float, float | None, float | None]], width: int,
+                 height: int, window_s: float,
+                 invert: bool) -> tuple[list[str], list[list[bool]], float, float]:
+    """Plot (t, value, reference) over the last `window_s` as braille rows.
+
+    Returns the rows, a per-cell mask "only reference dots here" (so the caller can colour
+    the reference apart), and the value range. `invert` puts larger values lower (depth).
+    """
+    cols, rows = width * 2, height * 4
+    grid_v = [[False] * cols for _ in range(rows)]
+    grid_r = [[False] * cols for _ in range(rows)]
+    pts = [p for p in points if p[1] is not None or p[2] is not None]
+    if not pts:
+        return [" " * width for _ in range(height)], [[False] * width] * height, 0.0, 0.0
+    t_end = pts[-1][0]
+    vals = [x for p in pts for x in (p[1], p[2]) if x is not None]
+    lo, hi = min(vals), max(vals)
+    if hi - lo < 0.1:
+        mid = (hi + lo) / 2
+        lo, hi = mid - 0.05, mid + 0.05
+    for t, v, r in pts:
+        c = int((t - (t_end - window_s)) / window_s * (cols - 1))
+        if not 0 <= c < cols:
+            continue
+        for x, grid in ((r, grid_r), (v, grid_v)):
+            if x is None:
+                continue
+            frac = (x - lo) / (hi - lo)
+            row = round(frac * (rows - 1)) if invert else round((1 - frac) * (rows - 1))
+            grid[min(max(row, 0), rows - 1)][c] = True
+    out: list[str] = []
+    ref_only: list[list[bool]] = []
+    for cy in range(height):
+        line, mask = [], []
+        for cx in range(width):
+            bits_v = bits_r = 0
+            for dy in range(4):
+                for dx in range(2):
+                    y, x = cy * 4 + dy, cx * 2 + dx
+                    if grid_v[y][x]:
+                        bits_v |= _DOTS[dy][dx]
+                    if grid_r[y][x]:
+                        bits_r |= _DOTS[dy][dx]
+            line.append(chr(0x2800 + (bits_v | bits_r)) if bits_v | bits_r else " ")
+            mask.append(bool(bits_r) and not bits_v)
+        out.append("".join(line))
+        ref_only.append(mask)
+    return out, ref_only, lo, hi
+
+
+def vehicle_lines(name: str, v: dict[str, object],
+                  history: Sequence[tuple[float, float | None, float | None]],
+                  width: int, plot_height: int, window_s: float,
+                  events: int = 4) -> list[Line]:
+    """The panel of one vehicle: state line, values, links, plot, last events."""
+    state = str(v.get("state"))
+    age = v.get("age_s")
+    badge = {"live": ("ok", "● live"), "stale": ("warn", f"◌ STALE {_fmt(age, ' s', 1)}"),
+             "lost": ("bad", "✕ LOST")}.get(state, ("warn", state))
+    last = v.get("last")
+    lines: list[Line] = []
+    head = f"{name}  {badge[1]}"
+    if isinstance(last, dict):
+        engaged = "ENGAGED" if v.get("engaged") else "disengaged"
+        head += f"   mode {v.get('mode')}   {engaged}"
+    rate, loss = v.get("rx_rate_hz"), v.get("loss_pct")
+    head += f"   rx {_fmt(rate, ' Hz', 1)}  loss {_fmt(loss, ' %', 1)}"
+    lines.append([(badge[0] if state != "live" else "title", head[:width])])
+    if not isinstance(last, dict):
+        lines.append([("dim", "  no telemetry yet"[:width])])
+    else:
+        altitude_frame = bool(last.get("frame_altitude"))
+        frame = "altitude" if altitude_frame else "depth"
+        value = last.get("altitude_est" if altitude_frame else "depth_est")
+        lines.append([("text", (
+            f"  {frame} {_fmt(value, ' m')}  ref {_fmt(last.get('r'), ' m')} "
+            f"(target {_fmt(last.get('target'), ' m')})  ṙ {_fmt(last.get('r_dot'), '', 2, True)}"
+            f"  w {_fmt(last.get('velocity'), ' m/s', 2, True)}"
+            f"  δ̂ {_fmt(last.get('delta'), '', 3, True)}")[:width])])
+        lines.append([("text", (
+            f"  depth {_fmt(last.get('depth'), ' m')}  altitude {_fmt(last.get('altitude'), ' m')}"
+            f"  thrust {_fmt(last.get('thrust_n'), ' N', 1, True)}"
+            f"  u {_fmt(last.get('rpm_pct'), ' %', 1, True)}")[:width])])
+        reasons = [str(r) for r in _seq(v.get("reasons"))]
+        links = [str(x) for x in _seq(last.get("links"))]
+        lines.append([("warn" if reasons else "dim", (
+            f"  links: {' '.join(links) or 'none'}"
+            f"   reasons: {', '.join(reasons) or 'none'}")[:width])])
+        pw = max(10, width - 12)
+        rows, ref_mask, lo, hi = braille_plot(history, pw, plot_height, window_s,
+                                              invert=not altitude_frame)
+        top, bottom = (lo, hi) if not altitude_frame else (hi, lo)
+        for i, row in enumerate(rows):
+            label = _fmt(top, " m") if i == 0 else (_fmt(bottom, " m")
+                                                   if i == len(rows) - 1 else "")
+            line: Line = [("dim", f"{label:>10} │")]
+            for ch, ref_only in zip(row, ref_mask[i], strict=True):
+                style = "ref" if ref_only else "plot"
+                if line[-1][0] == style:
+                    line[-1] = (style, line[-1][1] + ch)
+                else:
+                    line.append((style, ch))
+            lines.append(line)
+        lines.append([("dim", f"{'':>10} └ last {window_s / 60:.0f} min of {frame} "
+                              f"(white: estimate, cyan: reference)"[:width])])
+    status = v.get("status")
+    if isinstance(status, dict):
+        lines.append([("dim", (f"  status: {status.get('health')}  v{status.get('version')}  "
+                              f"config {status.get('config_digest')}  "
+                              f"up {_fmt(status.get('uptime_s'), ' s', 0)}")[:width])])
+    for e in _seq(v.get("events"))[-events:]:
+        if not isinstance(e, dict):
+            continue
+        sev = int(e.get("severity", 6))
+        when = time.strftime("%H:%M:%S", time.localtime(float(e.get("wall", 0.0))))
+        style = "bad" if sev <= 3 else ("warn" if sev == 4 else "text")
+        lines.append([(style, f"  {when} {e.get('code')}: {e.get('text')}"[:width])])
+    return lines
+
+
+def snapshot_lines(snapshot: dict[str, object],
+                   histories: dict[str, Sequence[tuple[float, float | None, float | None]]],
+                   width: int, plot_height: int, window_s: float) -> list[Line]:
+    """Every vehicle's panel, or a waiting line when none has been heard of."""
+    vehicles = snapshot.get("vehicles") or {}
+    if not vehicles:
+        return [[("dim", "waiting for vehicles (liveliness fathom/*/alive)…")]]
+    out: list[Line] = []
+    for name, v in vehicles.items():  # type: ignore[attr-defined]
+        out.extend(vehicle_lines(name, v, histories.get(name, []), width, plot_height,
+                                 window_s))
+        out.append([("text", "")])
+    return out

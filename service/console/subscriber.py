@@ -1,0 +1,161 @@
+"""The console's Zenoh side: discovers vehicles by liveliness, receives telemetry and events.
+
+Telemetry is a plain subscriber (latest value); events use zenoh's advanced subscriber with
+history (late joiner) and heartbeat recovery, so a console that starts late or was cut off
+gets every event it missed from the vehicle's cache. Everything received can be appended to a
+JSON-lines recording.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import threading
+import time
+from pathlib import Path
+from typing import IO, Any
+
+import zenoh
+from zenoh import ext as zext
+
+from config.settings import TelemetrySettings
+from protocol.telemetry_schema import (
+    SchemaError,
+    decode_event,
+    decode_record,
+    event_dict,
+    key,
+    record_dict,
+    vehicle_of,
+)
+from protocol.zenoh_session import session_config
+from service.console.model import FleetView
+
+log = logging.getLogger("fathom.console")
+
+
+class Recording:
+    """Appends what the console received as JSON lines (one object per sample, flushed)."""
+
+    def __init__(self, path: str) -> None:
+        self._lock = threading.Lock()
+        self._file: IO[str] = Path(path).open(  # noqa: SIM115 (lives as long as the console)
+            "a", encoding="utf-8", buffering=1)
+
+    def write(self, kind: str, vehicle: str, data: object) -> None:
+        """One line: receive time (UNIX and monotonic), kind, vehicle, payload."""
+        line = json.dumps({"rx": round(time.time(), 6), "mono": round(time.monotonic(), 6),
+                           "kind": kind, "vehicle": vehicle, "data": data},
+                          separators=(",", ":"))
+        with self._lock:
+            self._file.write(line + "\n")
+
+    def close(self) -> None:
+        """Flush and close the file."""
+        with self._lock:
+            self._file.close()
+
+
+class ConsoleSubscriber:
+    """One zenoh session feeding a `FleetView` (and optionally a recording)."""
+
+    def __init__(self, view: FleetView, conf: zenoh.Config, vehicle: str = "*",
+                 recording: Recording | None = None) -> None:
+        self.view = view
+        self._conf = conf
+        self._vehicle = vehicle
+        self._rec = recording
+        self._session: zenoh.Session | None = None
+        self._entities: list[Any] = []
+        self.decode_errors = 0
+
+    def open(self) -> None:
+        """Open the session and declare the subscribers (raises zenoh errors to the CLI)."""
+        s = zenoh.open(self._conf)
+        self._session = s
+        self._entities = [
+            s.liveliness().declare_subscriber(key(self._vehicle, "alive"), self._on_alive,
+                                              history=True),
+            s.declare_subscriber(key(self._vehicle, "telemetry"), self._on_telemetry),
+            zext.declare_advanced_subscriber(
+                s, key(self._vehicle, "events"), self._on_event,
+                history=zext.HistoryConfig(detect_late_publishers=True),
+                recovery=zext.RecoveryConfig(heartbeat=True, periodic_queries=None),
+                subscriber_detection=True),
+        ]
+
+    def close(self) -> None:
+        """Undeclare everything and close the session."""
+        for e in self._entities:
+            with contextlib.suppress(Exception):
+                e.undeclare()
+        self._entities = []
+        if self._session is not None:
+            with contextlib.suppress(Exception):
+                self._session.close()  # type: ignore[no-untyped-call]
+            self._session = None
+
+    def query_status(self, timeout_s: float = 2.0) -> int:
+        """Ask every vehicle's status queryable; the number of replies."""
+        if self._session is None:
+            return 0
+        n = 0
+        try:
+            replies = self._session.get(key(self._vehicle, "status"), timeout=timeout_s)
+            for reply in replies:
+                if reply.ok is None:
+                    continue
+                sample = reply.ok
+                name = vehicle_of(str(sample.key_expr))
+                status = json.loads(sample.payload.to_bytes())
+                self.view.on_status(name, status)
+                if self._rec:
+                    self._rec.write("status", name, status)
+                n += 1
+        except Exception as exc:  # a query that fails must not end the console
+            log.warning("status query failed: %s", exc)
+        return n
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        try:
+            name = vehicle_of(str(sample.key_expr))
+        except SchemaError:
+            return
+        alive = sample.kind == zenoh.SampleKind.PUT
+        self.view.on_alive(name, alive, time.monotonic())
+        if self._rec:
+            self._rec.write("alive", name, alive)
+
+    def _on_telemetry(self, sample: zenoh.Sample) -> None:
+        try:
+            name = vehicle_of(str(sample.key_expr))
+            record = decode_record(sample.payload.to_bytes())
+        except SchemaError:
+            self.decode_errors += 1
+            return
+        self.view.on_telemetry(name, record, time.monotonic())
+        if self._rec:
+            self._rec.write("telemetry", name, record_dict(record))
+
+    def _on_event(self, sample: zenoh.Sample) -> None:
+        try:
+            name = vehicle_of(str(sample.key_expr))
+            event = decode_event(sample.payload.to_bytes())
+        except SchemaError:
+            self.decode_errors += 1
+            return
+        self.view.on_event(name, event)
+        if self._rec:
+            self._rec.write("event", name, event_dict(event))
+
+
+def console_config(t: TelemetrySettings, mode: str | None, listen: list[str] | None,
+                   connect: list[str] | None) -> zenoh.Config:
+    """The console's session config: the file's security and lease, shore-side endpoints.
+
+    A vehicle's own listen endpoints make no sense on shore, so the console listens only
+    where `--listen` says; it connects where `--connect` says, else where the file does.
+    """
+    return session_config(t, mode=mode, listen=listen or [],
+                          connect=connect if connect else list(t.connect))

@@ -1,0 +1,276 @@
+"""Telemetry over Zenoh: wire schema, the publisher's queueing, the console, and real sessions.
+
+The end-to-end test runs the real publisher (in tests/zenoh_vehicle.py, the control core on a
+simulated plant at 10 Hz) and `fathom console` as separate processes over loopback TCP with
+explicit endpoints on free ports and scouting off.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import json
+import math
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from config.load import digest, load, with_overrides
+from config.settings import Settings
+from protocol.telemetry import TelemetryPublisher
+from protocol.telemetry_schema import (
+    RECORD_BUDGET_BYTES,
+    RECORD_BYTES,
+    SCHEMA_VERSION,
+    EventMessage,
+    LinkHealth,
+    SchemaError,
+    TelemetrySample,
+    decode_event,
+    decode_record,
+    encode_event,
+    encode_record,
+)
+from service.console.model import FleetView
+from service.console.render import braille_plot, plain, snapshot_lines
+from service.core.tick import ControlCore, TickInputs
+from service.core.types import Measurement, Mode
+from service.runtime.telemetry_adapter import sample_from_record
+
+ROOT = Path(__file__).resolve().parent.parent
+VEHICLE = ROOT / "tests" / "zenoh_vehicle.py"
+
+
+def free_port() -> int:
+    """A TCP port nobody listens on right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _sample(t: float = 1.0, **kw: object) -> TelemetrySample:
+    base: dict[str, object] = dict(
+        t=t, mode=2, engaged=True, frame_altitude=False, depth=1.0, altitude=None,
+        depth_est=1.01, altitude_est=None, velocity=0.1, delta=-0.01, depth_std=0.02, r=1.0,
+        r_dot=0.1, r_ddot=0.0, target=1.5, thrust_n=3.0, rpm_pct=12.0, reasons=8)
+    base.update(kw)
+    return TelemetrySample(**base)  # type: ignore[arg-type]
+
+
+# ------------------------------------------------------------------ schema
+
+
+def test_record_round_trips_within_the_radio_budget() -> None:
+    s = _sample(link=LinkHealth(0b101, 0.25, math.nan))
+    wire = encode_record(s, 41)
+    assert len(wire) == RECORD_BYTES <= RECORD_BUDGET_BYTES
+    back = decode_record(wire)
+    assert back.seq == 41 and back.engaged and back.mode == 2 and back.reasons == 8
+    assert back.altitude is None and back.altitude_est is None  # None travels as NaN
+    assert back.depth_est == pytest.approx(1.01, abs=1e-6)
+    assert back.link.bits == 0b101 and math.isnan(back.link.gcs_age_s)
+
+
+def test_decoder_refuses_other_schema_versions_and_sizes() -> None:
+    wire = bytearray(encode_record(_sample(), 0))
+    wire[0] = SCHEMA_VERSION + 1
+    with pytest.raises(SchemaError, match="version"):
+        decode_record(bytes(wire))
+    with pytest.raises(SchemaError, match="bytes"):
+        decode_record(encode_record(_sample(), 0)[:-1])
+    with pytest.raises(SchemaError):
+        decode_event(b'{"v": 99, "n": 0}')
+
+
+def test_event_round_trips_as_compact_json() -> None:
+    e = EventMessage(7, 12.5, 1.7e9, "failsafe", "depth stale: thrusters released", 2)
+    wire = encode_event(e)
+    assert b" " not in wire.split(b'"x"')[0]  # compact separators
+    assert decode_event(wire) == e
+
+
+def test_adapter_carries_the_core_record_onto_the_wire() -> None:
+    core = ControlCore(Settings())
+    core.set_mode(0.0, Mode.DEPTH_PRECISE)
+    out = core.tick(TickInputs(0.0, (Measurement(0.0, "depth", 2.0),)))
+    out = core.tick(TickInputs(0.1, (Measurement(0.1, "depth", 2.0),)))
+    s = sample_from_record(out.record, LinkHealth(1, 0.1, 2.0))
+    back = decode_record(encode_record(s, 3))
+    assert back.mode == int(Mode.DEPTH_PRECISE) and not back.engaged
+    assert back.depth == pytest.approx(2.0)
+    assert out.record.estimate is not None
+    assert back.depth_est == pytest.approx(out.record.estimate.z, abs=1e-5)
+    assert back.reasons == out.record.reasons
+
+
+# ------------------------------------------------------------------ publisher queueing
+
+
+def test_offer_decimates_to_rate_and_drops_oldest_when_the_queue_is_full() -> None:
+    settings = with_overrides(Settings(), {"telemetry.rate_hz": 5.0, "telemetry.queue": 4})
+    pub = TelemetryPublisher(settings, dict)  # not started: nothing drains the queue
+    for k in range(40):  # 4 s of a 10 Hz tick with a little jitter
+        pub.offer(_sample(t=k * 0.1 + (0.003 if k % 3 else -0.003)))
+    st = pub.stats
+    assert st.offered == 40
+    assert st.queued == 20 and st.decimated == 20  # exactly every other tick at 5 Hz
+    assert st.dropped == 16  # queue of 4: the 16 oldest went
+    assert [seq for seq, _ in pub._records] == [16, 17, 18, 19]
+
+
+def test_status_payload_names_version_digest_and_counters() -> None:
+    settings = Settings()
+    pub = TelemetryPublisher(settings, lambda: {"health": "degraded", "mode": "precise"})
+    pub.event(0.0, "engaged", "engaged", 6)
+    st = pub.status_payload()
+    assert st["config_digest"] == digest(settings)
+    assert st["health"] == "degraded" and st["mode"] == "precise"
+    counters = st["counters"]
+    assert isinstance(counters, dict) and counters["events"] == 1
+    broken = TelemetryPublisher(settings, lambda: 1 / 0)  # type: ignore[arg-type, return-value]
+    assert broken.status_payload()["health"] == "unknown"
+
+
+# ------------------------------------------------------------------ console view
+
+
+def test_console_marks_stale_data_and_lost_vehicles() -> None:
+    view = FleetView(window_s=60.0, stale_s=2.0)
+    view.on_alive("medusa", True, 0.0)
+    for k in range(10):
+        view.on_telemetry("medusa", _sample(t=k * 0.2, seq=k), k * 0.2)
+    snap = view.snapshot(2.0)["vehicles"]["medusa"]  # type: ignore[index]
+    assert snap["state"] == "live" and snap["loss_pct"] == 0.0 and snap["mode"] == "depth-precise"
+    assert view.snapshot(10.0)["vehicles"]["medusa"]["state"] == "stale"  # type: ignore[index]
+    view.on_alive("medusa", False, 11.0)
+    snap = view.snapshot(11.0)["vehicles"]["medusa"]  # type: ignore[index]
+    assert snap["state"] == "lost"
+    text = plain(snapshot_lines(view.snapshot(11.0), {"medusa": view.history("medusa")},
+                                100, 4, 60.0))
+    assert "LOST" in text and "ENGAGED" in text and "thrust +3.0 N" in text
+
+
+def test_loss_counts_sequence_gaps() -> None:
+    view = FleetView()
+    for k in (0, 1, 2, 5, 6, 9):
+        view.on_telemetry("v", _sample(seq=k), 0.0)
+    assert view.snapshot(0.0)["vehicles"]["v"]["loss_pct"] == 40.0  # type: ignore[index]
+
+
+def test_braille_plot_puts_deeper_lower_and_marks_reference_cells() -> None:
+    pts = [(t * 1.0, 1.0 + t / 10, 2.0) for t in range(11)]
+    rows, ref_only, lo, hi = braille_plot(pts, 20, 3, 10.0, invert=True)
+    assert (lo, hi) == (1.0, 2.0) and len(rows) == 3 and all(len(r) == 20 for r in rows)
+    assert rows[0][0] != " " and rows[-1][-1] != " "  # shallow start top-left, deep end
+    assert any(any(m) for m in ref_only)  # reference (2.0) cells where the depth is not
+
+
+# ------------------------------------------------------------------ real sessions
+
+
+def _read_jsonl(path: Path) -> list[dict[str, object]]:
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        with contextlib.suppress(json.JSONDecodeError):  # a line being written
+            out.append(json.loads(line))
+    return out
+
+
+def _wait(pred: object, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():  # type: ignore[operator]
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@pytest.fixture
+def procs() -> Iterator[list[subprocess.Popen[bytes]]]:
+    """Processes a test starts; all killed afterwards whatever happens."""
+    started: list[subprocess.Popen[bytes]] = []
+    try:
+        yield started
+    finally:
+        for p in started:
+            if p.poll() is None:
+                p.kill()
+            p.wait(timeout=10)
+
+
+def _vehicle(port: int, stats: Path, rate_hz: float = 5.0) -> list[str]:
+    return [sys.executable, str(VEHICLE), "--stats", str(stats), "--event-period", "0.5",
+            "--set", f'telemetry.listen=["tcp/127.0.0.1:{port}"]',
+            "--set", f"telemetry.rate_hz={rate_hz}"]
+
+
+def _stop(p: subprocess.Popen[bytes]) -> None:
+    p.send_signal(signal.SIGTERM)
+    p.wait(timeout=20)
+
+
+@pytest.mark.e2e
+def test_console_receives_rate_events_status_and_follows_liveliness(
+        tmp_path: Path, procs: list[subprocess.Popen[bytes]]) -> None:
+    port = free_port()
+    rec = tmp_path / "rec.jsonl"
+    stats1, stats2 = tmp_path / "v1.json", tmp_path / "v2.json"
+    v1 = subprocess.Popen(_vehicle(port, stats1), cwd=ROOT)
+    procs.append(v1)
+    time.sleep(2.0)  # the console joins late: history must give it the first events
+    console = subprocess.Popen(
+        [sys.executable, "-m", "service", "console", "--connect", f"tcp/127.0.0.1:{port}",
+         "--headless", "--record", str(rec)], cwd=ROOT)
+    procs.append(console)
+    _wait(lambda: sum(r["kind"] == "telemetry" for r in _read_jsonl(rec)) >= 30, 60,
+          "30 telemetry records")
+    # the status queryable answers a second console's one-shot query
+    once = subprocess.run(
+        [sys.executable, "-m", "service", "console", "--connect", f"tcp/127.0.0.1:{port}",
+         "--once", "--json", "--wait", "2"], cwd=ROOT, capture_output=True, timeout=60)
+    assert once.returncode == 0, once.stderr
+    snap = json.loads(once.stdout)["vehicles"]["medusa"]
+    status = snap["status"]
+    assert status["config_digest"] == digest(with_overrides(load(None), {
+        "telemetry.listen": [f"tcp/127.0.0.1:{port}"], "telemetry.rate_hz": 5.0}))
+    assert status["health"] == "ok" and status["counters"]["published"] > 0
+    assert snap["state"] == "live" and snap["engaged"] is True
+    _stop(v1)
+    _wait(lambda: any(r["kind"] == "alive" and r["data"] is False for r in _read_jsonl(rec)),
+          60, "the liveliness token to go")
+    v2 = subprocess.Popen(_vehicle(port, stats2), cwd=ROOT)
+    procs.append(v2)
+    _wait(lambda: [r["data"] for r in _read_jsonl(rec) if r["kind"] == "alive"][-1] is True,
+          60, "the liveliness token to come back")
+    n_before = sum(r["kind"] == "telemetry" for r in _read_jsonl(rec))
+    _wait(lambda: sum(r["kind"] == "telemetry" for r in _read_jsonl(rec)) > n_before + 5, 60,
+          "telemetry after the restart")
+    _stop(v2)
+    time.sleep(1.0)
+    console.send_signal(signal.SIGINT)
+    console.wait(timeout=20)
+
+    records = _read_jsonl(rec)
+    alive = [r["data"] for r in records if r["kind"] == "alive"]
+    assert alive == [True, False, True, False]
+    first_run = records[:next(i for i, r in enumerate(records)
+                              if r["kind"] == "alive" and r["data"] is False)]
+    # every event of the first run, in order, from the first one (late joiner)
+    published = json.loads(stats1.read_text())["stats"]["events"]
+    seqs = [r["data"]["seq"] for r in first_run if r["kind"] == "event"]  # type: ignore[index]
+    assert published >= 10 and seqs == list(range(published))
+    # telemetry at the configured 5 Hz: vehicle-time spacing of consecutive records
+    ts = [r["data"]["t"] for r in first_run if r["kind"] == "telemetry"]  # type: ignore[index]
+    gaps = sorted(b - a for a, b in itertools.pairwise(ts))
+    assert gaps[len(gaps) // 2] == pytest.approx(0.2, abs=0.02)
+    rx = [r["mono"] for r in first_run if r["kind"] == "telemetry"]
+    rate = (len(rx) - 1) / (rx[-1] - rx[0])  # type: ignore[operator]
+    assert 4.0 < rate < 6.0
