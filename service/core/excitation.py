@@ -1,0 +1,115 @@
+"""Thrust excitation for the identification manoeuvre: multi-level PRBS or chirp in a depth band.
+
+Least squares on z¨ = α ż + β ż|ż| + γ T + δ (SPEC §4) needs thrust of both signs and heave
+speeds over a range (α and β only separate when |ż| varies), so the PRBS steps alternate
+direction with random levels and hold times long enough to approach terminal speed. A band
+guard turns the vehicle around whenever it leaves [band_top_m, band_bottom_m], and the caller's
+envelope (max depth, stale depth) stays in charge above this. Pure: no clock, no I/O; the
+random sequence comes from a seed so a manoeuvre can be repeated exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+ExcitationKind = Literal["prbs", "chirp"]
+
+
+@dataclass(frozen=True)
+class ExcitationPlan:
+    """What the manoeuvre does (rpm %, seconds, metres)."""
+
+    kind: ExcitationKind = "prbs"
+    duration_s: float = 300.0
+    band_top_m: float = 2.0  # shallowest depth the guard allows
+    band_bottom_m: float = 8.0  # deepest depth the guard allows
+    bias_pct: float = 0.0  # command added to every level (e.g. the hold command)
+    level_min_pct: float = 25.0  # smallest PRBS step magnitude
+    level_max_pct: float = 90.0  # largest PRBS step magnitude (and chirp amplitude)
+    hold_min_s: float = 2.0
+    hold_max_s: float = 8.0
+    chirp_f0_hz: float = 0.02
+    chirp_f1_hz: float = 0.3
+    seed: int = 1
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.band_top_m < self.band_bottom_m:
+            raise ValueError(f"depth band must be 0 ≤ top < bottom; got {self.band_top_m}, "
+                             f"{self.band_bottom_m}")
+        if not 0.0 < self.level_min_pct <= self.level_max_pct <= 100.0:
+            raise ValueError("levels must satisfy 0 < level_min ≤ level_max ≤ 100")
+        if not 0.0 < self.hold_min_s <= self.hold_max_s:
+            raise ValueError("holds must satisfy 0 < hold_min ≤ hold_max")
+        if self.duration_s <= 0.0:
+            raise ValueError("duration must be positive")
+
+
+@dataclass
+class Excitation:
+    """The command generator: `command(t, depth)` → rpm % (positive down), `done(t)`."""
+
+    plan: ExcitationPlan
+    guarding: int = 0  # −1 turned up at the bottom of the band, +1 turned down at the top
+    guard_events: int = 0
+    _rng: np.random.Generator = field(init=False, repr=False)
+    _switch_t: float = 0.0
+    _level: float = 0.0
+    _sign: float = 1.0
+
+    def __post_init__(self) -> None:
+        self._rng = np.random.default_rng(self.plan.seed)
+        self._sign = 1.0  # start by diving into the band
+        self._level = self._draw_level()
+        self._switch_t = self._draw_hold()
+
+    def _draw_level(self) -> float:
+        p = self.plan
+        return float(self._rng.uniform(p.level_min_pct, p.level_max_pct))
+
+    def _draw_hold(self) -> float:
+        p = self.plan
+        return float(self._rng.uniform(p.hold_min_s, p.hold_max_s))
+
+    def done(self, t: float) -> bool:
+        """The manoeuvre's time is up."""
+        return t >= self.plan.duration_s
+
+    def _prbs(self, t: float) -> float:
+        if t >= self._switch_t:
+            self._sign = -self._sign
+            self._level = self._draw_level()
+            self._switch_t = t + self._draw_hold()
+        return self._sign * self._level
+
+    def _chirp(self, t: float) -> float:
+        p = self.plan
+        rate = (p.chirp_f1_hz - p.chirp_f0_hz) / p.duration_s
+        phase = 2.0 * math.pi * (p.chirp_f0_hz * t + 0.5 * rate * t * t)
+        return p.level_max_pct * math.sin(phase)
+
+    def command(self, t: float, depth: float | None) -> float:
+        """rpm % at time t given the latest depth (None: unknown, the guard cannot act)."""
+        p = self.plan
+        u = self._prbs(t) if p.kind == "prbs" else self._chirp(t)
+        if depth is not None and math.isfinite(depth):
+            margin = 0.1 * (p.band_bottom_m - p.band_top_m)
+            if depth > p.band_bottom_m:
+                self._turn(-1)
+            elif depth < p.band_top_m:
+                self._turn(+1)
+            elif self.guarding and p.band_top_m + margin < depth < p.band_bottom_m - margin:
+                self.guarding = 0  # back well inside: the sequence resumes
+        if self.guarding:
+            u = self.guarding * max(abs(u), p.level_min_pct)
+            if p.kind == "prbs":
+                self._sign = float(self.guarding)  # the next step reverses from here
+        return float(min(max(u + p.bias_pct, -100.0), 100.0))
+
+    def _turn(self, direction: int) -> None:
+        if self.guarding != direction:
+            self.guarding = direction
+            self.guard_events += 1

@@ -1,0 +1,459 @@
+"""Heave-model identification math (SPEC §4): regressors, batch and recursive least squares.
+
+The model z¨ = α ż + β ż|ż| + γ T + δ (thesis eq. 3) is linear in θ = [α, β, γ, δ] with the
+regressor φ = [ż, ż|ż|, T, 1]. Depth is measured, so ż and z¨ come from a Savitzky–Golay
+differentiator. Its second-derivative kernel c₂ equals K ⊛ (second difference) for a smoothing
+kernel K, so the SG acceleration is exactly K ⊛ z¨: every other column (ż via K ⊛ central
+difference, T via K) is filtered by the same K and the regression stays consistent even
+across thrust steps, where a plain SG derivative smears the acceleration but not the thrust.
+Two details matter at 5 Hz (measured in docs/identification.md): the second difference at
+sample k sees the thrust of both neighbouring intervals, so the thrust column is the mean of
+the interval before and after; and the nonlinear column is K ⊛ (v|v|) with v from a short
+high-order SG (7 samples, order 4) — a long window blurs v at thrust steps, a plain central
+difference puts noise into v|v| that biases α.
+
+`least_squares` is the offline solve (`fathom identify`); `RecursiveLeastSquares` is the same
+estimator with forgetting, and `OnlineIdentifier` feeds it from the tick's samples and raises
+one event per drift from the configured model (hysteresis). Pure: numpy only, no I/O, no clock.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import numpy.typing as npt
+
+from config.settings import IdentificationSettings
+from config.vehicle import HeaveModel
+from service.core.tick import Event
+
+Vector = npt.NDArray[np.float64]
+Matrix = npt.NDArray[np.float64]
+
+PARAMS = ("alpha", "beta", "gamma", "delta")
+POINT_WINDOW, POINT_ORDER = 7, 4  # the v|v| column's velocity differentiator
+SYMBOLS = ("α", "β", "γ", "δ")
+
+
+# -- differentiation kernels ------------------------------------------------------------------
+@dataclass(frozen=True)
+class Kernels:
+    """Correlation kernels (length `window`) turning a uniform depth window into one row."""
+
+    accel: Vector  # c₂: Savitzky–Golay second derivative at the centre = K ⊛ z¨
+    velocity: Vector  # K ⊛ ż (central differences)
+    smooth: Vector  # K itself, for the thrust and v|v| columns
+    point_velocity: Vector  # short SG first derivative, for v|v| inside the window
+
+    @property
+    def window(self) -> int:
+        """Samples of the SG window."""
+        return int(self.accel.size)
+
+    @property
+    def span(self) -> int:
+        """Samples one row needs (the window plus the point-velocity margins)."""
+        return self.window + 2 * self.margin
+
+    @property
+    def margin(self) -> int:
+        """Extra samples each side a row needs beyond the SG window."""
+        return self.point_velocity.size // 2
+
+
+def savgol_coefficients(window: int, order: int, deriv: int, dt: float) -> Vector:
+    """Savitzky–Golay correlation coefficients for the `deriv`-th derivative at the centre."""
+    if window % 2 == 0 or window <= order:
+        raise ValueError(f"window must be odd and > order; got {window}, order {order}")
+    half = window // 2
+    x = np.arange(-half, half + 1, dtype=float)
+    vander = np.vander(x, order + 1, increasing=True)
+    pinv = np.linalg.pinv(vander)
+    coeffs: Vector = pinv[deriv] * math.factorial(deriv) / dt**deriv
+    return coeffs
+
+
+def kernels(window: int, order: int, dt: float) -> Kernels:
+    """The consistent kernel set for a window of `window` samples spaced `dt`."""
+    c2 = savgol_coefficients(window, order, 2, dt)
+    k, remainder = np.polydiv(c2 * dt * dt, np.array([1.0, -2.0, 1.0]))
+    if np.max(np.abs(remainder)) > 1e-9 * np.max(np.abs(c2 * dt * dt)):
+        raise ValueError("Savitzky–Golay kernel is not a smoothed second difference")
+    k = np.asarray(k, dtype=float)
+    velocity = (np.pad(k, (2, 0)) - np.pad(k, (0, 2))) / (2.0 * dt)
+    point = savgol_coefficients(POINT_WINDOW, POINT_ORDER, 1, dt)
+    return Kernels(accel=c2, velocity=velocity, smooth=np.pad(k, (1, 1)), point_velocity=point)
+
+
+def window_samples(window_s: float, dt: float) -> int:
+    """The odd number of samples closest to a window of `window_s` seconds (at least 5)."""
+    n = max(round(window_s / dt), 5)
+    return n if n % 2 == 1 else n + 1
+
+
+# -- regression rows --------------------------------------------------------------------------
+def regressor(w: float, thrust: float) -> Vector:
+    """φ = [ż, ż|ż|, T, 1] for one sample (the row of SPEC §4)."""
+    return np.array([w, w * abs(w), thrust, 1.0])
+
+
+def theta_of(model: HeaveModel) -> Vector:
+    """θ = [α, β, γ, δ] of a model."""
+    return np.array([model.alpha, model.beta, model.gamma, model.delta])
+
+
+def model_of(theta: Vector | tuple[float, ...], mass: float) -> HeaveModel:
+    """The heave model with parameters θ and dry mass `mass`."""
+    a, b, g, d = (float(v) for v in theta)
+    return HeaveModel(alpha=a, beta=b, gamma=g, delta=d, mass=mass)
+
+
+@dataclass(frozen=True)
+class Rows:
+    """Regression rows from a uniform trial: y = H θ, each row centred at `index` of the input."""
+
+    h: Matrix  # (n, 4): [ż, ż|ż|, T, 1] filtered by K
+    y: Vector  # (n,): the SG acceleration
+    index: npt.NDArray[np.int64]  # centre sample of each row in the input arrays
+
+
+def regression_rows(z: Vector, thrust: Vector, kern: Kernels) -> Rows:
+    """All rows of a uniform trial: depth z_k (m) at t_k, `thrust[k]` the mean thrust (N)
+    over [t_k, t_k+1). Rows whose window is incomplete are left out."""
+    n, m = kern.window, kern.margin
+    if z.size < kern.span:
+        empty = np.zeros((0, 4))
+        return Rows(empty, np.zeros(0), np.zeros(0, dtype=np.int64))
+    y = np.correlate(z, kern.accel, mode="valid")
+    w = np.correlate(z, kern.velocity, mode="valid")
+    v = np.full(z.size, np.nan)
+    v[m:z.size - m] = np.correlate(z, kern.point_velocity, mode="valid")
+    ww = np.correlate(v * np.abs(v), kern.smooth, mode="valid")
+    tk = np.full(z.size, np.nan)
+    tk[1:] = 0.5 * (thrust[:-1] + thrust[1:]) if thrust.size > 1 else np.nan
+    t = np.correlate(tk, kern.smooth, mode="valid")
+    h = np.column_stack([w, ww, t, np.ones_like(w)])
+    index = np.arange(n // 2, n // 2 + y.size, dtype=np.int64)
+    ok = np.all(np.isfinite(h), axis=1) & np.isfinite(y)
+    return Rows(h[ok], y[ok], index[ok])
+
+
+def interval_means(t_cmd: Vector, value: Vector, grid: Vector, step: float) -> Vector:
+    """Mean over [g, g + step) of a piecewise-constant signal (value[i] from t_cmd[i] on),
+    for each g in `grid`; before the first command the signal is its first value."""
+    def integral(t: Vector) -> Vector:
+        idx = np.clip(np.searchsorted(t_cmd, t, side="right") - 1, 0, t_cmd.size - 1)
+        seg = np.concatenate([[0.0], np.cumsum(value[:-1] * np.diff(t_cmd))])
+        out: Vector = seg[idx] + value[idx] * (t - t_cmd[idx])
+        return out
+    means: Vector = (integral(grid + step) - integral(grid)) / step
+    return means
+
+
+# -- batch least squares ----------------------------------------------------------------------
+@dataclass(frozen=True)
+class Fit:
+    """A least-squares solution with the evidence of its quality."""
+
+    theta: Vector  # [α, β, γ, δ]
+    stderr: Vector  # 1σ of each parameter (white-residual assumption)
+    covariance: Matrix
+    residual_rms: float  # m/s²
+    condition: float  # of H with unit-norm columns (scale-free)
+    samples: int
+
+    def model(self, mass: float) -> HeaveModel:
+        """The identified heave model."""
+        return model_of(self.theta, mass)
+
+
+def condition_number(h: Matrix) -> float:
+    """Condition number of H after scaling each column to unit norm (ill-posedness, not units)."""
+    norms = np.linalg.norm(h, axis=0)
+    norms[norms == 0.0] = 1.0
+    return float(np.linalg.cond(h / norms))
+
+
+def least_squares(h: Matrix, y: Vector) -> Fit:
+    """Solve y = H θ (thesis eq. 4) with standard errors from the residual variance."""
+    n, p = h.shape
+    if n <= p:
+        raise ValueError(f"need more than {p} rows for {p} parameters; got {n}")
+    theta = np.asarray(np.linalg.lstsq(h, y, rcond=None)[0], dtype=np.float64)
+    resid = y - h @ theta
+    sigma2 = float(resid @ resid) / (n - p)
+    cov = sigma2 * np.linalg.pinv(h.T @ h)
+    return Fit(theta=theta, stderr=np.sqrt(np.maximum(np.diag(cov), 0.0)), covariance=cov,
+               residual_rms=float(np.sqrt(np.mean(resid**2))), condition=condition_number(h),
+               samples=n)
+
+
+# -- recursive least squares ------------------------------------------------------------------
+@dataclass
+class RecursiveLeastSquares:
+    """RLS with exponential forgetting λ; P is kept bounded so a quiet spell cannot blow it up."""
+
+    theta: Vector
+    p: Matrix
+    forgetting: float = 0.998
+    max_trace: float = 1e6
+    noise_var: float = 1e-4  # running residual variance (m/s²)², for the standard errors
+    updates: int = 0
+
+    @classmethod
+    def from_prior(cls, theta0: Vector, prior_std: Vector, noise_std: float,
+                   forgetting: float) -> RecursiveLeastSquares:
+        """Start at θ0 with prior 1σ `prior_std`; P is the covariance over the noise variance."""
+        p0 = np.diag((prior_std / noise_std) ** 2)
+        return cls(theta=theta0.astype(float).copy(), p=p0, forgetting=forgetting,
+                   max_trace=float(np.trace(p0)), noise_var=noise_std**2)
+
+    def update(self, phi: Vector, y: float) -> float:
+        """Take one row; returns the a-priori residual."""
+        lam = self.forgetting
+        err = float(y - phi @ self.theta)
+        p_phi = self.p @ phi
+        denom = lam + float(phi @ p_phi)
+        gain = p_phi / denom
+        self.theta = self.theta + gain * err
+        p = (self.p - np.outer(gain, p_phi)) / lam
+        p = 0.5 * (p + p.T)
+        trace = float(np.trace(p))
+        if trace > self.max_trace:
+            p *= self.max_trace / trace
+        self.p = p
+        post = float(y - phi @ self.theta)
+        self.noise_var = lam * self.noise_var + (1.0 - lam) * post * post
+        self.updates += 1
+        return err
+
+    @property
+    def stderr(self) -> Vector:
+        """1σ of each parameter: sqrt(σ² P_ii)."""
+        std: Vector = np.sqrt(np.maximum(np.diag(self.p), 0.0) * self.noise_var)
+        return std
+
+
+# -- online identification --------------------------------------------------------------------
+@dataclass(frozen=True)
+class OnlineEstimate:
+    """What the online identifier believes now (telemetry and events)."""
+
+    t: float
+    theta: tuple[float, float, float, float]
+    stderr: tuple[float, float, float, float]
+    confident: tuple[bool, bool, bool, bool]  # 2σ inside the drift threshold
+    drift: float  # largest deviation of a confident parameter, in thresholds (1 = threshold)
+    drifting: bool
+    data_s: float  # seconds of accepted rows
+
+
+@dataclass(frozen=True)
+class OnlineUpdate:
+    """What one `advance` produced."""
+
+    estimate: OnlineEstimate | None
+    events: tuple[Event, ...] = ()
+    adapted: HeaveModel | None = None  # a bounded model for the controllers, when configured
+
+
+def drift_thresholds(settings: IdentificationSettings, model: HeaveModel) -> Vector:
+    """Per-parameter drift threshold: relative for α, β, γ, absolute for δ."""
+    rel = settings.drift_relative
+    return np.array([rel * abs(model.alpha), rel * abs(model.beta), rel * abs(model.gamma),
+                     settings.drift_delta])
+
+
+def bounded_model(settings: IdentificationSettings, configured: HeaveModel,
+                  theta: Vector, use: npt.NDArray[np.bool_]) -> HeaveModel:
+    """Estimates (where `use`) clamped to the adaptation bounds around the configured model."""
+    base = theta_of(configured)
+    rel = settings.adapt_relative
+    span = np.array([rel * abs(base[0]), rel * abs(base[1]), rel * abs(base[2]),
+                     settings.adapt_delta])
+    out = np.where(use, np.clip(theta, base - span, base + span), base)
+    return model_of(out, configured.mass)
+
+
+@dataclass
+class OnlineIdentifier:
+    """Feeds RLS from raw depth samples and applied thrust; says when the model has drifted.
+
+    Depth samples (any rate, irregular) are interpolated onto a uniform grid at `update_hz`;
+    thrust is held between ticks. A row is made once the window around its centre is covered;
+    rows whose window touches unknown thrust (not engaged), a gap or the surface are skipped.
+    """
+
+    settings: IdentificationSettings
+    model: HeaveModel  # the configured model: prior, drift reference and adaptation centre
+    rls: RecursiveLeastSquares = field(init=False)
+    kern: Kernels = field(init=False)
+    h: float = field(init=False)  # grid step (s)
+    threshold: Vector = field(init=False)
+    _depth: deque[tuple[float, float]] = field(default_factory=deque)
+    _thrust: deque[tuple[float, float, bool]] = field(default_factory=deque)
+    _next: float | None = None  # centre time of the next row
+    _rows: int = 0
+    _over_since: float | None = None
+    _drifting: bool = False
+    _last_adapt_t: float | None = None
+    _adapted: HeaveModel | None = None
+
+    def __post_init__(self) -> None:
+        s = self.settings
+        self.h = 1.0 / s.update_hz
+        self.kern = kernels(window_samples(s.window_s, self.h), s.polyorder, self.h)
+        theta0 = theta_of(self.model)
+        prior = np.array([abs(self.model.alpha), abs(self.model.beta), abs(self.model.gamma),
+                          0.1])
+        self.rls = RecursiveLeastSquares.from_prior(theta0, prior, 0.02, s.forgetting)
+        self.threshold = drift_thresholds(s, self.model)
+
+    @property
+    def half_span(self) -> float:
+        """Seconds from a row's centre to the edge of the samples it needs."""
+        return (self.kern.span // 2 + 1) * self.h
+
+    def add_depth(self, t: float, z: float) -> None:
+        """One accepted depth sample (m, down) at time t."""
+        if not math.isfinite(z):
+            return
+        if self._depth and t <= self._depth[-1][0]:
+            return  # out of order or duplicate: the grid needs increasing time
+        self._depth.append((t, z))
+        if self._next is None:
+            self._next = math.ceil((t + self.half_span) / self.h) * self.h
+
+    def add_thrust(self, t: float, thrust: float, known: bool = True) -> None:
+        """The thrust applied from time t on; `known` False when the service is not in charge."""
+        self._thrust.append((t, thrust, known and math.isfinite(thrust)))
+
+    def advance(self, now: float) -> OnlineUpdate:
+        """Make every row the samples so far allow; returns the estimate and any events."""
+        events: list[Event] = []
+        adapted: HeaveModel | None = None
+        made = False
+        while (self._next is not None and self._depth
+               and self._depth[-1][0] >= self._next + self.half_span):
+            row = self._row(self._next)
+            self._next += self.h
+            if row is None:
+                continue
+            phi, y = row
+            self.rls.update(phi, y)
+            self._rows += 1
+            made = True
+        self._trim()
+        if not made:
+            return OnlineUpdate(self.estimate(now) if self._rows else None)
+        est = self.estimate(now)
+        events.extend(self._drift_events(now, est))
+        adapted = self._adapt(now, est, events)
+        return OnlineUpdate(self.estimate(now), tuple(events), adapted)
+
+    def _grid_depth(self, grid: Vector) -> Vector | None:
+        ts = np.array([s[0] for s in self._depth])
+        zs = np.array([s[1] for s in self._depth])
+        if ts[0] > grid[0] or ts[-1] < grid[-1]:
+            return None
+        idx = np.searchsorted(ts, grid)
+        lo = np.clip(idx - 1, 0, ts.size - 1)
+        hi = np.clip(idx, 0, ts.size - 1)
+        if float(np.max(ts[hi] - ts[lo])) > 3.0 * self.h + 1e-9:
+            return None  # a gap: do not invent depth across it
+        z: Vector = np.interp(grid, ts, zs)
+        return z
+
+    def _grid_thrust(self, grid: Vector) -> Vector | None:
+        if not self._thrust or self._thrust[0][0] > grid[0]:
+            return None
+        ts = np.array([s[0] for s in self._thrust])
+        first = int(np.searchsorted(ts, grid[0], side="right")) - 1
+        last = int(np.searchsorted(ts, grid[-1] + self.h, side="left"))
+        if not all(self._thrust[i][2] for i in range(first, min(last, len(self._thrust)))):
+            return None  # the service was not in charge of the thrusters for part of it
+        values = np.array([s[1] for s in self._thrust])
+        return interval_means(ts, values, grid, self.h)
+
+    def _row(self, centre: float) -> tuple[Vector, float] | None:
+        half = self.kern.span // 2
+        grid = centre + self.h * np.arange(-half, half + 1, dtype=float)
+        z = self._grid_depth(grid)
+        thrust = self._grid_thrust(grid)
+        if z is None or thrust is None or float(np.min(z)) < self.settings.min_depth_m:
+            return None
+        rows = regression_rows(z, thrust, self.kern)
+        if rows.y.size != 1:
+            return None
+        return rows.h[0], float(rows.y[0])
+
+    def _trim(self) -> None:
+        if self._next is None:
+            return
+        keep = self._next - self.half_span - 2.0 * self.h
+        while len(self._depth) > 2 and self._depth[1][0] < keep:
+            self._depth.popleft()
+        while len(self._thrust) > 1 and self._thrust[1][0] <= keep:
+            self._thrust.popleft()
+
+    def estimate(self, now: float) -> OnlineEstimate:
+        """The current estimate, its confidence and its drift from the configured model."""
+        theta = self.rls.theta
+        std = self.rls.stderr
+        confident = 2.0 * std < self.threshold
+        dev = np.abs(theta - theta_of(self.model)) / self.threshold
+        warm = self._rows * self.h >= self.settings.warmup_s
+        drift = float(np.max(np.where(confident, dev, 0.0))) if warm else 0.0
+        return OnlineEstimate(
+            t=now, theta=(float(theta[0]), float(theta[1]), float(theta[2]), float(theta[3])),
+            stderr=(float(std[0]), float(std[1]), float(std[2]), float(std[3])),
+            confident=(bool(confident[0]), bool(confident[1]), bool(confident[2]),
+                       bool(confident[3])),
+            drift=drift, drifting=self._drifting, data_s=self._rows * self.h)
+
+    def _drift_events(self, now: float, est: OnlineEstimate) -> list[Event]:
+        """One event when a drift has persisted for `drift_hold_s`, one when it clears."""
+        s = self.settings
+        if not self._drifting:
+            if est.drift <= 1.0:
+                self._over_since = None
+                return []
+            if self._over_since is None:
+                self._over_since = now
+            if now - self._over_since < s.drift_hold_s:
+                return []
+            self._drifting = True
+            worst = self._worst(est)
+            sym, new, old = SYMBOLS[worst], est.theta[worst], theta_of(self.model)[worst]
+            return [Event(now, "ident_drift", f"model drift: {sym} {old:.4g} -> {new:.4g}", 4)]
+        if est.drift < s.drift_clear:
+            self._drifting = False
+            self._over_since = None
+            return [Event(now, "ident_drift_cleared", "model drift cleared", 5)]
+        return []
+
+    def _worst(self, est: OnlineEstimate) -> int:
+        dev = np.abs(np.array(est.theta) - theta_of(self.model)) / self.threshold
+        return int(np.argmax(np.where(np.array(est.confident), dev, -1.0)))
+
+    def _adapt(self, now: float, est: OnlineEstimate, events: list[Event]) -> HeaveModel | None:
+        """A bounded model for the controllers, at most once per `adapt_period_s`."""
+        s = self.settings
+        if not s.adapt_controller or est.data_s < s.warmup_s or not any(est.confident):
+            return None
+        if self._last_adapt_t is not None and now - self._last_adapt_t < s.adapt_period_s:
+            return None
+        proposal = bounded_model(s, self.model, np.array(est.theta), np.array(est.confident))
+        current = self._adapted or self.model
+        change = np.abs(theta_of(proposal) - theta_of(current)) / self.threshold
+        if float(np.max(change)) < 0.1:
+            return None
+        self._last_adapt_t = now
+        self._adapted = proposal
+        events.append(Event(now, "ident_adapt",
+                            f"adapted: a{proposal.alpha:.3g} b{proposal.beta:.3g} "
+                            f"g{proposal.gamma:.3g} d{proposal.delta:.3g}"[:50], 5))
+        return replace(proposal)

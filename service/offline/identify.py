@@ -1,0 +1,216 @@
+"""`fathom identify LOG`: least-squares heave-model identification from a trial log (SPEC §4).
+
+Reads a `.tlog` or CSV (`service.offline.logs`), fits θ = [α, β, γ, δ] (`service.offline.trial`
+on the math of `service.core.rls`), prints the parameters with standard errors, the derived
+physical parameters, the fit quality and the excitation warnings; optionally writes JSON, a
+plot (measured vs modelled acceleration, free-run simulation vs measured depth) and the
+`[vehicle.model]` section of a config file. `--manoeuvre URL` first flies the identification
+manoeuvre on a vehicle (`service.offline.manoeuvre`) and then identifies from its log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from config.load import load, update_file
+from config.schema import ConfigError
+from config.settings import Settings
+from config.vehicle import HeaveModel
+from service.core.rls import PARAMS, SYMBOLS, model_of
+from service.offline.logs import THRUST_SOURCES, LogError, TlogOptions, read_log
+from service.offline.trial import Identification, Options, identify_trial, simulate
+
+UNITS = ("1/s", "1/m", "1/kg", "m/s²")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `fathom identify`."""
+    parser.add_argument("log", nargs="?", help="trial log: .tlog or .csv (time_s,depth_m,rpm_pct)")
+    parser.add_argument("--config", help="vehicle config (thruster curve, MAVLink mapping, "
+                                         "the model to compare with); default: shipped Medusa")
+    parser.add_argument("--json", metavar="FILE", help="write the result as JSON")
+    parser.add_argument("--plot", metavar="FILE.png", help="write the fit plots")
+    parser.add_argument("--write-config", metavar="FILE",
+                        help="write the identified [vehicle.model] into this config file")
+    parser.add_argument("--window", type=float, metavar="S",
+                        help="Savitzky–Golay window (s); default [identification].window_s")
+    parser.add_argument("--polyorder", type=int, help="Savitzky–Golay order (default 2)")
+    parser.add_argument("--rate", type=float, metavar="HZ",
+                        help="resampling rate; default: the depth's own median rate")
+    parser.add_argument("--min-depth", type=float, metavar="M",
+                        help="skip rows shallower than this (default "
+                             "[identification].min_depth_m)")
+    parser.add_argument("--thrust-delay", type=float, default=0.0, metavar="S",
+                        help="thrusters act this long after the command (default 0)")
+    parser.add_argument("--depth-latency", type=float, default=0.0, metavar="S",
+                        help="depth was logged this long after it was measured (default 0)")
+    parser.add_argument("--depth-source", choices=("pressure", "vfr_hud", "global_position"),
+                        help="tlog depth message; default [mavlink].depth_source")
+    parser.add_argument("--thrust-source", choices=THRUST_SOURCES, default="auto",
+                        help="tlog thrust message (default auto: the configured sink's)")
+    parser.add_argument("--servo-channel", type=int, default=3,
+                        help="SERVO_OUTPUT_RAW channel for --thrust-source servo")
+    parser.add_argument("--surface-hpa", type=float,
+                        help="surface pressure; default: the lowest pressure in the log")
+    parser.add_argument("--sysid", type=int, help="only messages from this MAVLink system")
+    parser.add_argument("--strict", action="store_true",
+                        help="exit 1 when the trial gets an excitation warning")
+    man = parser.add_argument_group("identification manoeuvre (flies the vehicle)")
+    man.add_argument("--manoeuvre", metavar="URL",
+                     help="fly a PRBS/chirp of thrust through the autopilot at URL (e.g. "
+                          "tcp:127.0.0.1:5760), record it to LOG (default "
+                          "ident-<time>.tlog), then identify")
+    man.add_argument("--kind", choices=("prbs", "chirp"), default="prbs")
+    man.add_argument("--duration", type=float, default=600.0, metavar="S")
+    man.add_argument("--band", type=float, nargs=2, default=(2.0, 8.0),
+                     metavar=("TOP_M", "BOTTOM_M"), help="depth band of the manoeuvre")
+    man.add_argument("--level", type=float, nargs=2, default=(25.0, 90.0),
+                     metavar=("MIN_PCT", "MAX_PCT"), help="PRBS step magnitudes (rpm %%)")
+    man.add_argument("--hold", type=float, nargs=2, default=(2.0, 8.0),
+                     metavar=("MIN_S", "MAX_S"), help="PRBS hold times")
+    man.add_argument("--seed", type=int, default=1)
+
+
+def options_from(args: argparse.Namespace, settings: Settings) -> Options:
+    """Identification options from the command line over the config's defaults."""
+    ident = settings.identification
+    return Options(window_s=args.window if args.window else ident.window_s,
+                   polyorder=args.polyorder if args.polyorder else ident.polyorder,
+                   rate_hz=args.rate,
+                   min_depth_m=(args.min_depth if args.min_depth is not None
+                                else ident.min_depth_m),
+                   thrust_delay_s=args.thrust_delay, depth_latency_s=args.depth_latency)
+
+
+def result_table(ident: Identification, mass: float) -> dict[str, Any]:
+    """The result as plain data (the `--json` document)."""
+    fit = ident.fit
+    model = fit.model(mass)
+    return {
+        "parameters": {name: {"value": float(fit.theta[i]), "stderr": float(fit.stderr[i]),
+                              "unit": UNITS[i]} for i, name in enumerate(PARAMS)},
+        "derived": {"total_mass_kg": model.total_mass, "added_mass_kg": model.added_mass,
+                    "z_w": model.z_w, "z_ww": model.z_ww, "net_buoyancy_n": model.net_buoyancy,
+                    "hold_thrust_n": model.hold_thrust(), "mass_kg": mass},
+        "fit": {"residual_rms_mps2": fit.residual_rms, "condition_number": fit.condition,
+                "rows": fit.samples, "rate_hz": 1.0 / ident.step, "window_samples": ident.window,
+                "duration_s": float(ident.row_t[-1] - ident.row_t[0]) if ident.row_t.size
+                else 0.0},
+        "warnings": list(ident.warnings),
+    }
+
+
+def report(ident: Identification, configured: HeaveModel, source: str) -> str:
+    """The human-readable summary printed by `fathom identify`."""
+    fit = ident.fit
+    model = fit.model(configured.mass)
+    cfg = (configured.alpha, configured.beta, configured.gamma, configured.delta)
+    lines = [f"identified from {source}: {fit.samples} rows at {1.0 / ident.step:.3g} Hz, "
+             f"window {ident.window} samples", "",
+             f"  {'':2} {'value':>11} {'± 1σ':>10} {'configured':>11}  unit"]
+    for i, sym in enumerate(SYMBOLS):
+        lines.append(f"  {sym:2} {fit.theta[i]:11.5g} {fit.stderr[i]:10.2g} {cfg[i]:11.5g}  "
+                     f"{UNITS[i]}")
+    lines += ["", "derived (SPEC §2):",
+              f"  m + Ma  = {model.total_mass:9.3f} kg     Ma = {model.added_mass:8.3f} kg "
+              f"(m = {model.mass:g} kg)",
+              f"  Zw      = {model.z_w:9.3f} kg/s   Zw|w| = {model.z_ww:8.3f} kg/m",
+              f"  W + B   = {model.net_buoyancy:9.4f} N      hold thrust = "
+              f"{model.hold_thrust():.3f} N", "",
+              f"fit: residual RMS {fit.residual_rms:.4f} m/s², condition number "
+              f"{fit.condition:.1f}"]
+    if ident.warnings:
+        lines.append("")
+        lines += [f"warning: {w}" for w in ident.warnings]
+    return "\n".join(lines)
+
+
+def plot(ident: Identification, mass: float, path: str, title: str = "") -> None:
+    """Measured vs modelled acceleration, and a free run of the model vs the measured depth."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    model = ident.fit.model(mass)
+    fig, axes = plt.subplots(3, 1, figsize=(11, 9), sharex=True)
+    ax = axes[0]
+    ax.plot(ident.row_t, ident.accel, ".", ms=2, color="0.5", label="measured z¨ (SG)")
+    ax.plot(ident.row_t, ident.modelled_accel(), lw=1, color="C0", label="identified model")
+    ax.set_ylabel("z¨ (m/s²)")
+    ax.legend(loc="upper right", fontsize=8)
+    ax = axes[1]
+    for k, (a, b) in enumerate(ident.segments):
+        z = ident.depth[a:b]
+        if b - a < 2:
+            continue
+        w0 = float(np.gradient(z[:5], ident.step).mean()) if z.size >= 5 else 0.0
+        zs = simulate(model, ident.grid[a:b], ident.thrust[a:b], float(z[0]), w0)
+        ax.plot(ident.grid[a:b], z, color="0.4", lw=1, label="measured" if k == 0 else None)
+        ax.plot(ident.grid[a:b], zs, color="C1", lw=1,
+                label="free-run simulation" if k == 0 else None)
+    ax.invert_yaxis()
+    ax.set_ylabel("depth (m)")
+    ax.legend(loc="upper right", fontsize=8)
+    ax = axes[2]
+    ax.plot(ident.grid, ident.thrust, color="C2", lw=1)
+    ax.set_ylabel("thrust (N)")
+    ax.set_xlabel("time (s)")
+    th, se = ident.fit.theta, ident.fit.stderr
+    fig.suptitle(title or (f"α={th[0]:.4g}±{se[0]:.2g}  β={th[1]:.4g}±{se[1]:.2g}  "
+                           f"γ={th[2]:.4g}±{se[2]:.2g}  δ={th[3]:.4g}±{se[3]:.2g}"), fontsize=10)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def write_model(path: str, model: HeaveModel) -> None:
+    """Put the identified model into `[vehicle.model]` of a config file (atomic, validated)."""
+    update_file(path, {f"vehicle.model.{name}": float(getattr(model, name))
+                       for name in PARAMS})
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of `fathom identify`."""
+    settings = load(args.config)
+    log = args.log
+    if args.manoeuvre:
+        from service.offline.manoeuvre import fly
+        log = fly(args, settings)
+    if not log:
+        sys.stderr.write("fathom identify: error: give a LOG (or --manoeuvre URL)\n")
+        return 2
+    mav = settings.mavlink
+    topts = TlogOptions(depth_source=args.depth_source or mav.depth_source,
+                        thrust_source=args.thrust_source, servo_channel=args.servo_channel,
+                        surface_hpa=args.surface_hpa, system_id=args.sysid)
+    try:
+        trial = read_log(log, mav, topts, progress=sys.stderr.isatty())
+        ident = identify_trial(trial, settings.vehicle.thrusters, options_from(args, settings),
+                               settings.vehicle.model.mass)
+    except (LogError, ValueError) as exc:
+        sys.stderr.write(f"fathom identify: {exc}\n")
+        return 1
+    configured = settings.vehicle.model
+    print(report(ident, configured, trial.source))
+    table = result_table(ident, configured.mass)
+    table["log"] = str(log)
+    if args.json:
+        Path(args.json).write_text(json.dumps(table, indent=2) + "\n", encoding="utf-8")
+    if args.plot:
+        plot(ident, configured.mass, args.plot)
+        print(f"plot: {args.plot}")
+    if args.write_config:
+        model = model_of(ident.fit.theta, configured.mass)
+        try:
+            write_model(args.write_config, model)
+        except ConfigError as exc:
+            sys.stderr.write(f"fathom identify: not written: {exc}\n")
+            return 1
+        print(f"wrote [vehicle.model] to {args.write_config}")
+    return 1 if args.strict and ident.warnings else 0

@@ -1,0 +1,247 @@
+"""A trial log as arrays, and the offline identification of SPEC §4 on it (no file I/O).
+
+`Trial` holds what every reader produces: depth samples (s, m) and the thruster command
+history (s, rpm %, held until the next command). `identify_trial` resamples depth onto a uniform
+grid (split at gaps), removes spikes, builds the consistent Savitzky–Golay regression rows of
+`service.core.rls`, solves the least squares and says how well the trial excited the model.
+`simulate` free-runs an identified model on the trial's thrust for the comparison plot.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+from scipy.signal import savgol_filter
+
+from config.vehicle import HeaveModel, ThrusterCurve
+from service.core.rls import (
+    SYMBOLS,
+    Fit,
+    interval_means,
+    kernels,
+    least_squares,
+    regression_rows,
+    window_samples,
+)
+
+Vector = npt.NDArray[np.float64]
+
+MIN_ROWS = 150  # fewer regression rows than this (30 s at 5 Hz) is too few samples
+MIN_SPEED_RANGE = 0.2  # m/s: peak-to-peak heave speed below this does not separate α and β
+MIN_REVERSE_SPEED = 0.05  # m/s: both directions of motion must reach at least this
+MAX_CONDITION = 100.0  # of the column-normalised regressor matrix
+MAX_REL_STDERR = 0.2  # a parameter with a larger relative standard error is poorly determined
+GAP_STEPS = 3.0  # a depth gap longer than this many grid steps splits the trial
+TRIM_SIGMA, TRIM_PASSES = 5.0, 3  # rows beyond 5 robust σ of the residual are outliers
+
+
+@dataclass(frozen=True)
+class Trial:
+    """Depth samples and thruster commands from one log."""
+
+    t: Vector  # depth sample times (s), increasing
+    depth: Vector  # m, positive down
+    cmd_t: Vector  # command times (s), increasing
+    cmd_pct: Vector  # rpm %, positive down, held until the next command
+    source: str = ""  # what the readers took the data from
+
+    def __post_init__(self) -> None:
+        if self.t.size != self.depth.size or self.cmd_t.size != self.cmd_pct.size:
+            raise ValueError("trial arrays differ in length")
+
+
+@dataclass(frozen=True)
+class Options:
+    """How to turn a trial into regression rows."""
+
+    window_s: float = 2.2
+    polyorder: int = 2
+    rate_hz: float | None = None  # grid rate; None: the depth's median sample rate
+    min_depth_m: float = 0.3  # rows whose window is shallower are left out (the surface)
+    thrust_delay_s: float = 0.0  # the command acts this much later (thruster delay)
+    depth_latency_s: float = 0.0  # depth samples were logged this much after the fact
+    spike_sigma: float = 6.0  # robust outlier rejection on depth (0: off)
+
+
+@dataclass(frozen=True)
+class Identification:
+    """The fit and what it was fitted on (for reports and plots)."""
+
+    fit: Fit
+    warnings: tuple[str, ...]
+    grid: Vector  # times of the uniform samples used (s)
+    depth: Vector  # resampled depth on the grid (m), NaN across gaps
+    thrust: Vector  # mean thrust per grid interval (N)
+    row_t: Vector  # centre time of each regression row (s)
+    accel: Vector  # the SG acceleration of each row (m/s²)
+    regressors: npt.NDArray[np.float64]  # (n, 4)
+    segments: tuple[tuple[int, int], ...] = field(default=())  # [start, end) grid indices
+    step: float = 0.2
+    window: int = 11
+
+    def modelled_accel(self, model: HeaveModel | None = None) -> Vector:
+        """Acceleration the (identified) model predicts on each row."""
+        theta = self.fit.theta if model is None else np.array(
+            [model.alpha, model.beta, model.gamma, model.delta])
+        pred: Vector = self.regressors @ theta
+        return pred
+
+
+def median_step(t: Vector) -> float:
+    """The typical sample interval of a time series (s)."""
+    d = np.diff(t)
+    d = d[d > 0]
+    if d.size == 0:
+        raise ValueError("need at least two depth samples at distinct times")
+    return float(np.median(d))
+
+
+def despike(z: Vector, sigma: float, passes: int = 6) -> Vector:
+    """Replace spikes by a local cubic fit through their neighbours.
+
+    Each pass fits a Savitzky–Golay cubic (7 samples) and replaces the samples whose residual
+    is a local peak beyond `sigma` robust σ; refitting lets a spike's pull on its neighbours
+    fade and catches back-to-back spikes. Only peaks are touched, so the real curvature at
+    thrust steps survives (a running median would flatten it and bias the identification).
+    """
+    out = z.copy()
+    if sigma <= 0.0 or z.size < 7:
+        return out
+    for _ in range(passes):
+        fit = savgol_filter(out, 7, 3)
+        resid = np.abs(out - fit)
+        thr = sigma * 1.4826 * float(np.median(resid)) + 1e-6
+        peak = resid > thr
+        peak[1:] &= resid[1:] >= resid[:-1]
+        peak[:-1] &= resid[:-1] >= resid[1:]
+        if not np.any(peak):
+            break
+        idx = np.flatnonzero(peak)
+        inner = idx[(idx > 0) & (idx < z.size - 1)]
+        out[inner] = 0.5 * (out[inner - 1] + out[inner + 1])
+        edge = idx[(idx == 0) | (idx == z.size - 1)]
+        out[edge] = fit[edge]
+    return out
+
+
+def resample(trial: Trial, step: float) -> tuple[Vector, Vector, list[tuple[int, int]]]:
+    """Depth on a uniform grid by linear interpolation, NaN where the samples have gaps."""
+    t = trial.t
+    grid = np.arange(math.ceil(t[0] / step) * step, t[-1] + 1e-9, step)
+    z = np.interp(grid, t, trial.depth)
+    idx = np.clip(np.searchsorted(t, grid), 1, t.size - 1)
+    gap = (t[idx] - t[idx - 1]) > GAP_STEPS * step + 1e-9
+    z[gap] = np.nan
+    segments: list[tuple[int, int]] = []
+    start: int | None = None
+    for i, bad in enumerate(gap):
+        if not bad and start is None:
+            start = i
+        elif bad and start is not None:
+            segments.append((start, i))
+            start = None
+    if start is not None:
+        segments.append((start, grid.size))
+    return grid, z, segments
+
+
+def identify_trial(trial: Trial, curve: ThrusterCurve, opts: Options,
+                   mass: float = 30.0) -> Identification:
+    """Least squares of SPEC §4 on a trial; raises ValueError when there is nothing to fit."""
+    keep = np.isfinite(trial.depth)
+    if int(keep.sum()) < 2:
+        raise ValueError("the log holds fewer than two valid depth samples")
+    t_dep = trial.t[keep] - opts.depth_latency_s
+    cleaned = Trial(t_dep, despike(trial.depth[keep], opts.spike_sigma), trial.cmd_t,
+                    trial.cmd_pct, trial.source)
+    step = 1.0 / opts.rate_hz if opts.rate_hz else median_step(t_dep)
+    grid, z, segments = resample(cleaned, step)
+    if trial.cmd_t.size == 0:
+        raise ValueError("the log holds no thruster commands")
+    thrust_cmd = np.array([curve.thrust(float(u)) for u in trial.cmd_pct])
+    thrust = interval_means(trial.cmd_t + opts.thrust_delay_s, thrust_cmd, grid, step)
+    kern = kernels(window_samples(opts.window_s, step), opts.polyorder, step)
+    hs, ys, ts = [], [], []
+    half = kern.span // 2
+    for a, b in segments:
+        rows = regression_rows(z[a:b], thrust[a:b], kern)
+        if rows.y.size == 0:
+            continue
+        centre = rows.index + a
+        zmin = np.array([np.min(z[c - half:c + half + 1]) for c in centre])
+        ok = zmin >= opts.min_depth_m
+        hs.append(rows.h[ok])
+        ys.append(rows.y[ok])
+        ts.append(grid[centre[ok]])
+    if not hs or sum(y.size for y in ys) <= 4:
+        raise ValueError(f"too few samples to identify: the log gives "
+                         f"{sum(y.size for y in ys)} usable rows below "
+                         f"{opts.min_depth_m} m (need > 4, want ≥ {MIN_ROWS})")
+    h, y, row_t = np.vstack(hs), np.concatenate(ys), np.concatenate(ts)
+    fit = least_squares(h, y)
+    for _ in range(TRIM_PASSES):  # rows a leftover spike wrecked: trim and refit
+        resid = np.abs(y - h @ fit.theta)
+        ok = resid <= TRIM_SIGMA * 1.4826 * float(np.median(resid)) + 1e-9
+        if ok.all() or ok.sum() <= 4:
+            break
+        h, y, row_t = h[ok], y[ok], row_t[ok]
+        fit = least_squares(h, y)
+    return Identification(fit=fit, warnings=tuple(excitation_warnings(fit, h)), grid=grid,
+                          depth=z, thrust=thrust, row_t=row_t, accel=y, regressors=h,
+                          segments=tuple(segments), step=step, window=kern.window)
+
+
+def excitation_warnings(fit: Fit, h: npt.NDArray[np.float64]) -> list[str]:
+    """What is wrong with the trial as an identification experiment (empty: nothing)."""
+    out = []
+    w, thrust = h[:, 0], h[:, 2]
+    if fit.samples < MIN_ROWS:
+        out.append(f"too few samples: {fit.samples} rows (want ≥ {MIN_ROWS}, "
+                   f"≈ {MIN_ROWS / 5:.0f} s at 5 Hz)")
+    if thrust.min() >= 0.0 or thrust.max() <= 0.0:
+        out.append("thrust never changes sign: drag and buoyancy cannot be separated "
+                   "(add upward and downward thrust steps)")
+    if w.max() - w.min() < MIN_SPEED_RANGE:
+        out.append(f"speed range too small: ż spans {w.max() - w.min():.2f} m/s "
+                   f"(want ≥ {MIN_SPEED_RANGE} m/s to separate α and β)")
+    elif w.max() < MIN_REVERSE_SPEED or w.min() > -MIN_REVERSE_SPEED:
+        out.append("motion in one direction only: dive and climb")
+    if fit.condition > MAX_CONDITION:
+        out.append(f"ill-conditioned: condition number {fit.condition:.0f} "
+                   f"(> {MAX_CONDITION:.0f})")
+    for i in range(3):
+        rel = fit.stderr[i] / max(abs(fit.theta[i]), 1e-12)
+        if rel > MAX_REL_STDERR:
+            out.append(f"{SYMBOLS[i]} poorly determined: standard error {100 * rel:.0f} % "
+                       "of its value")
+    a, b, g, _ = fit.theta
+    if a > 0.0 or b > 0.0 or g <= 0.0:
+        out.append("unphysical result (α, β must be ≤ 0, γ > 0): the log does not fit the "
+                   "model (wrong thrust source or sign?)")
+    return out
+
+
+def simulate(model: HeaveModel, grid: Vector, thrust: Vector, z0: float, w0: float = 0.0,
+             substeps: int = 10) -> Vector:
+    """Free-run depth of `model` on the grid's mean thrusts (RK4), from (z0, w0); the surface
+    is a hard limit as in the water."""
+    z, w = z0, w0
+    out = np.empty(grid.size)
+    step = float(np.median(np.diff(grid))) if grid.size > 1 else 0.0
+    h = step / substeps
+    for i in range(grid.size):
+        out[i] = z
+        f = float(thrust[i])
+        for _ in range(substeps):
+            k1 = model.acceleration(w, f)
+            k2 = model.acceleration(w + 0.5 * h * k1, f)
+            k3 = model.acceleration(w + 0.5 * h * k2, f)
+            k4 = model.acceleration(w + h * k3, f)
+            z += h * (w + (w + 0.5 * h * k1) * 2 + (w + 0.5 * h * k2) * 2 + (w + h * k3)) / 6
+            w += h * (k1 + 2 * k2 + 2 * k3 + k4) / 6
+            if z < 0.0:
+                z, w = 0.0, max(w, 0.0)
+    return out
