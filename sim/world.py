@@ -266,6 +266,15 @@ class _Periodic(Generic[R]):
         """One reading of the plant's truth now (None: the sensor sees nothing)."""
         raise NotImplementedError
 
+    def next_event_t(self) -> float | None:
+        """When this sensor next has something to do (a sample or a delivery); None: now.
+
+        A fast simulator steps the plant straight to these instants instead of polling.
+        """
+        if self._next_t is None:
+            return None
+        return min(self._next_t, self._pipe[0][0]) if self._pipe else self._next_t
+
     def _due(self, t: float) -> bool:
         if self._next_t is None:
             self._next_t = t + self.phase_s

@@ -1,0 +1,179 @@
+"""The in-process closed loop: Fathom's real `ControlCore` against the simulated world.
+
+The core is engaged through `ControlCore.engage` and given targets through `set_setpoint`,
+exactly as the runtime does for a ground station, and it sees the world only through the
+sensor models. The plant is stepped from one event to the next (sensor samples, ticks), so a
+run costs about one core tick per control period. Deterministic for a given seed.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from config.load import with_overrides
+from config.settings import Settings
+from service.core.tick import ControlCore, Event, TickInputs
+from service.core.types import Measurement, Mode, Setpoint
+from sim.scenarios import Scenario
+from sim.world import Plant, tilt_compensate
+
+Array = npt.NDArray[np.float64]
+COLUMNS = ("t", "reference", "filtered_reference", "value", "estimate", "velocity",
+           "thrust_n", "rpm_pct", "depth", "altitude", "floor", "delta_hat", "engaged",
+           "reasons")
+
+
+@dataclass
+class Trace:
+    """One row per tick. `value` is the true controlled quantity (depth or altitude);
+    `reference` the raw target (NaN while disengaged), `filtered_reference` the core's r."""
+
+    scenario: Scenario
+    controller: str
+    seed: int
+    settings: Settings
+    columns: dict[str, Array]
+    events: list[Event] = field(default_factory=list)
+    delta_true: float = 0.0
+    floor_contacts: int = 0
+
+    def __getitem__(self, name: str) -> Array:
+        """A column by name."""
+        return self.columns[name]
+
+    def write_csv(self, path: str | Path) -> Path:
+        """Write the trace as CSV (header = COLUMNS)."""
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        with p.open("w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh)
+            w.writerow(COLUMNS)
+            cols = [self.columns[c] for c in COLUMNS]
+            for row in zip(*cols, strict=True):
+                w.writerow([f"{v:.6g}" if math.isfinite(v) else "" for v in row])
+        return p
+
+
+def settings_for(scenario: Scenario, base: Settings) -> Settings:
+    """The Fathom settings a scenario runs with (its dotted overrides applied)."""
+    return with_overrides(base, dict(scenario.settings)) if scenario.settings else base
+
+
+def _check(scenario: Scenario, controller: str) -> None:
+    if controller not in scenario.controllers():
+        from config.schema import ConfigError
+        raise ConfigError(f"controller: {controller!r} cannot run {scenario.name!r} (a "
+                          f"{scenario.frame} scenario); use {' or '.join(scenario.controllers())}")
+
+
+def run(scenario: Scenario, controller: str | None = None, settings: Settings | None = None,
+        seed: int = 1) -> Trace:
+    """Run `scenario` with `controller` (the scenario's own by default); returns the trace."""
+    controller = controller or scenario.controller
+    _check(scenario, controller)
+    s = settings_for(scenario, settings if settings is not None else Settings())
+    rng = np.random.default_rng(seed)
+    true_model = scenario.plant.model(s.vehicle.model)
+    p = scenario.plant
+    plant = Plant(true_model, s.vehicle.thrusters, z0=scenario.z0, lag_s=p.lag_s,
+                  delay_s=p.delay_s, dead_zone_pct=p.dead_zone_pct, floor=scenario.floor,
+                  disturbance=scenario.disturbance, attitude=scenario.attitude)
+    depth_cell = replace(scenario.depth_sensor)
+    sounder = replace(scenario.altimeter) if scenario.floor is not None else None
+    imu = replace(scenario.attitude_sensor) if scenario.floor is not None else None
+    core = ControlCore(s)
+    core.set_mode(0.0, Mode.for_controller(controller))
+    frame = scenario.frame
+
+    dt = 1.0 / s.mavlink.tick_hz
+    n = math.floor(scenario.duration_s / dt + 1e-9) + 1
+    cols = {c: np.full(n, np.nan) for c in COLUMNS}
+    events: list[Event] = []
+    pending: list[Measurement] = []
+    roll_pitch = (0.0, 0.0)
+    points = list(scenario.points)
+    next_point = 0
+    wanted: float | None = None  # the scenario's current target; None: disengaged
+    rpm = 0.0
+
+    def sample(t: float) -> None:
+        nonlocal roll_pitch
+        y = depth_cell.sample(t, plant, rng)
+        if y is not None:
+            pending.append(Measurement(t, "depth", y, math.isfinite(y)))
+        if imu is not None:
+            att = imu.sample(t, plant, rng)
+            if att is not None:
+                roll_pitch = att
+        if sounder is not None:
+            r = sounder.sample(t, plant, rng)
+            if r is not None:
+                h = tilt_compensate(r, *roll_pitch)
+                pending.append(Measurement(t, "altitude", h, math.isfinite(h)))
+
+    sensors = [x for x in (depth_cell, imu, sounder) if x is not None]
+    for k in range(n):
+        now = k * dt
+        # advance the world to `now`, stopping at every sensor event on the way
+        while True:
+            due = [e for e in (x.next_event_t() for x in sensors) if e is not None]
+            te = min(due) if due else now
+            if te > now + 1e-9:
+                te = now
+            if te > plant.t + 1e-12:
+                plant.step(te - plant.t, rpm)
+            sample(te)
+            if te >= now - 1e-9:
+                break
+        # the operator: reference points become setpoints, "off" disengages
+        while next_point < len(points) and points[next_point][0] <= now + 1e-9:
+            wanted = points[next_point][1]
+            next_point += 1
+            if wanted is None:
+                core.disengage(now, "scenario: pause")
+            else:
+                core.set_setpoint(now, Setpoint(frame, wanted))
+        if wanted is not None and not core.engaged and now >= scenario.engage_s - 1e-9 \
+                and not core.latched:
+            if core.mode is not Mode.for_controller(controller):
+                core.set_mode(now, Mode.for_controller(controller))
+            core.set_setpoint(now, Setpoint(frame, wanted))
+            core.engage(now)
+        out = core.tick(TickInputs(now, tuple(pending)))
+        pending.clear()
+        events.extend(out.events)
+        cmd = out.command
+        rpm = cmd.rpm_pct if cmd.active else 0.0
+        rec = out.record
+        est, ref = rec.estimate, rec.reference
+        alt = plant.altitude()
+        value = plant.z if frame == "depth" else (alt if alt is not None else math.nan)
+        row = cols
+        row["t"][k] = now
+        row["reference"][k] = wanted if (wanted is not None and core.engaged) else math.nan
+        row["filtered_reference"][k] = ref.r if (ref is not None and core.engaged) else math.nan
+        row["value"][k] = value
+        if est is not None:
+            row["estimate"][k] = est.z if frame == "depth" else (
+                est.altitude if est.altitude is not None else math.nan)
+            row["delta_hat"][k] = est.delta
+        row["velocity"][k] = plant.w
+        row["thrust_n"][k] = cmd.thrust_n if cmd.active else 0.0
+        row["rpm_pct"][k] = rpm
+        row["depth"][k] = plant.z
+        row["altitude"][k] = alt if alt is not None else math.nan
+        fd = plant.floor_depth()
+        row["floor"][k] = fd if fd is not None else math.nan
+        row["engaged"][k] = 1.0 if core.engaged else 0.0
+        row["reasons"][k] = float(rec.reasons)
+    return Trace(scenario, controller, seed, s, cols, events,
+                 delta_true=true_model.delta + (
+                     true_model.gamma * scenario.disturbance.bias_n
+                     if scenario.disturbance is not None else 0.0),
+                 floor_contacts=plant.floor_contacts)

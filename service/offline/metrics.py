@@ -1,0 +1,173 @@
+"""Tracking metrics of a closed-loop trace (INTERFACES §1 `fathom sim --json`), plus extras.
+
+All errors are of the *true* controlled value (not the measurement) against the raw target,
+over the ticks the controller was engaged, unless the name says otherwise:
+- `overshoot_m` / `overshoot_pct`: the largest excursion past a step's new target, in metres
+  and in % of that step's size, over every step of the run;
+- `settling_time_s`: from the last step until the error stays inside 5 % of that step
+  (None when it never settles before the next point or the end);
+- `steady_pp_m`: peak-to-peak of the error against the *filtered* reference over the last
+  20 % of the run (with a constant target: the steady oscillation of the output);
+- `diverged`: a non-finite state, a failsafe, or the filtered-reference error over the last
+  20 % beyond `DIVERGED_M`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from service.core.types import Reason
+from service.offline.closed_loop import Array, Trace
+
+DIVERGED_M = 1.0  # error to the filtered reference, in the last 20 %, that counts as lost
+SETTLE_BAND = 0.05  # 5 % of the step
+RECOVERY_BAND_M = 0.05  # disturbance recovery: back within 5 cm of the reference
+MIN_STEP_M = 0.05  # smaller target changes are not steps
+
+
+@dataclass(frozen=True)
+class Step:
+    """One target change the controller had to follow."""
+
+    t: float
+    start: float
+    target: float
+    end_t: float  # next target change or the end of the run
+
+
+def steps(trace: Trace) -> list[Step]:
+    """The engaged target changes of a trace, each with the window it ruled."""
+    t, ref, y = trace["t"], trace["reference"], trace["value"]
+    out: list[Step] = []
+    prev = math.nan
+    starts: list[tuple[float, float, float]] = []
+    for k in range(len(t)):
+        r = ref[k]
+        if not math.isfinite(r):
+            prev = math.nan
+            continue
+        if not math.isfinite(prev):  # engaged (again): a step from where the vehicle is
+            starts.append((float(t[k]), float(y[k]), float(r)))
+        elif abs(r - prev) > 1e-12:
+            starts.append((float(t[k]), float(prev), float(r)))
+        prev = r
+    ends = [s[0] for s in starts[1:]] + [float(t[-1]) + 1e-9]
+    onset = trace.scenario.disturbance_onset()  # a step response ends where a push begins
+    if onset is not None:
+        ends = [min(e, onset) if t0 < onset else e for (t0, _, _), e in zip(starts, ends,
+                                                                            strict=True)]
+    for (t0, a, b), t1 in zip(starts, ends, strict=True):
+        if abs(b - a) >= MIN_STEP_M:
+            out.append(Step(t0, a, b, t1))
+    return out
+
+
+def _window(t: Array, a: float, b: float) -> Array:
+    return np.asarray((t >= a - 1e-9) & (t < b), dtype=bool)
+
+
+def settling_time(trace: Trace, step: Step) -> float | None:
+    """Time from `step` until |error| stays within 5 % of its size (None: never)."""
+    t, y = trace["t"], trace["value"]
+    m = _window(t, step.t, step.end_t)
+    band = SETTLE_BAND * abs(step.target - step.start)
+    outside = np.abs(y[m] - step.target) > band
+    if not outside.any():
+        return 0.0
+    last = int(np.nonzero(outside)[0][-1])
+    tw = t[m]
+    if last == len(tw) - 1:
+        return None
+    return float(tw[last + 1] - step.t)
+
+
+def overshoot(trace: Trace, step: Step) -> float:
+    """Largest excursion past the step's target (m, ≥ 0)."""
+    t, y = trace["t"], trace["value"]
+    m = _window(t, step.t, step.end_t)
+    if not m.any():
+        return 0.0
+    sign = 1.0 if step.target > step.start else -1.0
+    return max(0.0, float(np.max(sign * (y[m] - step.target))))
+
+
+def recovery(trace: Trace, onset: float) -> tuple[float, float | None]:
+    """Peak |error| after a disturbance starting at `onset`, and the time until the error is
+    back inside RECOVERY_BAND_M for good (None: not before the end)."""
+    t, err = trace["t"], trace["value"] - trace["reference"]
+    m = (t >= onset) & np.isfinite(err)
+    if not m.any():
+        return 0.0, None
+    e = np.abs(err[m])
+    outside = e > RECOVERY_BAND_M
+    if not outside.any():
+        return float(e.max()), 0.0
+    last = int(np.nonzero(outside)[0][-1])
+    tw = t[m]
+    return float(e.max()), (None if last == len(tw) - 1 else float(tw[last + 1] - onset))
+
+
+def compute(trace: Trace) -> dict[str, object]:
+    """The metrics of INTERFACES §1 (exact keys first), then the extras."""
+    t = trace["t"]
+    engaged = trace["engaged"] > 0.5
+    err = trace["value"] - trace["reference"]
+    scored = engaged & np.isfinite(err)
+    track = trace["value"] - trace["filtered_reference"]
+    tail = t >= t[-1] - 0.2 * (t[-1] - t[0])
+    tail_track = track[tail & scored]
+    e = err[scored]
+    st = steps(trace)
+    os_m = [overshoot(trace, s) for s in st]
+    os_pct = [100.0 * o / abs(s.target - s.start) for o, s in zip(os_m, st, strict=True)]
+    rpm = trace["rpm_pct"][engaged]
+    sat = (trace["reasons"][engaged].astype(np.int64) & int(Reason.THRUST_SATURATED)) != 0
+    failsafes = [ev for ev in trace.events if ev.code == "failsafe"]
+    finite = bool(np.all(np.isfinite(trace["value"])) and np.all(np.isfinite(trace["velocity"])))
+    tail_err = float(np.max(np.abs(tail_track))) if tail_track.size else math.inf
+    diverged = (not finite) or bool(failsafes) or not tail_err <= DIVERGED_M
+    metrics: dict[str, object] = {
+        "rms_error_m": _f(np.sqrt(np.mean(e**2)) if e.size else math.nan),
+        "max_abs_error_m": _f(np.max(np.abs(e)) if e.size else math.nan),
+        "overshoot_m": _f(max(os_m, default=0.0)),
+        "overshoot_pct": _f(max(os_pct, default=0.0)),
+        "settling_time_s": _f(settling_time(trace, st[-1])) if st else None,
+        "steady_pp_m": _f(np.ptp(tail_track) if tail_track.size else math.nan),
+        "u_rms_pct": _f(np.sqrt(np.mean(rpm**2)) if rpm.size else 0.0),
+        "saturation_fraction": _f(np.mean(sat) if sat.size else 0.0),
+        "diverged": diverged,
+    }
+    tr = track[scored]
+    metrics["rms_tracking_error_m"] = _f(np.sqrt(np.mean(tr**2)) if tr.size else math.nan)
+    metrics["max_tracking_error_m"] = _f(np.max(np.abs(tr)) if tr.size else math.nan)
+    metrics["first_step_overshoot_pct"] = _f(os_pct[0]) if os_pct else None
+    metrics["first_step_settling_s"] = _f(settling_time(trace, st[0])) if st else None
+    onset = trace.scenario.disturbance_onset()
+    if onset is not None:
+        peak, rec = recovery(trace, onset)
+        metrics["disturbance_peak_m"] = _f(peak)
+        metrics["recovery_time_s"] = _f(rec) if rec is not None else None
+    dh = trace["delta_hat"]
+    metrics["delta_hat_final"] = _f(dh[-1])
+    metrics["delta_true"] = _f(trace.delta_true)
+    metrics["failsafes"] = len(failsafes)
+    metrics["floor_contacts"] = trace.floor_contacts
+    return metrics
+
+
+def _f(v: float | np.floating | None) -> float | None:
+    """A JSON-safe float (None for NaN/inf), rounded to what a table shows."""
+    if v is None:
+        return None
+    x = float(v)
+    return round(x, 6) if math.isfinite(x) else None
+
+
+def result(trace: Trace, trace_path: str | None = None) -> dict[str, object]:
+    """The `fathom sim --json` document of INTERFACES §1 for one run."""
+    return {"scenario": trace.scenario.name, "controller": trace.controller,
+            "duration_s": float(trace.scenario.duration_s), "seed": trace.seed,
+            "metrics": compute(trace), "trace": trace_path}

@@ -1,0 +1,108 @@
+"""Thesis-style plots of closed-loop runs and the Monte-Carlo stability map (matplotlib, Agg).
+
+One time axis carries what the thesis's figures 9–14 show: the raw reference, the filtered
+reference, the true depth (or altitude), the thruster command × 0.1 (rpm %) and the vertical
+velocity. Altitude runs get a second panel with depth and the sea floor.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from service.offline.closed_loop import Trace
+
+COLOURS = {"simple": ("tab:green", "tab:red", "tab:blue"),
+           "precise": ("tab:purple", "tab:orange", "tab:cyan"),
+           "altitude": ("tab:green", "tab:red", "tab:blue")}
+
+
+def _title(trace: Trace) -> str:
+    sc = trace.scenario
+    fig = f" — cf. thesis {sc.thesis_figure}" if sc.thesis_figure else ""
+    return f"{sc.name}: {sc.description}{fig}"
+
+
+def plot_runs(traces: Sequence[Trace], path: str | Path, title: str | None = None) -> Path:
+    """Plot one or more runs of the same scenario (e.g. simple and precise) on one figure."""
+    if not traces:
+        raise ValueError("nothing to plot")
+    first = traces[0]
+    altitude = first.scenario.frame == "altitude"
+    rows = 2 if altitude else 1
+    fig, axes = plt.subplots(rows, 1, figsize=(11, 4.8 * rows), sharex=True, squeeze=False)
+    ax = axes[0][0]
+    t = first["t"]
+    what = "altitude" if altitude else "depth"
+    ax.plot(t, first["reference"], color="navy", lw=1.6, label=f"{what} reference [m]")
+    compare = len(traces) > 1
+    for tr in traces:
+        c_y, c_u, c_w = COLOURS.get(tr.controller, COLOURS["simple"])
+        tag = f" ({tr.controller})" if compare else ""
+        ax.plot(tr["t"], tr["filtered_reference"], color=c_y, lw=0.9, ls=":",
+                label=f"filtered reference{tag} [m]")
+        ax.plot(tr["t"], tr["value"], color=c_y, lw=1.4, label=f"simulated {what}{tag} [m]")
+        ax.plot(tr["t"], 0.1 * tr["rpm_pct"], color=c_u, lw=0.8,
+                label=f"thruster command ×0.1{tag} [% rpm]")
+        ax.plot(tr["t"], tr["velocity"], color=c_w, lw=0.9,
+                label=f"vertical velocity{tag} [m/s]")
+    ax.axhline(0.0, color="grey", lw=0.5)
+    ax.set_ylabel("m, m/s, % rpm × 0.1")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=7, ncol=2 if compare else 1)
+    ax.set_title(title or _title(first), fontsize=9)
+    if altitude:
+        ax2 = axes[1][0]
+        ax2.plot(t, first["floor"], color="saddlebrown", lw=1.6, label="sea floor depth [m]")
+        for tr in traces:
+            c_y = COLOURS.get(tr.controller, COLOURS["simple"])[0]
+            ax2.plot(tr["t"], tr["depth"], color=c_y, lw=1.2, label=f"depth ({tr.controller}) [m]")
+            ax2.plot(tr["t"], tr["floor"] - tr["reference"], color="navy", lw=0.6, ls="--",
+                     label="floor − altitude reference [m]")
+        ax2.invert_yaxis()
+        ax2.set_ylabel("depth [m]")
+        ax2.grid(True, alpha=0.3)
+        ax2.legend(loc="best", fontsize=7)
+    axes[-1][0].set_xlabel("time [s]")
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def plot_stability_map(x: Sequence[float], y: Sequence[float], stable: Sequence[bool],
+                       colour: Sequence[float], labels: tuple[str, str], path: str | Path,
+                       title: str, colour_label: str = "steady peak-to-peak [m]") -> Path:
+    """Scatter of Monte-Carlo draws over two scale factors: stable runs coloured by `colour`,
+    diverged runs as red crosses."""
+    xs, ys = np.asarray(x, float), np.asarray(y, float)
+    ok = np.asarray(stable, bool)
+    c = np.asarray([v if v is not None and math.isfinite(v) else np.nan for v in colour], float)
+    fig, ax = plt.subplots(figsize=(7, 5.5))
+    if ok.any():
+        sc = ax.scatter(xs[ok], ys[ok], c=c[ok], cmap="viridis", s=14, label="stable")
+        fig.colorbar(sc, ax=ax, label=colour_label)
+    if (~ok).any():
+        ax.scatter(xs[~ok], ys[~ok], marker="x", color="red", s=24, label="diverged")
+    ax.axvline(1.0, color="grey", lw=0.5)
+    ax.axhline(1.0, color="grey", lw=0.5)
+    ax.set_xlabel(f"{labels[0]} (true / configured)")
+    ax.set_ylabel(f"{labels[1]} (true / configured)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

@@ -1,0 +1,183 @@
+"""`fathom sim`: run a scenario in process against the real control core; metrics, JSON, CSV, plots.
+
+    fathom sim step --controller simple
+    fathom sim quick-steps-noise --compare simple,precise --plot out.png --json out.json
+    fathom sim --scenario-file my.toml --json my.json
+    fathom sim mismatch-50 --montecarlo 1000 --map alpha,gamma --plot map.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from config.load import load
+from config.schema import ConfigError
+from service.offline import closed_loop, metrics, montecarlo, plots
+from sim import scenarios
+
+TABLE_KEYS = ("rms_error_m", "max_abs_error_m", "overshoot_m", "overshoot_pct",
+              "settling_time_s", "steady_pp_m", "u_rms_pct", "saturation_fraction", "diverged",
+              "max_tracking_error_m", "recovery_time_s", "disturbance_peak_m",
+              "delta_hat_final", "delta_true")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of `fathom sim` (INTERFACES §1)."""
+    parser.add_argument("scenario", nargs="?", metavar="SCENARIO",
+                        help="catalog scenario: " + ", ".join(scenarios.CATALOG))
+    parser.add_argument("--controller", choices=("simple", "precise", "altitude"),
+                        help="controller to run (default: the scenario's)")
+    parser.add_argument("--scenario-file", metavar="FILE.toml",
+                        help="a user scenario (schema in docs/simulation.md)")
+    parser.add_argument("--config", metavar="FILE", help="Fathom config (default: shipped)")
+    parser.add_argument("--seed", type=int, default=1, help="noise seed (default 1)")
+    parser.add_argument("--duration", type=float, metavar="S", help="override the run length")
+    parser.add_argument("--json", metavar="FILE", help="write the metrics document here")
+    parser.add_argument("--csv", metavar="FILE",
+                        help="write the trace here (default: beside --json, .csv)")
+    parser.add_argument("--plot", metavar="FILE.png", help="write a thesis-style plot "
+                        "(with --montecarlo: the stability map)")
+    parser.add_argument("--compare", metavar="A,B",
+                        help="run several controllers, e.g. simple,precise, on one figure")
+    parser.add_argument("--list", action="store_true", help="list the catalog and exit")
+    parser.add_argument("--montecarlo", type=int, metavar="N",
+                        help="N runs with drawn mismatch (±spread on α β γ δ), noise seeds "
+                             "and disturbance sizes")
+    parser.add_argument("--spread", type=float, default=0.5,
+                        help="Monte-Carlo parameter spread (default 0.5 = ±50 %%)")
+    parser.add_argument("--delay-max", type=float, default=0.0, metavar="S",
+                        help="Monte-Carlo: also draw a thruster delay in [0, S]")
+    parser.add_argument("--map", default="alpha,gamma", metavar="X,Y",
+                        help="Monte-Carlo stability-map axes, two of "
+                             + ", ".join(montecarlo.FACTORS) + " (default alpha,gamma)")
+    parser.add_argument("--workers", type=int, help="Monte-Carlo processes (default: cores)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _scenario(args: argparse.Namespace) -> scenarios.Scenario:
+    if args.scenario_file:
+        if args.scenario:
+            raise ConfigError("give SCENARIO or --scenario-file, not both")
+        sc = scenarios.load_file(args.scenario_file)
+    elif args.scenario:
+        sc = scenarios.get(args.scenario)
+    else:
+        raise ConfigError("SCENARIO: required (or --scenario-file); --list shows the catalog")
+    if args.duration is not None:
+        if args.duration <= 0.0:
+            raise ConfigError(f"--duration: got {args.duration}; expected a positive number")
+        sc = replace(sc, duration_s=args.duration)
+    return sc
+
+
+def _fmt(v: object) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def table(docs: list[dict[str, object]]) -> str:
+    """The metrics of one or more runs side by side, as aligned text."""
+    names = [str(d["controller"]) for d in docs]
+    rows = [("metric", *names)]
+    for key in TABLE_KEYS:
+        vals = [d["metrics"].get(key) for d in docs]  # type: ignore[attr-defined]
+        if all(v is None for v in vals) and key in ("recovery_time_s", "disturbance_peak_m"):
+            continue
+        rows.append((key, *(_fmt(v) for v in vals)))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True))
+                     for r in rows)
+
+
+def _list() -> int:
+    for sc in scenarios.CATALOG.values():
+        print(f"{sc.name:18s} {sc.frame:8s} {sc.duration_s:5.0f} s  {sc.description}")
+    return 0
+
+
+def _controllers(args: argparse.Namespace, sc: scenarios.Scenario) -> list[str]:
+    if args.compare:
+        names = [c.strip() for c in args.compare.split(",") if c.strip()]
+        bad = [c for c in names if c not in sc.controllers()]
+        if bad or not names:
+            raise ConfigError(f"--compare: got {args.compare!r}; {sc.name} runs "
+                              f"{', '.join(sc.controllers())}")
+        return names
+    return [args.controller or sc.controller]
+
+
+def _montecarlo(args: argparse.Namespace, sc: scenarios.Scenario) -> int:
+    axes = [a.strip() for a in args.map.split(",")]
+    if len(axes) != 2 or any(a not in montecarlo.FACTORS for a in axes):
+        raise ConfigError(f"--map: got {args.map!r}; expected two of "
+                          + ", ".join(montecarlo.FACTORS))
+    if args.montecarlo < 1:
+        raise ConfigError(f"--montecarlo: got {args.montecarlo}; expected N ≥ 1")
+    if not 0.0 <= args.spread < 1.0:
+        raise ConfigError(f"--spread: got {args.spread}; expected a number in [0, 1)")
+    settings = load(args.config)
+    controller = _controllers(args, sc)[0]
+    mc = montecarlo.run(sc, controller, settings, args.montecarlo, seed=args.seed,
+                        spread=args.spread, delay_max_s=args.delay_max, workers=args.workers,
+                        progress=not args.no_progress)
+    summary = mc.summary()
+    print(f"{sc.name} / {controller}: {summary['runs']} runs, stable "
+          f"{100 * float(summary['stable_fraction']):.1f} %")  # type: ignore[arg-type]
+    med, worst = summary["median"], summary["worst"]
+    print(f"{'metric':22s}  {'median':>10s}  {'worst':>10s}")
+    for key in montecarlo.WORST_IS_MAX:
+        print(f"{key:22s}  {_fmt(med[key]):>10s}  {_fmt(worst[key]):>10s}")  # type: ignore[index]
+    if args.json:
+        doc = dict(summary)
+        doc["spread"], doc["seed"] = args.spread, args.seed
+        doc["samples"] = [r.as_dict() for r in mc.runs]
+        Path(args.json).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+    if args.plot:
+        x, y = mc.factor(axes[0]), mc.factor(axes[1])
+        plots.plot_stability_map(
+            x, y, mc.stable(), mc.column("steady_pp_m"),
+            (axes[0], axes[1]), args.plot,
+            f"{sc.name} / {controller}: {len(x)} draws (±{100 * args.spread:.0f} % on α β γ δ), "
+            f"stable {100 * float(summary['stable_fraction']):.1f} %")  # type: ignore[arg-type]
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of `fathom sim`."""
+    if args.list:
+        return _list()
+    sc = _scenario(args)
+    if args.montecarlo is not None:
+        return _montecarlo(args, sc)
+    settings = load(args.config)
+    names = _controllers(args, sc)
+    traces = [closed_loop.run(sc, c, settings, seed=args.seed) for c in names]
+    csv_base = Path(args.csv) if args.csv else (Path(args.json).with_suffix(".csv")
+                                                 if args.json else None)
+    docs = []
+    for tr in traces:
+        path = None
+        if csv_base is not None:
+            p = csv_base if len(traces) == 1 else csv_base.with_name(
+                f"{csv_base.stem}-{tr.controller}{csv_base.suffix}")
+            path = str(tr.write_csv(p))
+        docs.append(metrics.result(tr, path))
+    print(f"{sc.name}: {sc.description} ({sc.duration_s:g} s, seed {args.seed})")
+    print(table(docs))
+    if args.json:
+        doc = docs[0] if len(docs) == 1 else {"scenario": sc.name, "compare": docs}
+        Path(args.json).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+    if args.plot:
+        plots.plot_runs(traces, args.plot)
+    if any(d["metrics"]["diverged"] for d in docs):  # type: ignore[index]
+        sys.stderr.write("warning: a run diverged\n")
+    return 0
