@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import asyncio
 import os
+import signal
 import socket
 import time
 from collections.abc import Iterator
@@ -10,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from service.runtime.notify import SystemdNotifier
+from service.runtime.notify import SystemdNotifier, install_stall_hook
 
 
 @pytest.fixture
@@ -100,3 +102,31 @@ def test_watchdog_interval_from_usec_and_only_for_our_pid() -> None:
     assert SystemdNotifier({"WATCHDOG_USEC": "soon"}).watchdog_interval_s() is None
     assert SystemdNotifier({"WATCHDOG_USEC": "1", "WATCHDOG_PID": "x"}).watchdog_interval_s() \
         is None
+
+
+def test_watchdog_tick_pings_at_a_quarter_of_the_period(
+        listener: tuple[socket.socket, str]) -> None:
+    sock, path = listener
+    n = SystemdNotifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "4000000"})
+    assert n.ping_period_s == 1.0
+    sent = [n.watchdog_tick(t / 10) for t in range(0, 35)]  # 10 Hz ticks over 3.4 s
+    assert sent.count(True) == 4  # t = 0, 1, 2, 3 s
+    assert [sock.recv(4096) for _ in range(4)] == [b"WATCHDOG=1"] * 4
+    assert not SystemdNotifier({"NOTIFY_SOCKET": path}).watchdog_tick(0.0)  # not watched
+
+
+def test_stall_hook_is_absent_without_the_variable_and_blocks_the_loop_with_it() -> None:
+    async def scenario() -> float:
+        loop = asyncio.get_running_loop()
+        assert install_stall_hook(loop, {}) is None
+        assert not loop.remove_signal_handler(signal.SIGUSR1)
+        assert install_stall_hook(loop, {"FATHOM_TEST_STALL_S": "0.3"}) == 0.3
+        try:
+            t0 = time.monotonic()
+            os.kill(os.getpid(), signal.SIGUSR1)
+            await asyncio.sleep(0.05)  # the handler runs on the loop and holds it
+            return time.monotonic() - t0
+        finally:
+            loop.remove_signal_handler(signal.SIGUSR1)
+
+    assert asyncio.run(scenario()) >= 0.3

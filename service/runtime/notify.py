@@ -5,15 +5,23 @@ sent to the AF_UNIX SOCK_DGRAM socket named by `$NOTIFY_SOCKET` (a filesystem pa
 abstract socket when it starts with `@`). Without that variable — a terminal, a test, a
 container without systemd — every call is a silent no-op. A notification must never take the
 control loop down, so no method raises into the caller: failures are counted in `errors`.
+
+Test hook (documented in docs/deploy.md): with `$FATHOM_TEST_STALL_S` set, `install_stall_hook`
+makes SIGUSR1 block the event loop for that many seconds, so a test can stall the control
+tick for real and watch the WATCHDOG pings stop. Without the variable nothing is installed.
 """
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import os
+import signal
 import socket
 import time
 from collections.abc import Mapping
+
+STALL_ENV = "FATHOM_TEST_STALL_S"
 
 
 def _socket_address(value: str) -> str | bytes | None:
@@ -42,6 +50,10 @@ class SystemdNotifier:
         self._sock: socket.socket | None = None
         self.errors = 0
         self.sent = 0
+        self._last_ping: float | None = None
+        interval = self.watchdog_interval_s()
+        # Ping at a quarter of the watchdog period: two missed pings still leave margin.
+        self.ping_period_s = interval / 4 if interval is not None else None
 
     @property
     def enabled(self) -> bool:
@@ -79,6 +91,18 @@ class SystemdNotifier:
     def watchdog(self) -> bool:
         """Keep-alive ping `WATCHDOG=1`; send it from the work loop, not from a timer thread."""
         return self.notify("WATCHDOG=1")
+
+    def watchdog_tick(self, now: float) -> bool:
+        """Ping from the control tick, at most every `ping_period_s` (monotonic `now`, s).
+
+        Sends nothing when systemd watches no watchdog for us (no `$WATCHDOG_USEC`).
+        """
+        if self.ping_period_s is None or self.address is None:
+            return False
+        if self._last_ping is not None and now - self._last_ping < self.ping_period_s:
+            return False
+        self._last_ping = now
+        return self.watchdog()
 
     def watchdog_trigger(self) -> bool:
         """Ask the manager to act as if the watchdog expired (`WATCHDOG=trigger`)."""
@@ -132,3 +156,24 @@ class SystemdNotifier:
             with contextlib.suppress(OSError):
                 self._sock.close()
             self._sock = None
+
+
+def install_stall_hook(loop: asyncio.AbstractEventLoop,
+                       environ: Mapping[str, str] | None = None) -> float | None:
+    """Test-only: SIGUSR1 blocks `loop` for `$FATHOM_TEST_STALL_S` seconds; returns that or None.
+
+    The handler runs on the loop itself and sleeps synchronously, exactly like a tick stuck in
+    a blocking call: no tick runs, so no WATCHDOG=1 is sent, and systemd's watchdog fires.
+    """
+    env = os.environ if environ is None else environ
+    try:
+        seconds = float(env.get(STALL_ENV, ""))
+    except ValueError:
+        return None
+    if not seconds > 0:
+        return None
+    try:
+        loop.add_signal_handler(signal.SIGUSR1, time.sleep, seconds)
+    except (NotImplementedError, RuntimeError, ValueError):
+        return None
+    return seconds
