@@ -1,0 +1,81 @@
+"""The ground-station microservices of component 191 bundled for the runtime's GCS link.
+
+One object the runtime plugs in with three calls: `handle(msg, now)` for every message from
+the ground-station link (True when one of ours took it), `command(cmd, params, now)` from
+its COMMAND_LONG dispatch for the mission commands, and `poll(now, record)` each tick
+(upload timeouts, mission progress, stale setpoint streams, NAMED_VALUE_FLOAT telemetry).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from config.settings import Settings
+from protocol.mavlink.control_port import Refusal, VehicleControl
+from protocol.mavlink.gcs_telemetry import GcsTelemetry
+from protocol.mavlink.mission import MissionServer, ProfileControl
+from protocol.mavlink.params import ParamService, apply_persisted, default_param_file
+from protocol.mavlink.setpoints import SetpointStream
+from protocol.mavlink.signing import SigningGuard, load_key
+
+
+def signing_guard(settings: Settings) -> SigningGuard | None:
+    """The guard for `[mavlink].signing_key_file`, or None when signing is off."""
+    path = settings.mavlink.signing_key_file
+    return SigningGuard(load_key(path)) if path else None
+
+
+def load_parameters(settings: Settings) -> tuple[Settings, dict[str, object], list[str]]:
+    """Settings with the persisted parameter sets laid over them (call once at start)."""
+    return apply_persisted(settings, default_param_file(settings))
+
+
+class GcsServices:
+    """Parameters, mission/profile, setpoints and telemetry for one ground-station link."""
+
+    def __init__(self, mav: Any, send: Callable[[Any], None], control: VehicleControl,
+                 profile: ProfileControl, persisted: dict[str, object] | None = None,
+                 guard: SigningGuard | None = None) -> None:
+        s = control.settings()
+        ids = {"system_id": s.mavlink.system_id, "component_id": s.mavlink.component_id}
+        self.guard = guard
+        self.params = ParamService(mav, send, control, default_param_file(s), persisted, **ids)
+        self.mission = MissionServer(mav, send, control, profile, **ids)
+        self.setpoints = SetpointStream(control, **ids)
+        self.telemetry = GcsTelemetry(mav, send, s.mavlink.telemetry_hz, self._extra)
+        self._control = control
+
+    COMMANDS = MissionServer.COMMANDS
+
+    def _extra(self) -> dict[str, float]:
+        """Signing drop counter in telemetry, when signing is on."""
+        if self.guard is None:
+            return {}
+        return {"FTH_SIGDRP": float(self.guard.dropped)}
+
+    def counters(self) -> dict[str, int]:
+        """For status: refused parameter sets, failed uploads, setpoints, signing drops."""
+        out = {"param_refused": self.params.refused, "param_accepted": self.params.accepted,
+               "profile_upload_failed": self.mission.failed_uploads,
+               "setpoint_refused": self.setpoints.refused}
+        if self.guard is not None:
+            out.update({f"signing_{k}": v for k, v in self.guard.counters().items()})
+        return out
+
+    def handle(self, msg: Any, now: float) -> bool:
+        """Offer one ground-station message; True when a microservice here took it."""
+        return (self.params.handle(msg) or self.mission.handle(msg, now)
+                or self.setpoints.handle(msg, now))
+
+    def command(self, command: int, params: Sequence[float], now: float) -> Refusal | None:
+        """MAV_CMD_MISSION_START / MAV_CMD_DO_PAUSE_CONTINUE (see `COMMANDS`)."""
+        return self.mission.command(command, params, now)
+
+    def poll(self, now: float, record: Any) -> None:
+        """Per tick: timeouts, progress messages, stale streams, telemetry."""
+        self.telemetry.rate_hz = self._control.settings().mavlink.telemetry_hz
+        self.mission.poll(now)
+        self.setpoints.poll(now)
+        self.telemetry.poll(now, record)
+

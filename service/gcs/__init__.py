@@ -1,0 +1,1 @@
+"""`fathom gcs`: the operator command line (MAVSDK, plus the project pymavlink client)."""

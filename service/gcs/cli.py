@@ -1,0 +1,257 @@
+"""`fathom gcs`: operator commands to the Fathom component (191) over MAVLink from shore.
+
+Status, commands and parameters go through MAVSDK (`mavsdk_client.py`). Profiles (the
+mission protocol) and every command when a signing key is given go through the project's
+pymavlink client (`client.py`): MAVSDK's MissionRaw only addresses the autopilot
+(component 1) and its Python API has no signing. Exit codes: 0 done, 1 the vehicle is not
+there, did not answer or refused (the reason is printed), 2 usage or configuration error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+from typing import Any
+
+from service.gcs.client import (
+    MISSION_RESULT_NAMES,
+    CommandResult,
+    NoAnswer,
+    PymavlinkClient,
+    VehicleAbsent,
+    describe_heartbeat,
+    fmt_value,
+)
+
+DEFAULT_URL = "udpin:127.0.0.1:14550"  # where the service's default gcs_url (udpout) sends
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_DO_CHANGE_ALTITUDE = 186
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_MISSION_START = 300
+MAV_CMD_DO_PAUSE_CONTINUE = 193
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_GLOBAL_TERRAIN_ALT = 10
+MODE_NUMBERS = {"off": 0, "simple": 1, "precise": 2, "altitude": 3}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options and sub-commands of `fathom gcs`."""
+    parser.add_argument("--url", default=DEFAULT_URL,
+                        help=f"MAVLink connection (default {DEFAULT_URL}: listen where the "
+                             "service's udpout sends); udpin:H:P, udpout:H:P, tcp:H:P, "
+                             "tcpin:H:P or /dev/ttyX:BAUD")
+    parser.add_argument("--system-id", type=int, default=1, help="the vehicle's system id")
+    parser.add_argument("--signing-key-file", default="",
+                        help="MAVLink 2 signing key file (64 hex digits or 32 raw bytes)")
+    parser.add_argument("--timeout", type=float, default=5.0,
+                        help="seconds to wait for the vehicle's heartbeat (default 5)")
+    parser.add_argument("--backend", choices=("auto", "mavsdk", "pymavlink"), default="auto",
+                        help="auto: MAVSDK for status/commands/params, pymavlink for "
+                             "profiles and signed links")
+    parser.add_argument("--verbose", action="store_true", help="show MAVSDK's log")
+    sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
+    st = sub.add_parser("status", help="heartbeat, mode, engaged, live values")
+    st.add_argument("--listen", type=float, default=2.0, help="seconds to listen (default 2)")
+    sub.add_parser("engage", help="start the vertical controller")
+    sub.add_parser("disengage", help="stop it and release the thrusters")
+    d = sub.add_parser("depth", help="depth target (m, positive down)")
+    d.add_argument("value", type=float)
+    a = sub.add_parser("altitude", help="altitude target (m above the floor)")
+    a.add_argument("value", type=float)
+    m = sub.add_parser("mode", help="select the controller")
+    m.add_argument("mode", choices=tuple(MODE_NUMBERS))
+    c = sub.add_parser("command", help="send any COMMAND_LONG to 191 (id and up to 7 params)")
+    c.add_argument("id", type=int)
+    c.add_argument("params", type=float, nargs="*")
+    p = sub.add_parser("param", help="parameters: list | get NAME | set NAME VALUE")
+    psub = p.add_subparsers(dest="param_action", metavar="list|get|set", required=True)
+    psub.add_parser("list")
+    g = psub.add_parser("get")
+    g.add_argument("name")
+    s = psub.add_parser("set")
+    s.add_argument("name")
+    s.add_argument("value", type=float)
+    pr = sub.add_parser("profile", help="reference profiles: upload FILE | start | pause | "
+                                        "resume | show")
+    prsub = pr.add_subparsers(dest="profile_action", metavar="upload|start|pause|resume|show",
+                              required=True)
+    up = prsub.add_parser("upload", help="CSV of time,value[,frame] or a QGC .waypoints file")
+    up.add_argument("file")
+    up.add_argument("--start", action="store_true", help="start it once uploaded")
+    prsub.add_parser("start")
+    prsub.add_parser("pause")
+    prsub.add_parser("resume")
+    prsub.add_parser("show", help="download the profile the vehicle holds")
+
+
+def _command_of(args: argparse.Namespace) -> tuple[str, int, list[float]] | None:
+    """(label, MAV_CMD, params) for the plain command actions, None for the others."""
+    act = args.action
+    if act == "engage":
+        return "engage", MAV_CMD_COMPONENT_ARM_DISARM, [1.0]
+    if act == "disengage":
+        return "disengage", MAV_CMD_COMPONENT_ARM_DISARM, [0.0]
+    if act == "depth":
+        return f"depth {args.value:g}", MAV_CMD_DO_CHANGE_ALTITUDE, [args.value,
+                                                                      MAV_FRAME_LOCAL_NED]
+    if act == "altitude":
+        return (f"altitude {args.value:g}", MAV_CMD_DO_CHANGE_ALTITUDE,
+                [args.value, MAV_FRAME_GLOBAL_TERRAIN_ALT])
+    if act == "mode":
+        return (f"mode {args.mode}", MAV_CMD_DO_SET_MODE,
+                [MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_NUMBERS[args.mode]])
+    if act == "command":
+        return f"command {args.id}", args.id, list(args.params)[:7]
+    if act == "profile" and args.profile_action == "start":
+        return "profile start", MAV_CMD_MISSION_START, [0.0, 0.0]
+    if act == "profile" and args.profile_action in ("pause", "resume"):
+        return (f"profile {args.profile_action}", MAV_CMD_DO_PAUSE_CONTINUE,
+                [0.0 if args.profile_action == "pause" else 1.0])
+    return None
+
+
+def _report(label: str, result: CommandResult) -> int:
+    if result.result == 0:
+        print(f"{label}: ACCEPTED")
+        return 0
+    reason = f": {result.text}" if result.text else ""
+    print(f"{label}: {result.name}{reason}")
+    return 1
+
+
+def _print_status(heartbeat: str, values: dict[str, float], texts: list[str],
+                  extra: str = "") -> None:
+    print(f"vehicle: {heartbeat}{extra}")
+    for name in sorted(values):
+        print(f"  {name:<10} {fmt_value(values[name])}")
+    for text in texts[-5:]:
+        print(f"  says: {text}")
+
+
+def _mavsdk_heartbeat(fields: dict[str, Any] | None) -> str:
+    if fields is None:
+        return "no heartbeat"
+    hb = argparse.Namespace(system_status=int(fields.get("system_status", 0)),
+                            custom_mode=int(fields.get("custom_mode", 0)))
+    return describe_heartbeat(hb)
+
+
+def _run_mavsdk(args: argparse.Namespace) -> int:
+    from service.gcs.mavsdk_client import MavsdkClient
+
+    with MavsdkClient(args.url, args.system_id, args.timeout, args.verbose) as client:
+        client.wait_vehicle()
+        cmd = _command_of(args)
+        if cmd is not None:
+            label, command, params = cmd
+            return _report(label, client.command(command, params))
+        if args.action == "status":
+            hb, values, texts = client.status(args.listen)
+            _print_status(_mavsdk_heartbeat(hb), values, texts)
+            return 0
+        if args.param_action == "list":
+            for name, value in sorted(client.param_list().items()):
+                print(f"{name:<16} {value:g}")
+            return 0
+        if args.param_action == "get":
+            print(f"{args.name} = {client.param_get(args.name):g}")
+            return 0
+        ok, text = client.param_set(args.name, args.value)
+        if ok:
+            print(f"{args.name} = {args.value:g}")
+            return 0
+        print(f"{args.name}: refused{': ' + text if text else ''}")
+        return 1
+
+
+async def _run_pymavlink(args: argparse.Namespace, key: bytes | None) -> int:
+    from service.gcs.profile_file import load_profile
+
+    items = load_profile(args.file) if args.action == "profile" \
+        and args.profile_action == "upload" else None
+    async with PymavlinkClient(args.url, args.system_id, key, args.timeout) as client:
+        await client.wait_vehicle()
+        cmd = _command_of(args)
+        if cmd is not None:
+            label, command, params = cmd
+            return _report(label, await client.command(command, params))
+        if args.action == "status":
+            snap = await client.status(args.listen)
+            mc = snap.mission_current
+            extra = "" if mc is None or not mc.total else \
+                f", profile item {mc.seq} of {mc.total - 1}"
+            _print_status(describe_heartbeat(snap.heartbeat), snap.values, snap.texts, extra)
+            return 0
+        if args.action == "param":
+            return await _param_pymavlink(args, client)
+        if args.profile_action == "show":
+            for it in await client.download():
+                print(f"{it.seq:3d} frame {it.frame:2d} cmd {it.command:3d} "
+                      f"hold {it.param1:g} s z {it.z:g}")
+            return 0
+        assert items is not None
+        result, text = await client.upload(items)
+        name = MISSION_RESULT_NAMES.get(result, str(result))
+        if result != 0:
+            print(f"profile upload: {name}{': ' + text if text else ''}")
+            return 1
+        print(f"profile upload: ACCEPTED ({len([i for i in items if not i.home])} items)")
+        if args.start:
+            return _report("profile start",
+                           await client.command(MAV_CMD_MISSION_START, [0.0, 0.0]))
+        return 0
+
+
+async def _param_pymavlink(args: argparse.Namespace, client: PymavlinkClient) -> int:
+    if args.param_action == "list":
+        for name, value in (await client.param_list()).items():
+            print(f"{name:<16} {value:g}")
+        return 0
+    if args.param_action == "get":
+        print(f"{args.name} = {await client.param_get(args.name):g}")
+        return 0
+    echoed, text = await client.param_set(args.name, args.value)
+    if abs(echoed - args.value) <= 1e-6 * max(1.0, abs(args.value)):
+        print(f"{args.name} = {echoed:g}")
+        return 0
+    print(f"{args.name}: refused (still {echoed:g}){': ' + text if text else ''}")
+    return 1
+
+
+def _uses_pymavlink(args: argparse.Namespace, key: bytes | None) -> bool:
+    if args.backend != "auto":
+        return bool(args.backend == "pymavlink")
+    return key is not None or args.action == "profile"
+
+
+def run(args: argparse.Namespace) -> int:
+    """Carry out one operator action; see the module doc for exit codes."""
+    from protocol.mavlink.signing import load_key
+
+    key = load_key(args.signing_key_file) if args.signing_key_file else None
+    if key is not None and args.backend == "mavsdk":
+        sys.stderr.write("fathom gcs: --backend mavsdk cannot sign (MAVSDK's Python API has "
+                         "no signing); use auto or pymavlink\n")
+        return 2
+    if args.backend == "mavsdk" and args.action == "profile":
+        sys.stderr.write("fathom gcs: profiles need the pymavlink client (MAVSDK's MissionRaw "
+                         "cannot address component 191); use --backend auto\n")
+        return 2
+    try:
+        if _uses_pymavlink(args, key):
+            return asyncio.run(_run_pymavlink(args, key))
+        return _run_mavsdk(args)
+    except VehicleAbsent as exc:
+        sys.stderr.write(f"fathom gcs: vehicle not there: {exc}\n")
+        return 1
+    except NoAnswer as exc:
+        hint = "" if key is not None else " (a vehicle that signs drops unsigned requests: " \
+            "--signing-key-file)"
+        sys.stderr.write(f"fathom gcs: {exc}{hint}\n")
+        return 1
+    except ValueError as exc:  # a bad --url
+        sys.stderr.write(f"fathom gcs: {exc}\n")
+        return 2
+
