@@ -172,9 +172,9 @@ class SitlAutopilot:
               flush=True)
 
     def outgoing(self) -> list[Any]:
-        """Messages queued since the last call (nothing while the autopilot is down)."""
+        """Messages queued since the last call (nothing is queued while it is down)."""
         out, self._out = self._out, []
-        return out if self.up else []
+        return out
 
     # --- receiving ----------------------------------------------------------------------
     def handle(self, msg: Any) -> None:
@@ -273,9 +273,11 @@ class SitlAutopilot:
         return ACCEPTED
 
     # --- reboot -------------------------------------------------------------------------
-    def _go_down(self, seconds: float, why: str) -> None:
-        """The autopilot stops for `seconds`, then boots with defaults (disarmed)."""
-        self._out.clear()
+    def _go_down(self, seconds: float, why: str, crash: bool = False) -> None:
+        """The autopilot stops for `seconds`, then boots with defaults (disarmed); a crash
+        loses what was queued, a commanded reboot still sends its ACK."""
+        if crash:
+            self._out.clear()
         self.up = False
         self.down_until = max(self.down_until, self.t + seconds)
         self.armed = False
@@ -321,7 +323,7 @@ class SitlAutopilot:
         t = self.t
         reboot = self.faults.new_reboot(t)
         if reboot is not None:
-            self._go_down(reboot.end_s - t, "injected fault")
+            self._go_down(reboot.end_s - t, "injected fault", crash=True)
         if not self.up and t >= self.down_until and not self.faults.rebooting(t):
             self._boot()
         self._sample_sensors(t)

@@ -1,0 +1,152 @@
+"""`fathom sitl` as a real process, driven over TCP with the project's own Link."""
+
+from __future__ import annotations
+
+import asyncio
+import re
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from config.settings import MavlinkSettings
+from protocol.mavlink import messages as mm
+from protocol.mavlink.link import Link, open_link
+from protocol.mavlink.sinks import RcOverrideSink
+
+ROOT = Path(__file__).resolve().parent.parent
+DEADLINE_S = 30.0
+
+
+@pytest.fixture
+def sitl(tmp_path: Path) -> Iterator[tuple[int, Path]]:
+    """A SITL process on a free port; yields (port, truth CSV path)."""
+    log = tmp_path / "sitl.log"
+    truth = tmp_path / "truth.csv"
+    with log.open("w") as out:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "service", "sitl", "--endpoint", "tcpin:127.0.0.1:0",
+             "--depth", "2", "--truth-hz", "10", "--truth-file", str(truth)],
+            cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + DEADLINE_S
+        port = None
+        while port is None:
+            m = re.search(r"ready on tcpin:127\.0\.0\.1:(\d+)", log.read_text())
+            if m:
+                port = int(m.group(1))
+            elif proc.poll() is not None or time.monotonic() > deadline:
+                raise AssertionError(f"sitl did not start: {log.read_text()}")
+            else:
+                time.sleep(0.05)
+        yield port, truth
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+class Watch:
+    """Everything received, with arrival times."""
+
+    def __init__(self) -> None:
+        self.msgs: list[tuple[float, Any]] = []
+
+    def __call__(self, msg: Any) -> None:
+        self.msgs.append((time.monotonic(), msg))
+
+    def of(self, kind: str, since: float = 0.0) -> list[Any]:
+        return [m for t, m in self.msgs if t >= since and m.get_type() == kind]
+
+    def truth(self, name: str) -> float | None:
+        vals = [m.value for m in self.of("NAMED_VALUE_FLOAT") if m.name == name]
+        return vals[-1] if vals else None
+
+
+async def until(cond: Callable[[], bool], what: str) -> None:
+    deadline = time.monotonic() + DEADLINE_S
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        await asyncio.sleep(0.05)
+
+
+async def ack(link: Link, watch: Watch, cmd: int, *params: float) -> int:
+    """Send a COMMAND_LONG to the autopilot and wait for its ACK's result."""
+    since = time.monotonic()
+    p = [*params, *([0.0] * (7 - len(params)))]
+    link.send(link.mav.command_long_encode(1, 1, cmd, 0, *p))
+    await until(lambda: any(a.command == cmd for a in watch.of("COMMAND_ACK", since)),
+                f"ACK of {cmd}")
+    return int(next(a.result for a in watch.of("COMMAND_ACK", since) if a.command == cmd))
+
+
+@pytest.mark.e2e
+def test_sitl_arms_streams_obeys_override_and_fails_safe(sitl: tuple[int, Path]) -> None:
+    port, truth = sitl
+
+    async def body() -> None:
+        watch = Watch()
+        link = await open_link(f"tcp:127.0.0.1:{port}", source_system=255,
+                               source_component=190, on_message=watch)
+        try:
+            assert await link.wait_connected(DEADLINE_S)
+            await until(lambda: bool(watch.of("HEARTBEAT")), "heartbeat")
+            hb = watch.of("HEARTBEAT")[-1]
+            assert (hb.type, hb.autopilot, hb.custom_mode) == (12, 3, 19)
+
+            # rates: ask 20 Hz of SCALED_PRESSURE2 (default 2 Hz), compare counts per heartbeat
+            assert await ack(link, watch, 511, 137, 50_000) == 0
+            t0 = time.monotonic()
+            await until(lambda: len(watch.of("HEARTBEAT", t0)) >= 3, "3 heartbeats")
+            hb_times = [t for t, m in watch.msgs if t >= t0 and m.get_type() == "HEARTBEAT"]
+            window = [m for t, m in watch.msgs if hb_times[0] <= t < hb_times[2]
+                      and m.get_type() == "SCALED_PRESSURE2"]
+            assert len(window) >= 20  # ≈ 40 in two heartbeat periods; the default gives 4
+
+            # arm, then override downwards: the true depth increases
+            assert await ack(link, watch, 400, 1) == 0
+            sink = RcOverrideSink(MavlinkSettings())
+            z0 = watch.truth("SIM_Z")
+            assert z0 is not None
+            start = time.monotonic()
+            while time.monotonic() - start < 4.0:
+                sink.send(link, 60.0)
+                await asyncio.sleep(0.1)
+            z1 = watch.truth("SIM_Z")
+            assert z1 is not None and z1 > z0 + 0.3
+            sp2 = watch.of("SCALED_PRESSURE2")[-1]
+            depth = mm.depth_from_scaled_pressure(sp2, 1013.25, MavlinkSettings())
+            assert depth is not None and depth > z0 + 0.3
+
+            # silence: neutral, then the failsafe disarms with ArduSub's text
+            quiet = time.monotonic()
+            await until(lambda: any(s.text == "Lost manual control"
+                                    for s in watch.of("STATUSTEXT", quiet)), "failsafe")
+            await until(lambda: not mm.is_armed(watch.of("HEARTBEAT")[-1]), "disarmed")
+            assert watch.truth("SIM_U") == 0.0
+
+            # a commanded reboot: heartbeats pause, then return with default rates
+            assert await ack(link, watch, 246, 1) == 0
+            down = time.monotonic()
+            await until(lambda: any("ArduSub" in s.text for s in watch.of("STATUSTEXT", down)),
+                        "boot banner")
+            t1 = time.monotonic()
+            await until(lambda: len(watch.of("HEARTBEAT", t1)) >= 3, "heartbeats after boot")
+            hb_times = [t for t, m in watch.msgs if t >= t1 and m.get_type() == "HEARTBEAT"]
+            window = [m for t, m in watch.msgs if hb_times[0] <= t < hb_times[2]
+                      and m.get_type() == "SCALED_PRESSURE2"]
+            assert len(window) <= 8  # back to 2 Hz until the rates are asked again
+        finally:
+            await link.close()
+
+    asyncio.run(body())
+    header = truth.read_text().splitlines()[0]
+    assert header.startswith("t_s,depth_m,velocity_mps,thrust_n,rpm_pct")
