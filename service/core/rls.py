@@ -35,6 +35,9 @@ Matrix = npt.NDArray[np.float64]
 
 PARAMS = ("alpha", "beta", "gamma", "delta")
 POINT_WINDOW, POINT_ORDER = 7, 4  # the v|v| column's velocity differentiator
+# Online spike guard: a depth sample further than this from the line through the last two is
+# a spike (real heave cannot bend that fast); after SPIKE_RUN in a row it is a real jump.
+SPIKE_FLOOR_M, MAX_ACCEL, SPIKE_RUN = 0.25, 3.0, 3
 SYMBOLS = ("α", "β", "γ", "δ")
 
 
@@ -201,7 +204,9 @@ class RecursiveLeastSquares:
     forgetting: float = 0.998
     max_trace: float = 1e6
     noise_var: float = 1e-4  # running residual variance (m/s²)², for the standard errors
+    gate_sigma: float = 5.0  # rows with an a-priori residual beyond this many σ are outliers
     updates: int = 0
+    rejected: int = 0
 
     @classmethod
     def from_prior(cls, theta0: Vector, prior_std: Vector, noise_std: float,
@@ -211,12 +216,21 @@ class RecursiveLeastSquares:
         return cls(theta=theta0.astype(float).copy(), p=p0, forgetting=forgetting,
                    max_trace=float(np.trace(p0)), noise_var=noise_std**2)
 
-    def update(self, phi: Vector, y: float) -> float:
-        """Take one row; returns the a-priori residual."""
+    def update(self, phi: Vector, y: float) -> bool:
+        """Take one row; False when it was gated out as an outlier (a depth spike)."""
         lam = self.forgetting
         err = float(y - phi @ self.theta)
         p_phi = self.p @ phi
         denom = lam + float(phi @ p_phi)
+        limit = self.gate_sigma**2 * self.noise_var * denom
+        # the noise level learns from every row, clipped at the gate so it can grow but a
+        # spike cannot inflate it
+        self.noise_var = lam * self.noise_var + (1.0 - lam) * min(err * err / denom,
+                                                                  self.gate_sigma**2
+                                                                  * self.noise_var)
+        if err * err > limit:
+            self.rejected += 1
+            return False
         gain = p_phi / denom
         self.theta = self.theta + gain * err
         p = (self.p - np.outer(gain, p_phi)) / lam
@@ -225,10 +239,8 @@ class RecursiveLeastSquares:
         if trace > self.max_trace:
             p *= self.max_trace / trace
         self.p = p
-        post = float(y - phi @ self.theta)
-        self.noise_var = lam * self.noise_var + (1.0 - lam) * post * post
         self.updates += 1
-        return err
+        return True
 
     @property
     def stderr(self) -> Vector:
@@ -301,6 +313,8 @@ class OnlineIdentifier:
     _drifting: bool = False
     _last_adapt_t: float | None = None
     _adapted: HeaveModel | None = None
+    _spikes: int = 0  # consecutive samples rejected as spikes
+    spikes: int = 0  # all samples rejected as spikes
 
     def __post_init__(self) -> None:
         s = self.settings
@@ -309,7 +323,7 @@ class OnlineIdentifier:
         theta0 = theta_of(self.model)
         prior = np.array([abs(self.model.alpha), abs(self.model.beta), abs(self.model.gamma),
                           0.1])
-        self.rls = RecursiveLeastSquares.from_prior(theta0, prior, 0.02, s.forgetting)
+        self.rls = RecursiveLeastSquares.from_prior(theta0, prior, 0.05, s.forgetting)
         self.threshold = drift_thresholds(s, self.model)
 
     @property
@@ -317,15 +331,25 @@ class OnlineIdentifier:
         """Seconds from a row's centre to the edge of the samples it needs."""
         return (self.kern.span // 2 + 1) * self.h
 
-    def add_depth(self, t: float, z: float) -> None:
-        """One accepted depth sample (m, down) at time t."""
+    def add_depth(self, t: float, z: float) -> bool:
+        """One depth sample (m, down) at time t; False when it was taken for a spike."""
         if not math.isfinite(z):
-            return
+            return False
         if self._depth and t <= self._depth[-1][0]:
-            return  # out of order or duplicate: the grid needs increasing time
+            return False  # out of order or duplicate: the grid needs increasing time
+        if len(self._depth) >= 2 and self._spikes < SPIKE_RUN:
+            (t1, z1), (t2, z2) = self._depth[-2], self._depth[-1]
+            dt = t - t2
+            predicted = z2 + (z2 - z1) * dt / max(t2 - t1, 1e-6)
+            if abs(z - predicted) > SPIKE_FLOOR_M + MAX_ACCEL * dt * dt:
+                self._spikes += 1
+                self.spikes += 1
+                return False
+        self._spikes = 0
         self._depth.append((t, z))
         if self._next is None:
             self._next = math.ceil((t + self.half_span) / self.h) * self.h
+        return True
 
     def add_thrust(self, t: float, thrust: float, known: bool = True) -> None:
         """The thrust applied from time t on; `known` False when the service is not in charge."""
@@ -343,9 +367,9 @@ class OnlineIdentifier:
             if row is None:
                 continue
             phi, y = row
-            self.rls.update(phi, y)
-            self._rows += 1
-            made = True
+            if self.rls.update(phi, y):
+                self._rows += 1
+                made = True
         self._trim()
         if not made:
             return OnlineUpdate(self.estimate(now) if self._rows else None)

@@ -1,0 +1,126 @@
+"""Online identification: RLS with forgetting, spike and outlier guards, drift events, bounds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from config.settings import IdentificationSettings
+from config.vehicle import HeaveModel, ThrusterCurve
+from service.core.excitation import ExcitationPlan
+from service.core.rls import OnlineIdentifier, OnlineUpdate, RecursiveLeastSquares, theta_of
+from service.core.tick import Event
+from service.offline.synthetic import TrialSetup, simulate_trial
+from service.offline.trial import Trial
+from sim.world import Disturbance
+
+CURVE = ThrusterCurve()
+TRUE = HeaveModel().scaled(alpha=1.2, beta=0.8, gamma=0.9, delta=-1.5)
+CONVERGE_S = 120.0  # documented in docs/identification.md
+
+
+def feed(oi: OnlineIdentifier, trial: Trial) -> list[tuple[float, OnlineUpdate]]:
+    """Drive the identifier as the runtime does: samples as they come, thrust per tick."""
+    out = []
+    di = 0
+    for t, u in zip(trial.cmd_t, trial.cmd_pct, strict=True):
+        while di < trial.t.size and trial.t[di] <= t:
+            oi.add_depth(float(trial.t[di]), float(trial.depth[di]))
+            di += 1
+        oi.add_thrust(float(t), CURVE.thrust(float(u)))
+        out.append((float(t), oi.advance(float(t))))
+    return out
+
+
+def test_rls_recovers_a_linear_model_and_its_confidence() -> None:
+    rng = np.random.default_rng(0)
+    theta = np.array([-0.2, -2.0, 0.02, 0.05])
+    rls = RecursiveLeastSquares.from_prior(np.zeros(4), np.array([1.0, 5.0, 0.1, 1.0]), 0.01,
+                                           forgetting=1.0)
+    for _ in range(2000):
+        w = rng.uniform(-0.8, 0.8)
+        phi = np.array([w, w * abs(w), rng.uniform(-80, 80), 1.0])
+        rls.update(phi, float(phi @ theta) + 0.01 * rng.standard_normal())
+    assert np.allclose(rls.theta, theta, rtol=0.05, atol=1e-3)
+    assert np.all(np.abs(rls.theta - theta) < 4 * rls.stderr + 1e-4)
+
+
+def test_rls_gates_an_outlier_row() -> None:
+    rls = RecursiveLeastSquares.from_prior(np.array([0.0, 0.0, 0.02, 0.0]),
+                                           np.array([0.1, 0.1, 0.001, 0.01]), 0.01, 0.999)
+    phi = np.array([0.1, 0.01, 10.0, 1.0])
+    for _ in range(50):
+        assert rls.update(phi, 0.2)
+    before = rls.theta.copy()
+    assert not rls.update(phi, 50.0)
+    assert np.allclose(rls.theta, before) and rls.rejected == 1
+
+
+@pytest.fixture(scope="module")
+def trial() -> Trial:
+    return simulate_trial(TrialSetup(model=TRUE, plan=ExcitationPlan(duration_s=400.0)))
+
+
+def test_online_rls_converges_to_the_plant_within_documented_time(trial: Trial) -> None:
+    oi = OnlineIdentifier(IdentificationSettings(), HeaveModel())  # believes the nominal
+    history = feed(oi, trial)
+    truth = theta_of(TRUE)
+    late = [u.estimate for t, u in history if t >= CONVERGE_S and u.estimate is not None]
+    assert late
+    for est in late[:: 50]:
+        th = np.array(est.theta)
+        assert abs(th[1] / truth[1] - 1) < 0.10 and abs(th[2] / truth[2] - 1) < 0.10
+        assert abs(th[3] - truth[3]) < 0.01
+        assert abs(th[0] / truth[0] - 1) < 0.35  # α: 100 s memory, see the docs
+    final = np.array(late[-1].theta)
+    assert abs(final[0] / truth[0] - 1) < 0.2
+    assert oi.spikes > 0  # the trial's depth spikes were caught, not fitted
+
+
+def test_drift_event_once_when_buoyancy_changes_mid_run() -> None:
+    shift = Disturbance(bias_n=3.0, bias_t=300.0)  # +0.05 m/s² of weight: a flooded float
+    tr = simulate_trial(TrialSetup(model=TRUE, plan=ExcitationPlan(duration_s=600.0),
+                                   disturbance=shift, seed=2))
+    oi = OnlineIdentifier(IdentificationSettings(), TRUE)  # the config is right until 300 s
+    events: list[Event] = [e for _, u in feed(oi, tr) for e in u.events]
+    drift = [e for e in events if e.code == "ident_drift"]
+    assert len(drift) == 1, events
+    assert 300.0 < drift[0].t < 300.0 + 200.0
+    assert "δ" in drift[0].text
+    assert oi.estimate(600.0).drifting
+
+
+def test_no_drift_and_no_adaptation_on_the_right_model(trial: Trial) -> None:
+    s = IdentificationSettings(adapt_controller=True)
+    oi = OnlineIdentifier(s, TRUE)
+    events = [e for _, u in feed(oi, trial) for e in u.events]
+    assert not [e for e in events if e.code == "ident_drift"]
+
+
+def test_adaptation_stays_within_bounds_and_says_so(trial: Trial) -> None:
+    s = IdentificationSettings(adapt_controller=True, adapt_relative=0.1, adapt_delta=0.01,
+                               warmup_s=60.0)
+    configured = HeaveModel()
+    oi = OnlineIdentifier(s, configured)
+    updates = [u for _, u in feed(oi, trial)]
+    adapted = [u.adapted for u in updates if u.adapted is not None]
+    events = [e for u in updates for e in u.events if e.code == "ident_adapt"]
+    assert adapted and len(events) == len(adapted)
+    for m in adapted:
+        for name in ("alpha", "beta", "gamma"):
+            base = getattr(configured, name)
+            assert abs(getattr(m, name) - base) <= 0.1 * abs(base) + 1e-12
+        assert abs(m.delta - configured.delta) <= 0.01 + 1e-12
+    # the plant's δ is 0.055 away: the bound holds it at the edge
+    assert adapted[-1].delta == pytest.approx(configured.delta + 0.01)
+
+
+def test_nothing_is_learnt_while_the_service_is_not_in_charge(trial: Trial) -> None:
+    oi = OnlineIdentifier(IdentificationSettings(), HeaveModel())
+    di = 0
+    for t, u in zip(trial.cmd_t[:1500], trial.cmd_pct[:1500], strict=True):
+        while di < trial.t.size and trial.t[di] <= t:
+            oi.add_depth(float(trial.t[di]), float(trial.depth[di]))
+            di += 1
+        oi.add_thrust(float(t), CURVE.thrust(float(u)), known=False)
+        assert oi.advance(float(t)).estimate is None
