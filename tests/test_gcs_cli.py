@@ -1,0 +1,123 @@
+"""`fathom gcs` as a real process against a stand-in component 191 (the real GCS
+microservices on a real UDP link): messages, exit codes, profiles, signing."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.e2e
+
+
+def free_udp_port() -> int:
+    """A UDP port nobody uses right now on 127.0.0.1."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def gcs(port: int, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+    """Run `fathom gcs --url udpin:127.0.0.1:PORT ARGS…`."""
+    return subprocess.run([sys.executable, "-m", "service", "gcs", "--url",
+                           f"udpin:127.0.0.1:{port}", "--timeout", "15", *args],
+                          cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def _start(port: int, state: Path, key: Path | None = None) -> subprocess.Popen[bytes]:
+    cmd = [sys.executable, str(ROOT / "tests" / "gcs_vehicle.py"), "--gcs-url",
+           f"udpout:127.0.0.1:{port}", "--state", str(state)]
+    if key is not None:
+        cmd += ["--key", str(key)]
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, env={**os.environ, "MAVLINK20": "1"})
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    proc.terminate()
+    try:
+        proc.wait(10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(10)
+
+
+@pytest.fixture
+def vehicle(tmp_path: Path) -> Iterator[int]:
+    port = free_udp_port()
+    proc = _start(port, tmp_path)
+    try:
+        yield port
+    finally:
+        _stop(proc)
+
+
+def test_commands_parameters_and_refusals_through_mavsdk(vehicle: int) -> None:
+    r = gcs(vehicle, "engage")
+    assert (r.returncode, r.stdout.strip()) == (0, "engage: ACCEPTED")
+    r = gcs(vehicle, "depth", "500")
+    assert r.returncode == 1 and r.stdout.strip() == "depth 500: DENIED: depth 500 out of range"
+    r = gcs(vehicle, "command", "31999")
+    assert r.returncode == 1
+    assert r.stdout.strip() == "command 31999: UNSUPPORTED: command 31999 unsupported"
+    r = gcs(vehicle, "param", "set", "FTH_MAX_DEPTH", "9000")
+    assert r.returncode == 1 and "FTH_MAX_DEPTH=9000 refused: 0.1..6000" in r.stdout
+    r = gcs(vehicle, "param", "list")
+    assert r.returncode == 0 and "FTH_P_KP" in r.stdout and "FTH_MODE" in r.stdout
+
+
+def test_profile_upload_show_and_a_refused_upload_keeps_the_profile(vehicle: int,
+                                                                   tmp_path: Path) -> None:
+    good = tmp_path / "p.csv"
+    good.write_text("time,value\n0,1\n5,2\n10,1.5\n15,3\n20,2\n")
+    r = gcs(vehicle, "profile", "upload", str(good))
+    assert (r.returncode, r.stdout.strip()) == (0, "profile upload: ACCEPTED (5 items)")
+    bad = tmp_path / "bad.csv"
+    bad.write_text("0,1\n5,200\n")
+    r = gcs(vehicle, "profile", "upload", str(bad))
+    assert r.returncode == 1
+    assert r.stdout.strip() == ("profile upload: INVALID_PARAM7: upload refused: item 2: "
+                                "depth 200 not in 0..20")
+    r = gcs(vehicle, "profile", "show")
+    rows = r.stdout.strip().splitlines()
+    assert len(rows) == 6 and rows[4].split()[-1] == "3"
+    r = gcs(vehicle, "profile", "upload", str(tmp_path / "missing.csv"))
+    assert r.returncode == 2 and "cannot read" in r.stderr
+
+
+def test_an_absent_vehicle_is_a_one_line_error_with_exit_1() -> None:
+    port = free_udp_port()
+    r = subprocess.run([sys.executable, "-m", "service", "gcs", "--url",
+                        f"udpin:127.0.0.1:{port}", "--timeout", "1", "status"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1
+    assert r.stderr.strip() == (f"fathom gcs: vehicle not there: no heartbeat from 1/191 on "
+                                f"udpin:127.0.0.1:{port} within 1 s")
+
+
+def test_with_signing_an_unsigned_engage_is_dropped_and_a_signed_one_works(
+        tmp_path: Path) -> None:
+    key = tmp_path / "key"
+    key.write_text(os.urandom(32).hex())
+    port = free_udp_port()
+    proc = _start(port, tmp_path, key)
+    try:
+        r = gcs(port, "--backend", "pymavlink", "engage")
+        assert r.returncode == 1 and "did not answer" in r.stderr
+        r = gcs(port, "--signing-key-file", str(key), "engage")
+        assert (r.returncode, r.stdout.strip()) == (0, "engage: ACCEPTED")
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            r = gcs(port, "--signing-key-file", str(key), "status", "--listen", "1")
+            if "engaged (ACTIVE)" in r.stdout:
+                break
+        assert "engaged (ACTIVE)" in r.stdout
+    finally:
+        _stop(proc)
