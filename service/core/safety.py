@@ -16,7 +16,7 @@ from service.core.types import Estimate, Frame, Reason
 # Reasons that, while engaged, take the thrusters to the safe state and disengage (latched).
 FAILSAFE = (Reason.DEPTH_STALE | Reason.OBSERVER_UNHEALTHY | Reason.AUTOPILOT_LOST
             | Reason.AUTOPILOT_DISARMED | Reason.TASK_FAILED | Reason.TICK_OVERRUN
-            | Reason.DEPTH_FROZEN)
+            | Reason.DEPTH_FROZEN | Reason.AUTOPILOT_MODE)
 
 
 @dataclass(frozen=True)
@@ -25,6 +25,7 @@ class AutopilotView:
 
     last_heartbeat_t: float | None
     armed: bool
+    mode: int | None = None  # HEARTBEAT.custom_mode; a change while engaged fails safe
 
 
 def clamp_target(settings: SafetySettings, frame: Frame, value: float) -> tuple[float, int]:

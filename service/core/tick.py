@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 from config.settings import Settings
 from service.core.controllers import Controller, Feedback, make_controller
+from service.core.envelope import Directive, Envelope, View
 from service.core.observer import Observer
 from service.core.reference import ReferenceGenerator
 from service.core.safety import (
@@ -59,6 +60,7 @@ class TickInputs:
     measurements: tuple[Measurement, ...] = ()
     autopilot: AutopilotView | None = None  # None: no autopilot to check (offline runs)
     faults: int = 0  # runtime-detected Reason bits (task failed, tick overrun, …)
+    late_s: float = 0.0  # how late this tick started after its slot (runtime's clock)
 
 
 @dataclass(frozen=True)
@@ -98,6 +100,9 @@ class ControlCore:
     controller: Controller | None = field(init=False, default=None)
     applied_thrust: float = 0.0
     latched: int = 0  # failsafe reasons that disengaged us, until the next engage
+    envelope: Envelope = field(init=False)
+    _ap_mode: int | None = None  # autopilot mode when we engaged
+    _missed_ticks: int = 0  # periods missed by consecutive late ticks
     _targets: _Targets = field(default_factory=_Targets)
     _watch: _DepthWatch = field(default_factory=_DepthWatch)
     _last_t: float | None = None
@@ -109,6 +114,7 @@ class ControlCore:
         s = self.settings
         self.observer = Observer(s.vehicle.model, s.observer)
         self.reference = ReferenceGenerator(s.reference)
+        self.envelope = Envelope(s.safety, s.vehicle.model, s.vehicle.thrusters)
         self.mode = Mode.for_controller(s.controllers.default)
         self.controller = self._make(self.mode)
 
@@ -124,6 +130,9 @@ class ControlCore:
         """Take new gains and limits in flight; the controller keeps its output (bumpless)."""
         self.settings = settings
         self.reference.settings = settings.reference
+        self.envelope.settings = settings.safety
+        self.envelope.model, self.envelope.thrusters = (settings.vehicle.model,
+                                                        settings.vehicle.thrusters)
         self.observer.settings = settings.observer
         self.observer.depth.settings = settings.observer
         if self.observer.alt is not None:
@@ -148,17 +157,42 @@ class ControlCore:
         return None
 
     def engage(self, now: float, autopilot: AutopilotView | None = None) -> str | None:
-        """Start controlling (bumpless); returns the refusal reason, or None when engaged."""
+        """Start controlling (bumpless); returns the refusal reason, or None when engaged.
+        Engaging while engaged is the operator's acknowledgement of the envelope's latches."""
         self._now = now
         refusal = self.engage_refusal(now, autopilot)
         if refusal is not None:
             return refusal
-        if not self.engaged:
-            self.engaged = True
-            self.latched = 0
-            self._bumpless(self.applied_thrust)
-            self._emit("engaged", f"engaged {self.mode.controller}", 5)
+        if self.engaged:
+            return self.acknowledge(now)
+        self.engaged = True
+        self.latched = 0
+        self._missed_ticks = 0
+        self._ap_mode = autopilot.mode if autopilot is not None else None
+        self.envelope.reset()
+        self._bumpless(self.applied_thrust)
+        self._emit("engaged", f"engaged {self.mode.controller}", 5)
         return None
+
+    def acknowledge(self, now: float, faults: int = 0) -> str | None:
+        """Clear the envelope's latches whose cause has cleared; the refusal names one that
+        has not. After a surfacing or a ground-station action, hold the current depth."""
+        self._now = now
+        refusal, resume_here = self.envelope.acknowledge(View(
+            self.engaged, self.frame, self.target(), self.observer.estimate(), faults))
+        if refusal is not None:
+            return refusal
+        est = self.observer.estimate()
+        if resume_here and est is not None:
+            if self.mode is Mode.ALTITUDE:
+                self._switch(self._default_depth_mode(), announce=False)
+            self._targets.depth = clamp_target(self.settings.safety, "depth", est.z)[0]
+            self._bumpless(self.applied_thrust)
+        return None
+
+    def _default_depth_mode(self) -> Mode:
+        default = self.settings.controllers.default
+        return Mode.DEPTH_PRECISE if default == "altitude" else Mode.for_controller(default)
 
     def disengage(self, now: float, why: str = "operator") -> None:
         """Stop controlling and release the thrusters."""
@@ -206,9 +240,7 @@ class ControlCore:
             self._targets.altitude = sp.value
         else:
             if self.mode in (Mode.ALTITUDE, Mode.OFF):
-                default = self.settings.controllers.default
-                self._switch(Mode.DEPTH_PRECISE if default == "altitude"
-                             else Mode.for_controller(default))
+                self._switch(self._default_depth_mode())
             self._targets.depth = sp.value
         self._targets.velocity_ff = sp.velocity or 0.0
         self._targets.accel_ff = sp.acceleration or 0.0
@@ -299,12 +331,15 @@ class ControlCore:
         dt = 0.0 if self._last_t is None else max(now - self._last_t, 0.0)
         self._last_t = now
         s = self.settings
+        resets = self.observer.depth.resets
         bits = self._ingest(inputs)
         self.observer.advance_to(now, self.applied_thrust)
         est = self.observer.estimate()
 
         health = health_reasons(s.safety, now, est, self._watch.last_t, inputs.autopilot)
-        health |= inputs.faults
+        health |= inputs.faults | self._runtime_health(inputs)
+        if self.observer.depth.resets != resets:  # innovations gated too long: diverged
+            health |= Reason.OBSERVER_UNHEALTHY
         if self._frozen(now):
             health |= Reason.DEPTH_FROZEN
         if self.engaged and health & FAILSAFE:
@@ -320,7 +355,13 @@ class ControlCore:
             self._switch(Mode.DEPTH_PRECISE, announce=False)
             self._emit("fallback", "altimeter lost: holding current depth", 4)
 
-        command, ref_state = self._control(dt, est, bits)
+        env = self.envelope.step(View(self.engaged, self.frame, self.target(), est,
+                                      inputs.faults))
+        self._pending.extend(Event(now, n.code, n.text, n.severity) for n in env.notices)
+        if env.target is not None and env.target[0] == "depth" and self.frame == "altitude":
+            self._switch(self._default_depth_mode(), announce=False)  # surface from altitude
+        bits |= env.reasons
+        command, ref_state = self._control(dt, est, bits, env)
         self.applied_thrust = command.thrust_n
         record = TelemetryRecord(
             t=now, mode=int(self.mode), engaged=self.engaged,
@@ -332,8 +373,27 @@ class ControlCore:
         events, self._pending = tuple(self._pending), []
         return TickOutput(command, record, events)
 
-    def _control(self, dt: float, est: Estimate | None,
-                 bits: int) -> tuple[Command, ReferenceState | None]:
+    def _runtime_health(self, inputs: TickInputs) -> int:
+        """Faults the core derives from what the runtime reports: ticks that missed
+        `overrun_limit` periods in a row, and the autopilot's mode changing under us."""
+        bits = 0
+        period = 1.0 / self.settings.mavlink.tick_hz
+        if inputs.late_s > period:
+            self._missed_ticks += int(inputs.late_s / period)
+        else:
+            self._missed_ticks = 0
+        if self._missed_ticks >= self.settings.safety.overrun_limit:
+            bits |= Reason.TICK_OVERRUN
+        ap = inputs.autopilot
+        if self.engaged and ap is not None and ap.mode is not None:
+            if self._ap_mode is None:
+                self._ap_mode = ap.mode
+            elif ap.mode != self._ap_mode:
+                bits |= Reason.AUTOPILOT_MODE
+        return bits
+
+    def _control(self, dt: float, est: Estimate | None, bits: int,
+                 env: Directive) -> tuple[Command, ReferenceState | None]:
         s = self.settings
         fb = self._feedback(est) if est is not None else None
         if not self.engaged or self.controller is None or fb is None:
@@ -344,15 +404,26 @@ class ControlCore:
                 self.frame, target if target is not None else fb.y,
                 self.reference.r, self.reference.r_dot, self.reference.r_ddot)
             return Command(0.0, 0.0, False, bits | Reason.NOT_ENGAGED), ref
-        target = self.target()
+        if env.thrust is not None:  # the envelope owns the thrusters (surfacing)
+            self.reference.reset(fb.y, fb.y_dot)
+            applied, sat_bits = saturate_thrust(s.vehicle.thrusters, env.thrust)
+            return (Command(s.vehicle.thrusters.command(applied), applied, True,
+                            bits | sat_bits),
+                    ReferenceState(self.frame, fb.y, fb.y, fb.y_dot, 0.0))
+        target = env.target[1] if env.target is not None else self.target()
         if target is None:
             target = fb.y
         target, clamp_bits = clamp_target(s.safety, self.frame, target)
-        self.reference.step(dt, target, self._targets.velocity_ff)
+        if env.restart_reference is not None:  # a breach: jump to the clearance, at rest
+            self.reference.reset(env.restart_reference, 0.0)
+        self.reference.step(dt, target, 0.0 if env.target else self._targets.velocity_ff)
         fb = self._feedback(est) if est is not None else None
         assert fb is not None
         wanted = self.controller.thrust(fb)
         applied, sat_bits = saturate_thrust(s.vehicle.thrusters, wanted)
+        if not env.thrust_lo <= applied <= env.thrust_hi:  # overspeed: brake to the limit
+            applied = s.vehicle.thrusters.saturate(min(max(applied, env.thrust_lo),
+                                                       env.thrust_hi))
         self.controller.advance(fb, wanted if math.isfinite(wanted) else applied, applied, dt)
         rpm = s.vehicle.thrusters.command(applied)
         ref = ReferenceState(self.frame, target, self.reference.r, self.reference.r_dot,
