@@ -132,12 +132,12 @@ def _catalog() -> dict[str, Scenario]:
                  disturbance=Disturbance(bias_n=5.0)),
         Scenario("heavy-bias", f"true δ = {HEAVY_DELTA} m/s² (thesis Table II as printed): "
                  "from the surface dive to 1 m, then 2 m; holding needs ~80 % thrust down",
-                 "Table II δ (SPEC §2)", duration_s=100.0, z0=0.0,
+                 "Table II δ (SPEC §2)", duration_s=120.0, z0=0.0,
                  points=((0.0, 1.0), (40.0, 2.0)), depth_sensor=NOISE,
                  plant=PlantSpec(delta=HEAVY_DELTA)),
         Scenario("terrain-steps", "hold 3 m altitude at 0.5 m/s over smoothed floor steps of "
                  "0.5–2 m; echo sounder 10 cm noise", "Fig. 12", frame="altitude",
-                 controller="altitude", duration_s=260.0, z0=7.0, points=((0.0, 3.0),),
+                 controller="altitude", duration_s=280.0, z0=7.0, points=((0.0, 3.0),),
                  depth_sensor=NOISE, altimeter=Altimeter(noise_m=0.10), attitude=waves,
                  floor=TERRAIN),
         Scenario("mismatch-50", "the quick steps with every plant parameter (α, β, γ, δ) at "

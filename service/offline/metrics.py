@@ -7,8 +7,11 @@ over the ticks the controller was engaged, unless the name says otherwise:
 - `settling_time_s`: from the last step until the error stays inside 5 % of that step
   (None when it never settles before the next point or the end);
 - `steady_pp_m`: peak-to-peak of the error against the *filtered* reference over the last
-  20 % of the run (with a constant target: the steady oscillation of the output);
-- `diverged`: a non-finite state, a failsafe, or the filtered-reference error over the last
+  20 % of the run (with a constant target: the steady oscillation of the output); "the run"
+  is the engaged part, so a scenario that ends disengaged is judged on its last dive;
+- `disturbance_peak_m` / `recovery_time_s`: largest error to the filtered reference after a
+  step or pulse disturbance starts, and the time until it is back within 5 cm for good;
+- `diverged`: a non-finite state, a failsafe, or the filtered-reference error over that last
   20 % beyond `DIVERGED_M`.
 """
 
@@ -95,9 +98,10 @@ def overshoot(trace: Trace, step: Step) -> float:
 
 
 def recovery(trace: Trace, onset: float) -> tuple[float, float | None]:
-    """Peak |error| after a disturbance starting at `onset`, and the time until the error is
-    back inside RECOVERY_BAND_M for good (None: not before the end)."""
-    t, err = trace["t"], trace["value"] - trace["reference"]
+    """Peak |error| to the filtered reference after a disturbance starting at `onset`, and the
+    time until that error is back inside RECOVERY_BAND_M for good (None: not before the end).
+    The filtered reference keeps later target changes out of the disturbance's account."""
+    t, err = trace["t"], trace["value"] - trace["filtered_reference"]
     m = (t >= onset) & np.isfinite(err)
     if not m.any():
         return 0.0, None
@@ -117,8 +121,12 @@ def compute(trace: Trace) -> dict[str, object]:
     err = trace["value"] - trace["reference"]
     scored = engaged & np.isfinite(err)
     track = trace["value"] - trace["filtered_reference"]
-    tail = t >= t[-1] - 0.2 * (t[-1] - t[0])
-    tail_track = track[tail & scored]
+    idx = np.nonzero(scored)[0]
+    tail = np.zeros_like(scored)
+    if idx.size:
+        t_end, t_start = t[idx[-1]], t[idx[0]]
+        tail = scored & (t >= t_end - 0.2 * (t_end - t_start))
+    tail_track = track[tail]
     e = err[scored]
     st = steps(trace)
     os_m = [overshoot(trace, s) for s in st]
