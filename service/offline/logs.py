@@ -3,8 +3,10 @@
 A `.tlog` (the flight recorder's, or an autopilot/ground station's) gives depth from
 SCALED_PRESSURE2 / VFR_HUD / GLOBAL_POSITION_INT (per `[mavlink].depth_source`) and the
 thruster command from RC_CHANNELS_OVERRIDE (throttle channel, PWM → rpm % by the configured
-neutral and span), MANUAL_CONTROL z, or SERVO_OUTPUT_RAW. A CSV needs a header with
-`time_s,depth_m,rpm_pct` (the recorder's tick log names are accepted as aliases).
+neutral and span; 0 = released, thrust unknown), MANUAL_CONTROL z, or SERVO_OUTPUT_RAW.
+A CSV needs a header with `time_s,depth_m,rpm_pct`. The recorder's tick log
+(`service/runtime/ticklog.py`) is such a CSV; there a depth sample is held over ticks, so only
+changes count as samples, and rows with `active` 0 (channel released) have unknown thrust.
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ def read_csv(path: str | os.PathLike[str]) -> Trial:
             raise LogError(f"{p}: CSV needs a column {options[0]!r} (header has "
                            f"{', '.join(names) or 'nothing'})")
         ct, cd, cu = pick(TIME_NAMES), pick(DEPTH_NAMES), pick(RPM_NAMES)
+        ticklog = "active" in names  # the recorder's per-tick CSV
         t_dep, dep, t_cmd, cmd = [], [], [], []
         for lineno, row in enumerate(reader, start=2):
             try:
@@ -64,10 +67,12 @@ def read_csv(path: str | os.PathLike[str]) -> Trial:
             except (TypeError, ValueError):
                 raise LogError(f"{p}:{lineno}: {ct} is not a number: {row[ct]!r}") from None
             d, u = _num(row.get(cd)), _num(row.get(cu))
-            if d is not None and math.isfinite(d):
+            if d is not None and math.isfinite(d) and not (ticklog and dep and d == dep[-1]):
                 t_dep.append(t)
                 dep.append(d)
-            if u is not None and math.isfinite(u):
+            if ticklog and row.get("active", "").strip().lower() not in ("1", "true"):
+                u = math.nan  # released: whoever had the thrusters, it was not us
+            if u is not None:
                 t_cmd.append(t)
                 cmd.append(u)
     return _trial(t_dep, dep, t_cmd, cmd, f"csv {p.name}")
@@ -141,7 +146,7 @@ def read_tlog(path: str | os.PathLike[str], mav: MavlinkSettings, opts: TlogOpti
 
     def add(kind: str, t: float, u: float) -> None:
         cmds[kind][0].append(t)
-        cmds[kind][1].append(max(-100.0, min(100.0, u)))
+        cmds[kind][1].append(u if math.isnan(u) else max(-100.0, min(100.0, u)))
 
     handlers: dict[str, Callable[[Any, float], None]] = {}
     if opts.depth_source == "pressure":
@@ -159,7 +164,7 @@ def read_tlog(path: str | os.PathLike[str], mav: MavlinkSettings, opts: TlogOpti
         pwm = int(getattr(m, chan, UINT16_MAX))
         if pwm == UINT16_MAX:
             return  # "leave this channel alone": no new information
-        add("rc_override", t, 0.0 if pwm == 0 else pwm_to_pct(pwm, mav))
+        add("rc_override", t, math.nan if pwm == 0 else pwm_to_pct(pwm, mav))
 
     handlers["RC_CHANNELS_OVERRIDE"] = rc
     handlers["MANUAL_CONTROL"] = lambda m, t: add("manual_control", t, (500.0 - m.z) / 5.0)

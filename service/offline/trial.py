@@ -45,7 +45,7 @@ class Trial:
     t: Vector  # depth sample times (s), increasing
     depth: Vector  # m, positive down
     cmd_t: Vector  # command times (s), increasing
-    cmd_pct: Vector  # rpm %, positive down, held until the next command
+    cmd_pct: Vector  # rpm %, positive down, held until the next command; NaN: unknown
     source: str = ""  # what the readers took the data from
 
     def __post_init__(self) -> None:
@@ -161,8 +161,13 @@ def identify_trial(trial: Trial, curve: ThrusterCurve, opts: Options,
     grid, z, segments = resample(cleaned, step)
     if trial.cmd_t.size == 0:
         raise ValueError("the log holds no thruster commands")
-    thrust_cmd = np.array([curve.thrust(float(u)) for u in trial.cmd_pct])
-    thrust = interval_means(trial.cmd_t + opts.thrust_delay_s, thrust_cmd, grid, step)
+    unknown = ~np.isfinite(trial.cmd_pct)
+    thrust_cmd = np.array([0.0 if bad else curve.thrust(float(u))
+                           for u, bad in zip(trial.cmd_pct, unknown, strict=True)])
+    t_cmd = trial.cmd_t + opts.thrust_delay_s
+    thrust = interval_means(t_cmd, thrust_cmd, grid, step)
+    if unknown.any():  # intervals touched by unknown thrust (released channel) are left out
+        thrust[interval_means(t_cmd, unknown.astype(float), grid, step) > 1e-9] = np.nan
     kern = kernels(window_samples(opts.window_s, step), opts.polyorder, step)
     hs, ys, ts = [], [], []
     half = kern.span // 2

@@ -1,0 +1,274 @@
+"""`fathom replay LOG`: re-run the control core over a recorded flight and compare commands.
+
+The recorder's tick log (`service/runtime/ticklog.py`; given directly or found beside a
+`.tlog`) holds, per tick, the accepted depth and altitude, the mode, whether the controller was
+engaged, the target and the command that went out. Replay feeds the same samples and the same
+operator actions (mode, engage/disengage, target) to a fresh `service.core.tick.ControlCore`
+built from `--config` — the very tick the service runs — and compares what it would have
+commanded with what was commanded. With the flight's own config the two agree (a check of the
+log and of determinism); with new gains or limits it shows what they would have done, without
+a dive. It is open loop: the vehicle's recorded motion answers the recorded commands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from config.load import load
+from config.settings import Settings
+from service.core.tick import ControlCore, TickInputs
+from service.core.types import Measurement, Mode, Setpoint
+
+Vector = npt.NDArray[np.float64]
+
+
+class ReplayError(ValueError):
+    """A log that cannot be replayed, said in one line."""
+
+
+@dataclass(frozen=True)
+class TickRow:
+    """What replay needs from one recorded tick."""
+
+    t: float
+    depth: float | None
+    altitude: float | None
+    mode: int
+    engaged: bool
+    active: bool
+    frame: str
+    target: float | None
+    rpm_pct: float
+    z_est: float | None
+    delta_est: float | None
+
+
+def _num(text: str | None) -> float | None:
+    if text is None or text.strip() == "":
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        return None
+    return v if math.isfinite(v) else None
+
+
+def _flag(text: str | None) -> bool:
+    return (text or "").strip().lower() in ("1", "true")
+
+
+def tick_log_for(path: Path) -> Path:
+    """The tick CSV of a recording: the path itself, or the one beside a `.tlog`."""
+    if path.suffix == ".csv":
+        return path
+    if path.suffix == ".tlog":
+        beside = path.with_suffix(".ticks.csv")
+        if beside.exists():
+            return beside
+        raise ReplayError(f"{path}: no tick log beside it ({beside.name}); replay needs the "
+                          "recorder's per-tick CSV")
+    raise ReplayError(f"{path}: expected a .ticks.csv or a .tlog")
+
+
+def read_ticks(paths: list[Path]) -> list[TickRow]:
+    """Tick rows from one or more tick CSVs (rotated files in order)."""
+    rows: list[TickRow] = []
+    for p in paths:
+        csv_path = tick_log_for(p)
+        if not csv_path.exists():
+            raise ReplayError(f"{csv_path}: no such file")
+        with csv_path.open(newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            need = {"time_s", "depth_m", "rpm_pct", "mode", "engaged", "active", "target"}
+            missing = need - set(reader.fieldnames or [])
+            if missing:
+                raise ReplayError(f"{csv_path}: not a tick log (missing "
+                                  f"{', '.join(sorted(missing))})")
+            for r in reader:
+                t = _num(r["time_s"])
+                if t is None:
+                    continue
+                rows.append(TickRow(
+                    t=t, depth=_num(r.get("depth_m")), altitude=_num(r.get("altitude_m")),
+                    mode=int(_num(r.get("mode")) or 0), engaged=_flag(r.get("engaged")),
+                    active=_flag(r.get("active")), frame=(r.get("frame") or "depth").strip()
+                    or "depth", target=_num(r.get("target")),
+                    rpm_pct=_num(r.get("rpm_pct")) or 0.0, z_est=_num(r.get("z_est")),
+                    delta_est=_num(r.get("delta_est"))))
+    if len(rows) < 2:
+        raise ReplayError("the log holds fewer than two ticks")
+    return rows
+
+
+@dataclass(frozen=True)
+class Replay:
+    """Recorded against replayed, tick by tick."""
+
+    t: Vector
+    recorded: Vector  # rpm % sent (0 when released)
+    replayed: Vector  # rpm % the core would send (0 when it would release)
+    recorded_active: npt.NDArray[np.bool_]
+    replayed_active: npt.NDArray[np.bool_]
+    depth: Vector  # accepted depth (NaN unknown)
+    z_recorded: Vector  # recorded observer depth (NaN unknown)
+    z_replayed: Vector
+    delta_recorded: Vector
+    delta_replayed: Vector
+    refusals: tuple[str, ...]  # engages the replayed core refused, with time
+
+    def stats(self) -> dict[str, Any]:
+        """rpm % difference statistics over the ticks where both commanded the thrusters."""
+        both = self.recorded_active & self.replayed_active
+        diff = (self.replayed - self.recorded)[both]
+        out: dict[str, Any] = {
+            "ticks": int(self.t.size), "ticks_compared": int(both.sum()),
+            "active_mismatch_ticks": int((self.recorded_active != self.replayed_active).sum()),
+            "refused_engages": list(self.refusals)}
+        if diff.size:
+            out.update({"rpm_diff_mean_pct": float(diff.mean()),
+                        "rpm_diff_rms_pct": float(np.sqrt(np.mean(diff**2))),
+                        "rpm_diff_p95_pct": float(np.percentile(np.abs(diff), 95)),
+                        "rpm_diff_max_pct": float(np.abs(diff).max()),
+                        "rpm_recorded_rms_pct": float(np.sqrt(np.mean(self.recorded[both]**2))),
+                        "rpm_replayed_rms_pct": float(np.sqrt(np.mean(self.replayed[both]**2)))})
+        zd = self.z_replayed - self.z_recorded
+        zd = zd[np.isfinite(zd)]
+        if zd.size:
+            out["z_est_diff_rms_m"] = float(np.sqrt(np.mean(zd**2)))
+        return out
+
+
+def replay(rows: list[TickRow], settings: Settings) -> Replay:
+    """Run a fresh core over the recorded ticks with the recorded operator actions."""
+    core = ControlCore(settings)
+    n = len(rows)
+    rec, rep = np.zeros(n), np.zeros(n)
+    rec_on, rep_on = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    depth, z_rec, z_rep = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+    d_rec, d_rep = np.full(n, np.nan), np.full(n, np.nan)
+    refusals: list[str] = []
+    last_depth: float | None = None
+    last_alt: float | None = None
+    last_target: tuple[str, float] | None = None
+    was_engaged = False
+    for i, r in enumerate(rows):
+        meas: list[Measurement] = []
+        if r.depth is not None and r.depth != last_depth:
+            meas.append(Measurement(r.t, "depth", r.depth))
+            last_depth = r.depth
+        if r.altitude is not None and r.altitude != last_alt:
+            meas.append(Measurement(r.t, "altitude", r.altitude))
+            last_alt = r.altitude
+        if r.mode != int(core.mode) and r.mode in {int(m) for m in Mode}:
+            core.set_mode(r.t, Mode(r.mode))
+        if r.engaged and r.target is not None and r.frame in ("depth", "altitude"):
+            target = (r.frame, r.target)
+            if target != last_target:
+                core.set_setpoint(r.t, Setpoint(r.frame, r.target))  # type: ignore[arg-type]
+                last_target = target
+        # the operator's engage or disengage happened between the last tick and this one
+        if r.engaged and not was_engaged and not core.engaged:
+            refusal = core.engage(r.t)
+            if refusal is not None:
+                refusals.append(f"{r.t:.1f}s: {refusal}")
+        elif not r.engaged and core.engaged:
+            core.disengage(r.t, "as recorded")
+        was_engaged = r.engaged
+        out = core.tick(TickInputs(r.t, tuple(meas)))
+        rec[i], rec_on[i] = (r.rpm_pct if r.active else 0.0), r.active
+        rep[i] = out.command.rpm_pct if out.command.active else 0.0
+        rep_on[i] = out.command.active
+        depth[i] = np.nan if r.depth is None else r.depth
+        z_rec[i] = np.nan if r.z_est is None else r.z_est
+        d_rec[i] = np.nan if r.delta_est is None else r.delta_est
+        est = out.record.estimate
+        if est is not None:
+            z_rep[i], d_rep[i] = est.z, est.delta
+    t = np.array([r.t for r in rows])
+    return Replay(t, rec, rep, rec_on, rep_on, depth, z_rec, z_rep, d_rec, d_rep,
+                  tuple(refusals))
+
+
+def plot(result: Replay, path: str, title: str = "") -> None:
+    """Recorded vs replayed command, their difference, and depth with both estimates."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    t = result.t - result.t[0]
+    fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
+    ax = axes[0]
+    ax.plot(t, result.recorded, color="0.3", lw=1, label="recorded rpm %")
+    ax.plot(t, result.replayed, color="C0", lw=1, label="replayed rpm %")
+    ax.set_ylabel("rpm %")
+    ax.legend(loc="upper right", fontsize=8)
+    ax = axes[1]
+    both = result.recorded_active & result.replayed_active
+    ax.plot(t[both], (result.replayed - result.recorded)[both], ".", ms=2, color="C3")
+    ax.set_ylabel("replayed − recorded (%)")
+    ax = axes[2]
+    ax.plot(t, result.depth, ".", ms=2, color="0.5", label="depth measured")
+    ax.plot(t, result.z_recorded, color="0.2", lw=1, label="estimate recorded")
+    ax.plot(t, result.z_replayed, color="C1", lw=1, ls="--", label="estimate replayed")
+    ax.invert_yaxis()
+    ax.set_ylabel("depth (m)")
+    ax.set_xlabel("time (s)")
+    ax.legend(loc="upper right", fontsize=8)
+    s = result.stats()
+    fig.suptitle(title or (f"replay: rpm difference rms {s.get('rpm_diff_rms_pct', 0):.2f} %, "
+                           f"max {s.get('rpm_diff_max_pct', 0):.2f} % over "
+                           f"{s['ticks_compared']} ticks"), fontsize=10)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `fathom replay`."""
+    parser.add_argument("logs", nargs="+", metavar="LOG",
+                        help="the recorder's tick CSV(s), or .tlog(s) with the tick CSV beside")
+    parser.add_argument("--config", help="config to replay with (new gains, limits); default: "
+                                         "the shipped Medusa profile")
+    parser.add_argument("--json", metavar="FILE", help="write the statistics as JSON")
+    parser.add_argument("--plot", metavar="FILE.png", help="write the comparison plot")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of `fathom replay`."""
+    settings = load(args.config)
+    try:
+        rows = read_ticks([Path(p) for p in args.logs])
+    except (ReplayError, OSError) as exc:
+        sys.stderr.write(f"fathom replay: {exc}\n")
+        return 1
+    result = replay(rows, settings)
+    s = result.stats()
+    print(f"replayed {s['ticks']} ticks ({rows[-1].t - rows[0].t:.1f} s); compared "
+          f"{s['ticks_compared']} ticks where both commanded the thrusters")
+    if "rpm_diff_rms_pct" in s:
+        print(f"  rpm % difference: mean {s['rpm_diff_mean_pct']:+.3f}, rms "
+              f"{s['rpm_diff_rms_pct']:.3f}, p95 {s['rpm_diff_p95_pct']:.3f}, max "
+              f"{s['rpm_diff_max_pct']:.3f}")
+        print(f"  rpm % rms: recorded {s['rpm_recorded_rms_pct']:.2f}, replayed "
+              f"{s['rpm_replayed_rms_pct']:.2f}")
+    if "z_est_diff_rms_m" in s:
+        print(f"  observer depth difference rms {s['z_est_diff_rms_m']:.4f} m")
+    print(f"  ticks where one commanded and the other released: {s['active_mismatch_ticks']}")
+    for r in result.refusals:
+        print(f"  replayed core refused an engage at {r}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(s, indent=2) + "\n", encoding="utf-8")
+    if args.plot:
+        plot(result, args.plot)
+        print(f"plot: {args.plot}")
+    return 0
