@@ -152,3 +152,8 @@ def test_persisted_value_out_of_range_for_the_current_config_is_skipped(tmp_path
     assert settings.safety.max_depth_m == 20.0
     assert kept == {"controllers.simple.kp": 12.0}
     assert len(notes) == 2
+
+
+def test_the_ground_station_guide_holds_the_current_parameter_table() -> None:
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "ground-station.md").read_text()
+    assert markdown_table() in doc, "regenerate: python -m protocol.mavlink.params"
