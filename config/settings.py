@@ -35,9 +35,11 @@ class ObserverSettings:
     altitude_noise_m: float = num(0.10, 1e-3, 10.0, "echo sounder noise (1σ)", "m")
     process_accel: float = num(0.02, 1e-6, 100.0,
                                "unmodelled heave acceleration spectral density", "m²/s³")
-    process_delta: float = num(1e-4, 1e-9, 10.0, "random-walk density of the bias δ", "m²/s⁵")
+    process_delta: float = num(1e-3, 1e-9, 10.0, "random-walk density of the bias δ", "m²/s⁵")
     process_floor: float = num(0.01, 1e-6, 100.0, "random-walk density of the floor depth",
                                "m²/s")
+    process_floor_rate: float = num(0.01, 1e-8, 100.0, "random-walk density of the floor's "
+                                    "rate under the moving vehicle (slopes)", "m²/s³")
     gate_sigma: float = num(4.0, 1.0, 100.0,
                             "innovations beyond this many σ are rejected as outliers")
     max_rejects: int = integer(10, 1, 1000,
@@ -111,6 +113,9 @@ class PreciseGains:
     antiwindup: float = num(0.5, 0.0, 100.0, "back-calculation gain 1/Tt", "1/s")
     use_delta_estimate: bool = flag(True, "cancel the observer's buoyancy estimate δ̂ "
                                           "(the thesis leaves it to the integral)")
+    integral_leak: float = num(0.1, 0.0, 10.0, "while δ̂ is used, the integral decays at this "
+                                               "rate so it does not absorb what δ̂ already "
+                                               "cancels (0: a pure integral)", "1/s")
     lqr: LqrWeights = section(LqrWeights, "LQR weights these gains came from")
 
 

@@ -102,7 +102,21 @@ class SimpleDepthController(Controller):
         return 0.0 if self.gains.use_delta_estimate else fb.delta_hat / self.model.gamma
 
 
-class PreciseDepthController(Controller):
+class _PreciseBase(Controller):
+    """Shared by B and C: gains on the error dynamics, optional δ̂ with an integral leak."""
+
+    def __init__(self, model: HeaveModel, gains: PreciseGains, transfer_s: float = 2.0) -> None:
+        super().__init__(model, transfer_s)
+        self.gains = gains
+
+    def _leak(self) -> float:
+        """With δ̂ cancelling constant forces the integral only trims; let it decay so the
+        two do not both absorb a disturbance (the integral would overshoot and creep back)."""
+        g = self.gains
+        return g.integral_leak * self.integral if g.use_delta_estimate else 0.0
+
+
+class PreciseDepthController(_PreciseBase):
     """Controller B (thesis eq. 14), feedback linearisation:
 
     T = (1/γ)(r̈ + kp (r − z) + kd (ṙ − ż) + ki ∫(r − z) − α ż − β ż|ż| − δ̂)
@@ -111,10 +125,6 @@ class PreciseDepthController(Controller):
 
     name = "precise"
     frame = "depth"
-
-    def __init__(self, model: HeaveModel, gains: PreciseGains, transfer_s: float = 2.0) -> None:
-        super().__init__(model, transfer_s)
-        self.gains = gains
 
     def _acceleration(self, fb: Feedback, integral: float) -> float:
         g, m = self.gains, self.model
@@ -127,14 +137,14 @@ class PreciseDepthController(Controller):
 
     def integral_rate(self, fb: Feedback, t_wanted: float, t_applied: float) -> float:
         excess = self.model.gamma * (t_applied - t_wanted)
-        return self.gains.ki * (fb.r - fb.y) + self.gains.antiwindup * excess
+        return self.gains.ki * (fb.r - fb.y) + self.gains.antiwindup * excess - self._leak()
 
     def integral_seed(self, fb: Feedback) -> float:
         # hold: γT = −δ̂ = I − δ̂ (used) or I (not used)
         return 0.0 if self.gains.use_delta_estimate else -fb.delta_hat
 
 
-class PreciseAltitudeController(Controller):
+class PreciseAltitudeController(_PreciseBase):
     """Controller C (thesis eq. 21), in the altitude frame h = f − z (ḣ = −ż):
 
     T = −(1/γ)(r̈ + kp (r − h) + kd (ṙ − ḣ) + ki ∫(r − h) − α ḣ − β ḣ|ḣ| + δ̂)
@@ -142,10 +152,6 @@ class PreciseAltitudeController(Controller):
 
     name = "altitude"
     frame = "altitude"
-
-    def __init__(self, model: HeaveModel, gains: PreciseGains, transfer_s: float = 2.0) -> None:
-        super().__init__(model, transfer_s)
-        self.gains = gains
 
     def _acceleration(self, fb: Feedback, integral: float) -> float:
         g, m = self.gains, self.model
@@ -158,7 +164,7 @@ class PreciseAltitudeController(Controller):
 
     def integral_rate(self, fb: Feedback, t_wanted: float, t_applied: float) -> float:
         excess = self.model.gamma * (t_wanted - t_applied)
-        return self.gains.ki * (fb.r - fb.y) + self.gains.antiwindup * excess
+        return self.gains.ki * (fb.r - fb.y) + self.gains.antiwindup * excess - self._leak()
 
     def integral_seed(self, fb: Feedback) -> float:
         # hold: −γT = δ̂ = I + δ̂ (used) or I (not used)

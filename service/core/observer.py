@@ -3,8 +3,9 @@
 Three layouts share one discretisation and one gated update:
 - ``depth``    x = [z, ż, δ], y = z                (thesis eq. 6–8, corrected rows)
 - ``altitude`` x = [h, ḣ, δ], y = h                (thesis IV-C)
-- ``fused``    x = [z, ż, δ, f], y = z and y = f − z (beyond the thesis: the fast depth cell
-  carries heave, the slow echo sounder only the floor)
+- ``fused``    x = [z, ż, δ, f, ḟ], y = z and y = f − z (beyond the thesis: the fast depth
+  cell carries heave, the slow echo sounder only the floor; ḟ is the floor's rate under a
+  moving vehicle, so a sloping floor does not read as heave)
 The drag input L = β ż|ż| Ts (precise-following variant) is optional.
 """
 
@@ -26,6 +27,7 @@ Layout = Literal["depth", "altitude", "fused"]
 Matrix = npt.NDArray[np.float64]
 
 LATE_SAMPLE_S = 0.3  # samples up to this much older than the filter are applied now
+FLOOR_RATE_STD0 = 0.1  # m/s, prior 1σ of the floor's rate when the floor is first seen
 
 
 def continuous_model(model: HeaveModel, layout: Layout) -> tuple[Matrix, Matrix]:
@@ -38,9 +40,9 @@ def continuous_model(model: HeaveModel, layout: Layout) -> tuple[Matrix, Matrix]
         ac = np.array([[0.0, 1.0, 0.0], [0.0, a, -1.0], [0.0, 0.0, 0.0]])
         bc = np.array([[0.0], [-g], [0.0]])
     else:
-        ac = np.zeros((4, 4))
-        ac[0, 1], ac[1, 1], ac[1, 2] = 1.0, a, 1.0
-        bc = np.array([[0.0], [g], [0.0], [0.0]])
+        ac = np.zeros((5, 5))
+        ac[0, 1], ac[1, 1], ac[1, 2], ac[3, 4] = 1.0, a, 1.0, 1.0
+        bc = np.array([[0.0], [g], [0.0], [0.0], [0.0]])
     return ac, bc
 
 
@@ -54,12 +56,13 @@ def discretise(ac: Matrix, bc: Matrix, dt: float) -> tuple[Matrix, Matrix]:
 def process_noise(settings: ObserverSettings, layout: Layout, dt: float) -> Matrix:
     """Q for white acceleration on the heave pair and random walks on δ (and f)."""
     qa = settings.process_accel
-    n = 4 if layout == "fused" else 3
+    n = 5 if layout == "fused" else 3
     q = np.zeros((n, n))
     q[0, 0], q[0, 1], q[1, 0], q[1, 1] = qa * dt**3 / 3, qa * dt**2 / 2, qa * dt**2 / 2, qa * dt
     q[2, 2] = settings.process_delta * dt
-    if n == 4:
+    if n == 5:
         q[3, 3] = settings.process_floor * dt
+        q[4, 4] = settings.process_floor_rate * dt
     return q
 
 
@@ -83,10 +86,10 @@ class HeaveObserver:
         self.settings = settings
         self.layout: Layout = layout
         self.drag_input = settings.drag_input if drag_input is None else drag_input
-        n = 4 if layout == "fused" else 3
+        n = 5 if layout == "fused" else 3
         self.kf = KalmanFilter(dim_x=n, dim_z=1, dim_u=1)
         self._ac, self._bc = continuous_model(model, layout)
-        self._p_max = np.array([1e4, 4.0, 4.0, 1e6][:n])
+        self._p_max = np.array([1e4, 4.0, 4.0, 1e6, 1.0][:n])
         self.t: float | None = None  # filter time
         self.initialised = False
         self.floor_initialised = False
@@ -135,9 +138,9 @@ class HeaveObserver:
         x[0, 0] = value
         x[1, 0] = velocity
         x[2, 0] = self.model.delta
-        p = np.diag([self._noise_primary() ** 2, 0.1**2, 0.05**2, 1e4][:n])
+        p = np.diag([self._noise_primary() ** 2, 0.1**2, 0.05**2, 1e4, 0.1][:n])
         if self.layout == "fused" and self.floor_initialised:
-            x[3, 0], p[3, 3] = self.kf.x[3, 0], self.kf.P[3, 3]
+            x[3:, 0], p[3:, 3:] = self.kf.x[3:, 0], self.kf.P[3:, 3:]
         if self.initialised:
             self.resets += 1
         self.kf.x, self.kf.P = x, p
@@ -216,15 +219,17 @@ class HeaveObserver:
         if not self.floor_initialised or \
                 self.secondary.consecutive_rejects >= self.settings.max_rejects:
             self.kf.x[3, 0] = float(self.kf.x[0, 0]) + h_meas
-            self.kf.P[3, :] = 0.0
-            self.kf.P[:, 3] = 0.0
+            self.kf.x[4, 0] = 0.0
+            self.kf.P[3:, :] = 0.0
+            self.kf.P[:, 3:] = 0.0
             self.kf.P[3, 3] = r + float(self.kf.P[0, 0])
+            self.kf.P[4, 4] = FLOOR_RATE_STD0**2
             self.floor_initialised = True
             self.secondary.accepted += 1
             self.secondary.consecutive_rejects = 0
             self.secondary.since_accept_s = 0.0
             return True
-        h = np.array([[-1.0, 0.0, 0.0, 1.0]])
+        h = np.array([[-1.0, 0.0, 0.0, 1.0, 0.0]])
         return self._gated_update(h_meas, h, r, self.secondary)
 
     # -- what the controllers see ---------------------------------------------------------
@@ -315,7 +320,8 @@ class Observer:
                         altitude_healthy=alt_ok and a.healthy, floor=h + z)
 
     def altitude_rate(self) -> float | None:
-        """ḣ: −ż in the fused layout (flat-floor assumption), the filter's own otherwise."""
+        """ḣ = ḟ − ż in the fused layout, the altitude filter's own otherwise."""
         if self.alt is None:
-            return -self.depth.state()[1] if self.depth.floor_initialised else None
+            d = self.depth
+            return float(d.kf.x[4, 0]) - d.state()[1] if d.floor_initialised else None
         return self.alt.state()[1] if self.alt.initialised else None
