@@ -120,23 +120,6 @@ class AttitudeMotion:
                 self.pitch_amp * math.sin(2.0 * math.pi * t / self.pitch_period_s + 1.0))
 
 
-def _rk4_lagged(m: HeaveModel, z: float, w: float, thr: float, tc: float, force: float,
-                lag: float, h: float) -> tuple[float, float, float]:
-    """One RK4 step of (z, w, T) with the thrust lag Ṫ = (Tc − T)/lag."""
-    def deriv(wv: float, tv: float) -> tuple[float, float]:
-        return m.acceleration(wv, tv + force), (tc - tv) / lag
-    a1, t1 = deriv(w, thr)
-    w2 = w + 0.5 * h * a1
-    a2, t2 = deriv(w2, thr + 0.5 * h * t1)
-    w3 = w + 0.5 * h * a2
-    a3, t3 = deriv(w3, thr + 0.5 * h * t2)
-    w4 = w + h * a3
-    a4, t4 = deriv(w4, thr + h * t3)
-    return (z + h * (w + 2.0 * w2 + 2.0 * w3 + w4) / 6.0,
-            w + h * (a1 + 2.0 * a2 + 2.0 * a3 + a4) / 6.0,
-            thr + h * (t1 + 2.0 * t2 + 2.0 * t3 + t4) / 6.0)
-
-
 # -- the plant ---------------------------------------------------------------------------
 class Plant:
     """Truth heave plant (SPEC §2) driven through the thruster physics (SPEC §3).
@@ -174,7 +157,12 @@ class Plant:
         return self.curve.thrust(u)
 
     def step(self, dt: float, rpm_pct: float) -> None:
-        """Advance dt seconds with `rpm_pct` commanded from now on (zero-order hold)."""
+        """Advance dt seconds with `rpm_pct` commanded from now on (zero-order hold).
+
+        Per RK4 substep the command (after the delay) and the disturbance are constant; the
+        lagged thrust is the exact first-order response T(s) = Tc + (T0 − Tc) e^(−s/lag),
+        sampled at the RK4 stages.
+        """
         if dt <= 0.0:
             return
         if not math.isfinite(rpm_pct):
@@ -185,40 +173,49 @@ class Plant:
         m = self.model
         a, b, g, d = m.alpha, m.beta, m.gamma, m.delta
         lag = self.lag_s
-        queue = self._queue
+        e_half = math.exp(-0.5 * h / lag) if lag > 0.0 else 0.0
+        queue, dist, floor = self._queue, self.disturbance, self.floor
         t0 = self.t
+        z, w, thr = self.z, self.w, self.thrust
+        u_now = self.rpm_pct
+        tc = self._thrust_demand(u_now)
+        # the floor is checked per substep only when the vehicle is near it
+        near_floor = floor is not None and z + abs(w) * dt + 0.5 >= min(
+            floor.depth_at(t0), floor.depth_at(t0 + dt))
         for i in range(n):
             ts = t0 + i * h
-            while queue and queue[0][0] <= ts + 1e-9:
-                self.rpm_pct = queue.popleft()[1]
-            tc = self._thrust_demand(self.rpm_pct)
-            force = self.disturbance.force_at(ts) if self.disturbance is not None else 0.0
-            z, w, thr = self.z, self.w, self.thrust
-            if lag <= 0.0:
-                thr = tc
-                k = g * (thr + force) + d
-                # RK4 on (z, w) with constant thrust over the substep
-                a1 = a * w + b * w * abs(w) + k
-                w2 = w + 0.5 * h * a1
-                a2 = a * w2 + b * w2 * abs(w2) + k
-                w3 = w + 0.5 * h * a2
-                a3 = a * w3 + b * w3 * abs(w3) + k
-                w4 = w + h * a3
-                a4 = a * w4 + b * w4 * abs(w4) + k
-                z += h * (w + 2.0 * w2 + 2.0 * w3 + w4) / 6.0
-                w += h * (a1 + 2.0 * a2 + 2.0 * a3 + a4) / 6.0
+            if queue and queue[0][0] <= ts + 1e-9:
+                while queue and queue[0][0] <= ts + 1e-9:
+                    u_now = queue.popleft()[1]
+                tc = self._thrust_demand(u_now)
+            k = g * (dist.force_at(ts) if dist is not None else 0.0) + d
+            if lag > 0.0:  # thrust at the stage times 0, h/2, h
+                t_mid = tc + (thr - tc) * e_half
+                t_end = tc + (t_mid - tc) * e_half
+                k1, k2, k4 = k + g * thr, k + g * t_mid, k + g * t_end
+                thr = t_end
             else:
-                z, w, thr = _rk4_lagged(m, z, w, thr, tc, force, lag, h)
+                thr = tc
+                k1 = k2 = k4 = k + g * tc
+            a1 = a * w + b * w * abs(w) + k1
+            w2 = w + 0.5 * h * a1
+            a2 = a * w2 + b * w2 * abs(w2) + k2
+            w3 = w + 0.5 * h * a2
+            a3 = a * w3 + b * w3 * abs(w3) + k2
+            w4 = w + h * a3
+            a4 = a * w4 + b * w4 * abs(w4) + k4
+            z += h * (w + 2.0 * w2 + 2.0 * w3 + w4) / 6.0
+            w += h * (a1 + 2.0 * a2 + 2.0 * a3 + a4) / 6.0
             if z <= 0.0:  # the surface: the vehicle floats there
                 z = 0.0
                 w = max(w, 0.0)
-            if self.floor is not None:
-                f = self.floor.depth_at(ts + h)
+            if near_floor:
+                f = floor.depth_at(ts + h)  # type: ignore[union-attr]
                 if z >= f:
                     z = f
                     w = min(w, 0.0)
                     self.floor_contacts += 1
-            self.z, self.w, self.thrust = z, w, thr
+        self.z, self.w, self.thrust, self.rpm_pct = z, w, thr, u_now
         self.t = t0 + dt
 
     def altitude(self) -> float | None:

@@ -106,7 +106,8 @@ def test_precise_controller_recovers_from_step_and_pulse_disturbances() -> None:
 def test_the_bias_estimate_finds_the_true_buoyancy() -> None:
     for name in ("buoyancy-bias", "heavy-bias"):
         tr = trace(name, "precise")
-        assert abs(num(name, "precise", "delta_hat_final") - tr.delta_true) < 0.01
+        tail = tr["t"] > 0.8 * tr["t"][-1]
+        assert abs(float(np.mean(tr["delta_hat"][tail])) - tr.delta_true) < 0.01
 
 
 def test_heavy_bias_is_held_by_both_depth_controllers() -> None:
