@@ -20,8 +20,8 @@ def test_gains_limits_timeouts_rates_and_log_level_apply_in_flight() -> None:
         "safety.max_depth_m": 12.0,
         "safety.depth_timeout_s": 2.0,
         "observer.gate_sigma": 6.0,
-        "telemetry.rate_hz": 1.0,
         "mavlink.telemetry_hz": 4.0,
+        "mavlink.setpoint_timeout_s": 2.5,
         "service.log_level": "debug",
     })
     planned, refused = plan_reload(old, new)
@@ -39,6 +39,7 @@ def test_links_identity_sink_and_physics_are_refused_and_keep_running_values() -
         "vehicle.model.alpha": old.vehicle.model.alpha * 1.1,
         "vehicle.name": "other",
         "telemetry.connect": ["tcp/10.0.0.1:7447"],
+        "telemetry.rate_hz": 1.0,
         "recorder.enabled": False,
         "observer.fusion": not old.observer.fusion,
     })
@@ -47,7 +48,8 @@ def test_links_identity_sink_and_physics_are_refused_and_keep_running_values() -
     keys = sorted(line.split(":", 1)[0] for line in refused)
     assert keys == sorted(["mavlink.autopilot_url", "mavlink.system_id", "mavlink.sink",
                            "mavlink.tick_hz", "vehicle.model.alpha", "vehicle.name",
-                           "telemetry.connect", "recorder.enabled", "observer.fusion"])
+                           "telemetry.connect", "telemetry.rate_hz", "recorder.enabled",
+                           "observer.fusion"])
     assert all("refused: " in line and "restart" in line for line in refused)
     assert any(line.startswith("mavlink.autopilot_url: 'tcp:") and "udpin:0.0.0.0:14551" in line
                for line in refused)
@@ -96,3 +98,10 @@ def test_a_bad_file_raises_config_error_so_the_running_config_stays(tmp_path: Pa
     path.write_text(body, encoding="utf-8")
     with pytest.raises(ConfigError):
         reload_file(path, load())
+
+
+def test_every_ground_station_parameter_is_also_reload_safe() -> None:
+    """PARAM_SET already changes these in flight; a reload must not be stricter or looser."""
+    params = pytest.importorskip("protocol.mavlink.params")
+    for p in params.PARAMS:
+        assert refusal(p.key) is None, p.key

@@ -1,13 +1,15 @@
 """Which configuration changes `systemctl reload fathom` (SIGHUP) may apply in flight.
 
 A reload re-reads the config file and compares it with the running settings key by key.
-Gains, reference limits, observer noise and gating, safety limits and timeouts, telemetry
-rates and the log level apply at once (the control core takes them bumplessly through
-`ControlCore.apply_settings`). Everything that is bound when the process starts — the links
-and their URLs, MAVLink identities, the thruster sink and its PWM mapping, the depth source
-and its pressure scale, the tick rate, the Zenoh session, the recorder, the state directory,
-and the vehicle's believed physics — is refused with a reason and keeps its running value
-until the next restart. A key nobody classified is refused too: unknown means unsafe.
+Gains, reference limits, observer noise and gating, safety limits and timeouts, the
+ground-station telemetry rate, the setpoint-stream timeout and the log level apply at once
+(the control core takes them bumplessly through `ControlCore.apply_settings`; they are the
+same keys the ground station may set in flight as `FTH_*` parameters). Everything bound when
+the process starts — the links and their URLs, MAVLink identities, the thruster sink and its
+PWM mapping, the depth source and its pressure scale, the tick rate, the Zenoh session and
+its record rate, the recorder, the online identifier, the state directory, and the vehicle's
+believed physics — is refused with a reason and keeps its running value until the next
+restart. A key nobody classified is refused too: unknown means unsafe.
 
 A file that does not load (bad TOML, unknown key, value out of range) raises `ConfigError`
 before any of this runs; the caller logs it and keeps the running configuration.
@@ -23,7 +25,7 @@ from config.schema import build, iter_fields, to_table
 from config.settings import Settings
 
 # (key or key prefix, why it cannot change in flight). An exact key on the safe list wins
-# over a refused table (telemetry.rate_hz inside telemetry); otherwise refusals are checked
+# over a refused table (mavlink.telemetry_hz inside mavlink); otherwise refusals are checked
 # before safe prefixes, so a specific refusal inside a safe table (observer.fusion) wins.
 REFUSED: tuple[tuple[str, str], ...] = (
     ("observer.fusion", "changes the observer's state layout; restart to apply"),
@@ -62,6 +64,8 @@ REFUSED: tuple[tuple[str, str], ...] = (
     ("mavlink.signing_key_file", "signing keys are loaded when the link opens; restart to "
                                  "apply"),
     ("mavlink.param_file", "the parameter store is opened at start; restart to apply"),
+    ("telemetry.rate_hz", "the Zenoh publisher's decimation is set when it starts; restart to "
+                          "apply"),
     ("telemetry", "the Zenoh session is opened at start; restart to apply"),
     ("recorder", "recording files are open; restart to apply"),
     ("identification", "the online identifier is set up at start; restart to apply"),
@@ -74,8 +78,8 @@ SAFE: tuple[str, ...] = (
     "reference",             # speed and acceleration limits
     "controllers",           # gains, LQR weights, bumpless time, start-up default
     "safety",                # limits, timeouts and failsafe reactions
-    "mavlink.telemetry_hz",  # NAMED_VALUE_FLOAT rate to the ground station
-    "telemetry.rate_hz",     # Zenoh record decimation
+    "mavlink.telemetry_hz",  # NAMED_VALUE_FLOAT rate (the GCS services re-read it per tick)
+    "mavlink.setpoint_timeout_s",  # stale setpoint stream (read per message; FTH_SP_TMO)
     "service.log_level",
 )
 
