@@ -122,6 +122,8 @@ def test_tcp_both_ways_with_several_clients_and_send_as() -> None:
             assert (rc.get_srcSystem(), rc.get_srcComponent(), rc.chan3_raw) == (255, 190, 1400)
             assert by_type["HEARTBEAT"].get_srcSystem() == 7
             assert c1.mav.srcSystem == 1  # send_as restored the link's own id
+            c1.send(c1.mav.heartbeat_encode(12, 3, 0, -5, 4))  # custom_mode is uint32
+            assert c1.stats.tx_errors == 1
         finally:
             for link in (c1, c2, server):
                 await link.close()

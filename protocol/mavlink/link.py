@@ -26,6 +26,7 @@ import logging
 import os
 import re
 import socket
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -98,6 +99,7 @@ class LinkStats:
     rx_unsigned_dropped: int = 0  # unsigned / badly signed frames refused by signing
     tx_msgs: int = 0              # frames handed to at least one peer
     tx_dropped: int = 0           # frames dropped: not connected or socket buffer full
+    tx_errors: int = 0            # messages that could not be encoded (logged)
     reconnects: int = 0           # re-established client connections (tcp, serial)
     handler_errors: int = 0       # exceptions raised by on_message (logged, not fatal)
     peers: int = 0                # current peers/clients
@@ -255,12 +257,23 @@ class Link:
             return self._serial_fd is not None
         return bool(self._streams)
 
+    @property
+    def decoder(self) -> Any:
+        """The pymavlink object that decodes (and checks signatures of) incoming frames."""
+        return self._decoder
+
     def send(self, msg: Any) -> None:
         """Pack (and sign) a pymavlink message with the link's ids and send it; never blocks."""
         if self._closed:
             self.stats.tx_dropped += 1
             return
-        self.mav.send(msg)
+        try:
+            self.mav.send(msg)
+        except (struct.error, OverflowError, TypeError, ValueError):
+            # a field out of its wire type's range (e.g. NaN in an integer): a bug upstream,
+            # reported loudly but never allowed to kill the caller's loop
+            self.stats.tx_errors += 1
+            log.exception("%s: cannot encode %s", self.url, msg.get_type())
 
     def send_as(self, msg: Any, source_system: int, source_component: int) -> None:
         """Send a message under another source id (e.g. thruster sinks as the GCS, 255)."""
