@@ -291,5 +291,5 @@ def _cell(value: object) -> object:
     if isinstance(value, bool):
         return int(value)
     if isinstance(value, float):
-        return format(value, ".9g")
+        return format(value, ".9g") if abs(value) < 1e6 else format(value, ".6f")
     return value

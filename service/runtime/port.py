@@ -1,0 +1,105 @@
+"""`VehicleControl` on the running control core: what MAVLink microservices act through.
+
+The core answers operator requests with a refusal string or None; this port turns those into
+`Refusal(kind, text)` for the COMMAND_ACK (INTERFACES §2): a target outside the envelope or a
+mode that does not exist is DENIED, anything that is merely impossible now (no depth fix,
+autopilot disarmed, an unacknowledged task failure) is TEMPORARILY_REJECTED. It reads the
+runtime's monotonic clock, because the core itself reads none.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, Protocol
+
+from config.settings import Settings
+from protocol.mavlink.control_port import Refusal
+from service.core.safety import AutopilotView, target_allowed
+from service.core.tick import ControlCore
+from service.core.types import Mode, Reason, Setpoint
+
+
+class Host(Protocol):
+    """What the port needs of the runtime."""
+
+    core: ControlCore
+
+    def now(self) -> float:
+        """The runtime's monotonic clock (s)."""
+
+    def autopilot_view(self) -> AutopilotView | None:
+        """The autopilot as the tick sees it."""
+
+    def runtime_faults(self) -> int:
+        """Latched runtime fault bits (a task that raised), 0 when none."""
+
+    def acknowledge_faults(self) -> None:
+        """The operator has seen the latched runtime faults: clear them."""
+
+    def say(self, text: str, severity: int, code: str = "status") -> None:
+        """STATUSTEXT + log + Zenoh event."""
+
+    def settings_changed(self, settings: Settings) -> None:
+        """New settings are in force (the runtime updates what depends on them)."""
+
+
+def _temporarily(text: str | None) -> Refusal | None:
+    return None if text is None else Refusal("temporarily_rejected", text[:50])
+
+
+class CorePort:
+    """The runtime's implementation of `protocol.mavlink.control_port.VehicleControl`."""
+
+    def __init__(self, host: Host) -> None:
+        self.host = host
+
+    @property
+    def core(self) -> ControlCore:
+        """The control core in force."""
+        return self.host.core
+
+    def engage(self) -> Refusal | None:
+        """Start the vertical controller (refused while a runtime fault is latched)."""
+        faults = self.host.runtime_faults()
+        if faults:
+            return Refusal("temporarily_rejected",
+                           ("fault latched: " + ",".join(Reason.names(faults)) +
+                            "; disengage to ack")[:50])
+        return _temporarily(self.core.engage(self.host.now(), self.host.autopilot_view()))
+
+    def disengage(self, why: str) -> Refusal | None:
+        """Stop and release the thrusters; also the operator's acknowledgement of faults."""
+        self.host.acknowledge_faults()
+        self.core.disengage(self.host.now(), why)
+        return None
+
+    def set_mode(self, mode: int) -> Refusal | None:
+        """Select the Fathom mode 0..3."""
+        try:
+            m = Mode(mode)
+        except ValueError:
+            return Refusal("denied", f"mode {mode} unknown (0 off, 1, 2, 3)")
+        return _temporarily(self.core.set_mode(self.host.now(), m))
+
+    def set_target(self, frame: Literal["depth", "altitude"], value: float,
+                   velocity: float | None = None,
+                   acceleration: float | None = None) -> Refusal | None:
+        """A depth or altitude target; outside the envelope is DENIED."""
+        outside = target_allowed(self.core.settings.safety, frame, value)
+        if outside is not None:
+            return Refusal("denied", outside[:50])
+        return _temporarily(self.core.set_setpoint(
+            self.host.now(), Setpoint(frame, value, velocity, acceleration)))
+
+    def settings(self) -> Settings:
+        """The settings in force."""
+        return self.core.settings
+
+    def apply_settings(self, settings: Settings) -> Refusal | None:
+        """Take new settings in flight (the core hands over bumplessly)."""
+        self.core.apply_settings(settings)
+        self.host.settings_changed(settings)
+        return None
+
+    def status_text(self, text: str, severity: int) -> None:
+        """Tell the operator."""
+        self.host.say(text, severity)

@@ -1,0 +1,217 @@
+"""Real-process harness for the runtime's end-to-end tests and benchmarks: `fathom sitl` and
+`fathom run` on loopback with ports chosen at runtime, a pymavlink ground station, and readers
+for the SITL truth file and the service's recordings."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+os.environ["MAVLINK20"] = "1"
+
+from pymavlink import mavutil
+
+ROOT = Path(__file__).resolve().parents[1]
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_GLOBAL_TERRAIN_ALT = 10
+
+
+def free_udp_port() -> int:
+    """A UDP port free right now on 127.0.0.1."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_for(pred: Any, timeout: float, step: float = 0.1, what: str = "condition") -> Any:
+    """Poll `pred()` until truthy (returned) or fail after `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = pred()
+        if value:
+            return value
+        time.sleep(step)
+    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+
+
+class Proc:
+    """A `python -m service ...` subprocess with its output in a file."""
+
+    def __init__(self, args: list[str], log: Path) -> None:
+        self.log = log
+        self._fh = log.open("w")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", MAVLINK20="1")
+        env.pop("NOTIFY_SOCKET", None)
+        self.popen = subprocess.Popen([sys.executable, "-m", "service", *args], cwd=ROOT,
+                                      stdout=self._fh, stderr=subprocess.STDOUT, env=env)
+
+    def text(self) -> str:
+        """Everything it printed so far."""
+        return self.log.read_text(errors="replace")
+
+    def stop(self, sig: int = signal.SIGTERM, timeout: float = 30.0) -> int | None:
+        """Signal it and wait; SIGKILL if it does not stop in time."""
+        if self.popen.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                self.popen.send_signal(sig)
+            try:
+                self.popen.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait(timeout)
+        self._fh.close()
+        return self.popen.returncode
+
+
+def start_sitl(tmp: Path, *extra: str, name: str = "sitl") -> tuple[Proc, int, Path]:
+    """`fathom sitl` on tcpin:127.0.0.1:<free port>; (process, port, truth CSV)."""
+    truth = tmp / f"{name}-truth.csv"
+    proc = Proc(["sitl", "--endpoint", "tcpin:127.0.0.1:0", "--truth-file", str(truth),
+                 *extra], tmp / f"{name}.log")
+    try:
+        m = wait_for(lambda: re.search(r"ready on tcpin:127\.0\.0\.1:(\d+)", proc.text()),
+                     60, what="the SITL to listen")
+    except AssertionError:
+        proc.stop()
+        raise
+    return proc, int(m.group(1)), truth
+
+
+def start_service(tmp: Path, ap_port: int, gcs_port: int, state: Path, *sets: str,
+                  name: str = "run") -> Proc:
+    """`fathom run` against the SITL and a ground station on `gcs_port`."""
+    args = ["run", "--set", f"mavlink.autopilot_url=tcp:127.0.0.1:{ap_port}",
+            "--set", f"mavlink.gcs_url=udpout:127.0.0.1:{gcs_port}",
+            "--set", f"service.state_dir={state}", "--set", "telemetry.enabled=false"]
+    for s in sets:
+        args += ["--set", s]
+    return Proc(args, tmp / f"{name}.log")
+
+
+class Gcs:
+    """A ground station on udpin:127.0.0.1:<port> (pymavlink), collecting what it hears."""
+
+    def __init__(self, port: int | None = None, url: str | None = None) -> None:
+        self.port = port or free_udp_port()
+        self.conn = mavutil.mavlink_connection(url or f"udpin:127.0.0.1:{self.port}",
+                                               source_system=255, source_component=190)
+        self.msgs: dict[str, list[tuple[float, Any]]] = defaultdict(list)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        next_hb = 0.0
+        while not self._stop.is_set():
+            if time.monotonic() >= next_hb and getattr(self.conn, "clients", None):
+                next_hb = time.monotonic() + 1.0
+                self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)  # MAV_TYPE_GCS, autopilot invalid
+            try:
+                msg = self.conn.recv_match(blocking=True, timeout=0.2)
+            except (OSError, ValueError):
+                continue
+            if msg is None:
+                continue
+            with self._lock:
+                self.msgs[msg.get_type()].append((time.monotonic(), msg))
+
+    def got(self, kind: str, since: float = 0.0) -> list[Any]:
+        """Messages of a type received after monotonic time `since`."""
+        with self._lock:
+            return [m for t, m in self.msgs.get(kind, []) if t >= since]
+
+    def texts(self, since: float = 0.0) -> list[str]:
+        """STATUSTEXT strings received."""
+        return [m.text for m in self.got("STATUSTEXT", since)]
+
+    def heartbeat_191(self, since: float = 0.0) -> Any:
+        """The latest HEARTBEAT from component 191, if any."""
+        hbs = [m for m in self.got("HEARTBEAT", since) if m.get_srcComponent() == 191]
+        return hbs[-1] if hbs else None
+
+    def command(self, cmd: int, *params: float, target: tuple[int, int] = (1, 191),
+                timeout: float = 15.0) -> int:
+        """COMMAND_LONG and its ACK result (retried once a second)."""
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            t0 = time.monotonic()
+            self.conn.mav.command_long_send(target[0], target[1], cmd, 0, *p)
+            while time.monotonic() - t0 < 1.0:
+                acks = [a for a in self.got("COMMAND_ACK", t0) if a.command == cmd]
+                if acks:
+                    return int(acks[0].result)
+                time.sleep(0.02)
+        raise AssertionError(f"no COMMAND_ACK for command {cmd}")
+
+    def engage(self, timeout: float = 10.0) -> None:
+        """Engage, retrying while it is temporarily rejected (the service may not have seen
+        the autopilot's armed heartbeat yet)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            result = self.command(400, 1)
+            if result == 0:
+                return
+            if result != 1 or time.monotonic() > deadline:
+                raise AssertionError(f"engage refused ({result}): {self.texts()[-3:]}")
+            time.sleep(0.3)
+
+    def close(self) -> None:
+        """Stop listening."""
+        self._stop.set()
+        self._thread.join(2)
+        self.conn.close()
+
+
+def truth(path: Path) -> list[dict[str, float]]:
+    """The SITL truth rows so far (t_s, depth_m, rpm_pct, armed, …) as floats."""
+    if not path.exists():
+        return []
+    rows = []
+    with path.open() as fh:
+        for r in csv.DictReader(fh):
+            try:
+                rows.append({k: float(v) for k, v in r.items() if v not in ("", None)})
+            except (TypeError, ValueError):
+                break  # the last line may be half written
+    return rows
+
+
+def ticks(state: Path) -> list[dict[str, str]]:
+    """Every tick row the service recorded under `state` (all sessions, in order)."""
+    out: list[dict[str, str]] = []
+    for p in sorted((state / "recordings").glob("*.ticks.csv")):
+        with p.open() as fh:
+            out += [r for r in csv.DictReader(fh) if r.get("events") is not None]
+    return out
+
+
+def sitl_command(port: int, cmd: int, *params: float, timeout: float = 15.0) -> int:
+    """A command to the SITL autopilot (component 1) as a second TCP ground station."""
+    conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255,
+                                      source_component=190)
+    try:
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            conn.mav.command_long_send(1, 1, cmd, 0, *p)
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 1.0:
+                ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+                if ack is not None and ack.command == cmd:
+                    return int(ack.result)
+        raise AssertionError(f"SITL gave no COMMAND_ACK for {cmd}")
+    finally:
+        conn.close()
