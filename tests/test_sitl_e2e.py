@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import math
 import re
 import subprocess
 import sys
@@ -22,15 +24,15 @@ ROOT = Path(__file__).resolve().parent.parent
 DEADLINE_S = 30.0
 
 
-@pytest.fixture
-def sitl(tmp_path: Path) -> Iterator[tuple[int, Path]]:
-    """A SITL process on a free port; yields (port, truth CSV path)."""
+@contextlib.contextmanager
+def start_sitl(tmp_path: Path, *extra: str) -> Iterator[tuple[int, Path]]:
+    """A SITL process on a free port; yields (port, truth CSV path); always killed."""
     log = tmp_path / "sitl.log"
     truth = tmp_path / "truth.csv"
     with log.open("w") as out:
         proc = subprocess.Popen(
             [sys.executable, "-m", "service", "sitl", "--endpoint", "tcpin:127.0.0.1:0",
-             "--depth", "2", "--truth-hz", "10", "--truth-file", str(truth)],
+             "--depth", "2", "--truth-hz", "10", "--truth-file", str(truth), *extra],
             cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
     try:
         deadline = time.monotonic() + DEADLINE_S
@@ -51,6 +53,13 @@ def sitl(tmp_path: Path) -> Iterator[tuple[int, Path]]:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+@pytest.fixture
+def sitl(tmp_path: Path) -> Iterator[tuple[int, Path]]:
+    """The default SITL process."""
+    with start_sitl(tmp_path) as running:
+        yield running
 
 
 class Watch:
@@ -150,3 +159,36 @@ def test_sitl_arms_streams_obeys_override_and_fails_safe(sitl: tuple[int, Path])
     asyncio.run(body())
     header = truth.read_text().splitlines()[0]
     assert header.startswith("t_s,depth_m,velocity_mps,thrust_n,rpm_pct")
+
+
+@pytest.mark.e2e
+def test_sitl_applies_faults_from_the_command_line_and_a_scenario_file(tmp_path: Path) -> None:
+    scenario = tmp_path / "faulty.toml"
+    scenario.write_text('base = "step"\n\n[[faults]]\nkind = "depth-nan"\nstart_s = 0.0\n'
+                        'duration_s = 1000.0\n')
+    with start_sitl(tmp_path, "--scenario-file", str(scenario),
+                    "--fault", "thruster-stuck:60@0") as (port, _):
+        async def body() -> None:
+            watch = Watch()
+            link = await open_link(f"tcp:127.0.0.1:{port}", source_system=255,
+                                   source_component=190, on_message=watch)
+            try:
+                await until(lambda: len(watch.of("SCALED_PRESSURE2")) >= 2, "pressure")
+                assert all(math.isnan(m.press_abs) for m in watch.of("SCALED_PRESSURE2"))
+                z0 = watch.truth("SIM_Z")
+                await until(lambda: (watch.truth("SIM_Z") or 0.0) > (z0 or 0.0) + 0.2,
+                            "the stuck thruster to push the disarmed vehicle down")
+                assert not mm.is_armed(watch.of("HEARTBEAT")[-1])
+            finally:
+                await link.close()
+        asyncio.run(body())
+
+
+@pytest.mark.e2e
+def test_sitl_bad_options_exit_2_with_one_line(tmp_path: Path) -> None:
+    for args in (["--fault", "depth-spike@3"], ["--endpoint", "tcp:nowhere"],
+                 ["--scenario", "no-such-world"]):
+        done = subprocess.run([sys.executable, "-m", "service", "sitl", *args], cwd=ROOT,
+                              capture_output=True, text=True, timeout=60)
+        assert done.returncode == 2, done
+        assert len(done.stderr.strip().splitlines()) == 1 and "Traceback" not in done.stderr
