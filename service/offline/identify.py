@@ -75,6 +75,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     man.add_argument("--hold", type=float, nargs=2, default=(2.0, 8.0),
                      metavar=("MIN_S", "MAX_S"), help="PRBS hold times")
     man.add_argument("--seed", type=int, default=1)
+    man.add_argument("--arm", action="store_true", help="arm the autopilot if it is not")
+    man.add_argument("--time-scale", type=float, default=1.0, metavar="N",
+                     help="vehicle seconds per wall second (a SITL run with --speed N)")
+    man.add_argument("--depth-rate", type=float, default=20.0, metavar="HZ",
+                     help="rate asked of the depth message (default 20; faster than the "
+                          "sensor keeps its samples' timing)")
 
 
 def options_from(args: argparse.Namespace, settings: Settings) -> Options:

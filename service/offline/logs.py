@@ -91,6 +91,9 @@ def _trial(t_dep: list[float], dep: list[float], t_cmd: list[float], cmd: list[f
            source: str) -> Trial:
     if len(t_dep) < 2:
         raise LogError(f"{source}: fewer than two depth samples")
+    # a stream faster than its sensor repeats the last reading: only changes are samples
+    keep_d = [0] + [i for i in range(1, len(dep)) if dep[i] != dep[i - 1]]
+    t_dep, dep = [t_dep[i] for i in keep_d], [dep[i] for i in keep_d]
     if not t_cmd:
         raise LogError(f"{source}: no thruster commands")
     td, d = np.array(t_dep), np.array(dep)

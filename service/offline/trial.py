@@ -183,7 +183,7 @@ def identify_trial(trial: Trial, curve: ThrusterCurve, opts: Options,
         ts.append(grid[centre[ok]])
     if not hs or sum(y.size for y in ys) <= 4:
         raise ValueError(f"too few samples to identify: the log gives "
-                         f"{sum(y.size for y in ys)} usable rows below "
+                         f"{sum(y.size for y in ys)} usable rows deeper than "
                          f"{opts.min_depth_m} m (need > 4, want ≥ {MIN_ROWS})")
     h, y, row_t = np.vstack(hs), np.concatenate(ys), np.concatenate(ts)
     fit = least_squares(h, y)

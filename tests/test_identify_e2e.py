@@ -1,0 +1,73 @@
+"""End to end: `fathom identify --manoeuvre` flies the PRBS on the `fathom sitl` vehicle over
+MAVLink, records the tlog and identifies the SITL plant from it."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from config.load import DEFAULT_CONFIG, update_file
+from config.vehicle import HeaveModel
+
+SPEED = 6.0  # SITL seconds per wall second
+TRIAL_S = 300.0
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.mark.e2e
+def test_manoeuvre_on_sitl_identifies_the_plant(tmp_path: Path) -> None:
+    cfg = tmp_path / "vehicle.toml"
+    cfg.write_text(DEFAULT_CONFIG.read_text())
+    # at 6× the wall jitter of a loaded CI machine is 6× longer in vehicle time
+    update_file(cfg, {"safety.depth_timeout_s": 5.0, "safety.autopilot_timeout_s": 10.0})
+    port = free_port()
+    sitl = subprocess.Popen(
+        [sys.executable, "-m", "service", "sitl", "--config", str(cfg), "--endpoint",
+         f"tcpin:127.0.0.1:{port}", "--scenario", "step-noise", "--depth", "3", "--speed",
+         str(SPEED), "--seed", "5", "--failsafe-timeout", "20"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    ident = None
+    try:
+        assert sitl.stdout is not None
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            line = sitl.stdout.readline()
+            if "ready on" in line or not line:
+                break
+        assert sitl.poll() is None, "fathom sitl did not start"
+        log, out = tmp_path / "trial.tlog", tmp_path / "fit.json"
+        ident = subprocess.Popen(
+            [sys.executable, "-m", "service", "identify", str(log), "--config", str(cfg),
+             "--manoeuvre", f"tcp:127.0.0.1:{port}", "--arm", "--duration", str(TRIAL_S),
+             "--time-scale", str(SPEED), "--depth-rate", "50", "--json", str(out)],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        text, _ = ident.communicate(timeout=TRIAL_S / SPEED + 120)
+        assert ident.returncode == 0, text
+        assert "manoeuvre: completed" in text, text
+        doc = json.loads(out.read_text())
+        p = {k: v["value"] for k, v in doc["parameters"].items()}
+        true = HeaveModel()  # step-noise: the shipped Medusa plant, 3 cm noise at 5 Hz
+        assert p["beta"] == pytest.approx(true.beta, rel=0.10), text
+        assert p["gamma"] == pytest.approx(true.gamma, rel=0.10), text
+        assert abs(p["delta"] - true.delta) < 0.01, text
+        assert p["alpha"] == pytest.approx(true.alpha, rel=0.30), text  # 5 min: see docs
+    finally:
+        for proc in (ident, sitl):
+            if proc is not None and proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
