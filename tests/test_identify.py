@@ -172,9 +172,12 @@ def test_tlog_reader_gives_the_same_identification(trial: Trial, tmp_path: Path)
     log = tmp_path / "trial.tlog"
     write_tlog(log, trial, mav, surface_hpa=1013.0)
     back = read_tlog(log, mav, TlogOptions())
-    assert back.t.size == trial.t.size
+    # a repeated reading is a held one, not a sample (1 mm quantisation repeats a few)
+    assert trial.t.size - 10 <= back.t.size <= trial.t.size
+    idx = np.searchsorted(trial.t, back.t - 1e-4)
+    assert np.allclose(trial.t[idx], back.t, atol=1e-3)
     # the lowest pressure is taken as the surface: depths come back shifted by the minimum
-    assert np.allclose(back.depth, trial.depth - trial.depth.min(), atol=0.002)
+    assert np.allclose(back.depth, trial.depth[idx] - trial.depth.min(), atol=0.002)
     ident = identify_trial(back, CURVE, Options())
     assert ident.fit.theta[2] == pytest.approx(TRUE.gamma, rel=0.1)
     assert ident.fit.theta[1] == pytest.approx(TRUE.beta, rel=0.1)

@@ -88,12 +88,12 @@ def _num(text: str | None) -> float | None:
 
 
 def _trial(t_dep: list[float], dep: list[float], t_cmd: list[float], cmd: list[float],
-           source: str) -> Trial:
+           source: str, collapse: bool = False) -> Trial:
     if len(t_dep) < 2:
         raise LogError(f"{source}: fewer than two depth samples")
-    # a stream faster than its sensor repeats the last reading: only changes are samples
-    keep_d = [0] + [i for i in range(1, len(dep)) if dep[i] != dep[i - 1]]
-    t_dep, dep = [t_dep[i] for i in keep_d], [dep[i] for i in keep_d]
+    if collapse:  # a stream faster than its sensor repeats the last reading: changes only
+        keep_d = [0] + [i for i in range(1, len(dep)) if dep[i] != dep[i - 1]]
+        t_dep, dep = [t_dep[i] for i in keep_d], [dep[i] for i in keep_d]
     if not t_cmd:
         raise LogError(f"{source}: no thruster commands")
     td, d = np.array(t_dep), np.array(dep)
@@ -196,7 +196,7 @@ def read_tlog(path: str | os.PathLike[str], mav: MavlinkSettings, opts: TlogOpti
         kind = present[0]
     t_cmd, cmd = cmds[kind]
     trial = _trial(t_dep, dep, t_cmd, cmd, f"tlog {Path(path).name} ({opts.depth_source}, "
-                                           f"{kind})")
+                                           f"{kind})", collapse=True)
     t0 = min(float(trial.t[0]), float(trial.cmd_t[0]))  # times from the log's start
     return Trial(trial.t - t0, trial.depth, trial.cmd_t - t0, trial.cmd_pct, trial.source)
 
