@@ -69,7 +69,6 @@ STREAM_IDS: dict[int, str] = {getattr(mavlink2, f"MAVLINK_MSG_ID_{name}"): name
                               for name in STREAM_DEFAULTS_HZ}
 DEPTH_STREAMS = ("SCALED_PRESSURE2", "VFR_HUD", "GLOBAL_POSITION_INT")
 
-CMD = mavlink2
 ACCEPTED: int = int(mavlink2.MAV_RESULT_ACCEPTED)
 FAILED: int = int(mavlink2.MAV_RESULT_FAILED)
 UNSUPPORTED: int = int(mavlink2.MAV_RESULT_UNSUPPORTED)
@@ -220,15 +219,15 @@ class SitlAutopilot:
             return
         cmd = int(msg.command)
         p1, p2 = float(msg.param1), float(msg.param2)
-        if cmd == CMD.MAV_CMD_COMPONENT_ARM_DISARM:
+        if cmd == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
             if p1 not in (0.0, 1.0):
                 self._ack(msg, DENIED)
                 return
             self._set_armed(p1 == 1.0, f"command from system {msg.get_srcSystem()}")
             self._ack(msg, ACCEPTED)
-        elif cmd == CMD.MAV_CMD_SET_MESSAGE_INTERVAL:
+        elif cmd == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
             self._ack(msg, self._set_interval(int(p1), p2))
-        elif cmd == CMD.MAV_CMD_GET_MESSAGE_INTERVAL:
+        elif cmd == mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL:
             name = STREAM_IDS.get(int(p1))
             if name is None:
                 self._ack(msg, FAILED)
@@ -237,20 +236,20 @@ class SitlAutopilot:
             self._out.append(self.mav.message_interval_encode(
                 int(p1), -1 if iv <= 0 else round(iv * 1e6)))
             self._ack(msg, ACCEPTED)
-        elif cmd == CMD.MAV_CMD_REQUEST_MESSAGE:
+        elif cmd == mavlink2.MAV_CMD_REQUEST_MESSAGE:
             name = STREAM_IDS.get(int(p1))
             if name is None:
                 self._ack(msg, FAILED)
                 return
             self._ack(msg, ACCEPTED)
             self._emit(name)
-        elif cmd == CMD.MAV_CMD_DO_SET_MODE:
+        elif cmd == mavlink2.MAV_CMD_DO_SET_MODE:
             if int(p2) not in MODES:
                 self._ack(msg, DENIED)
                 return
             self.mode = int(p2)
             self._ack(msg, ACCEPTED)
-        elif cmd == CMD.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN:
+        elif cmd == mavlink2.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN:
             if p1 != 1.0:
                 self._ack(msg, UNSUPPORTED)
                 return
