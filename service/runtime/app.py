@@ -625,6 +625,8 @@ class Runtime:
         if self.autopilot is not None:
             for _ in range(RELEASE_REPEATS):
                 self.sink.send_release(self.autopilot)
+        log.info("fathom stopping: thrusters released",
+                 extra={"event": "stopping", "fields": {}})
         if self.gcs is not None:
             self._statustext(self.gcs, "fathom stopping: thrusters released",
                              MAV_SEVERITY_NOTICE)

@@ -1,0 +1,38 @@
+"""`fathom demo` (the README's main job) end to end: both processes, engage, profile, plot."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.e2e
+def test_demo_flies_the_profile_and_writes_summary_and_plot(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    proc = subprocess.run([sys.executable, "-m", "service", "demo", "--duration", "24",
+                           "--out", str(out), "--quiet"], cwd=ROOT, capture_output=True,
+                          text=True, timeout=240)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    text = proc.stdout
+    assert "engage: accepted" in text
+    for step in ("depth 2 m → accepted", "depth 4 m → accepted", "altitude 3 m → accepted"):
+        assert step in text
+    table = [line for line in text.splitlines() if line.startswith("| depth")
+             or line.startswith("| altitude")]
+    assert len(table) == 4 and "no data" not in text
+    png = out / "demo.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert list((out / "recordings").glob("*.tlog"))
+    assert "thrusters released" in (out / "service.log").read_text()
+
+
+def test_demo_rejects_a_bad_duration() -> None:
+    proc = subprocess.run([sys.executable, "-m", "service", "demo", "--duration", "5"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--duration" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
