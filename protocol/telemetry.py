@@ -20,6 +20,7 @@ import logging
 import math
 import threading
 import time
+import uuid
 from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -91,6 +92,8 @@ class TelemetryPublisher:
         self._event_seq = itertools.count()
         self._records: deque[tuple[int, TelemetrySample]] = deque(maxlen=self._cfg.queue)
         self._events: deque[EventMessage] = deque()
+        self._run = uuid.uuid4().hex[:8]
+        self._sent: deque[tuple[int, bytes]] = deque(maxlen=self._cfg.history)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._session: zenoh.Session | None = None
@@ -99,6 +102,7 @@ class TelemetryPublisher:
         self._telemetry_pub: zenoh.Publisher | None = None
         self._event_pub: zext.AdvancedPublisher | None = None
         self._started_mono = time.monotonic()
+        self._last_event_put = -math.inf
         self._lock = threading.Lock()  # guards the session objects between threads
         self.stats = TelemetryStats()
 
@@ -140,15 +144,23 @@ class TelemetryPublisher:
         if len(self._events) >= EVENT_QUEUE_MAX:
             self._events.popleft()
         self._events.append(EventMessage(next(self._event_seq), t, time.time(), code, text,
-                                         int(severity)))
+                                         int(severity), self._run))
 
-    def close(self) -> None:
-        """Flush what the link takes within a second, undeclare the token, close the session."""
+    def close(self, linger_s: float | None = None) -> None:
+        """Hand the last events to the link, undeclare the token, close the session.
+
+        Lingers up to `linger_s` (default: two event heartbeats, at most 3 s) while events
+        are queued or were just sent, so a console that missed the last ones over a lossy
+        link still hears the heartbeat that tells it to recover them from the cache.
+        """
         if not self._threads:
             return
-        deadline = time.monotonic() + 1.0
+        linger = min(2.0 * self._cfg.heartbeat_s, 3.0) if linger_s is None else linger_s
+        deadline = time.monotonic() + linger
         while self._events and self.connected and time.monotonic() < deadline:
             time.sleep(0.01)
+        if self.connected and time.monotonic() - self._last_event_put < linger:
+            self._stop.wait(max(0.0, deadline - time.monotonic()))
         self._stop.set()
         for t in self._threads:
             t.join(timeout=3.0)
@@ -187,15 +199,18 @@ class TelemetryPublisher:
         while not self._stop.wait(POLL_S):
             while self._events and not self._stop.is_set():
                 e = self._events[0]
+                payload = encode_event(e)
                 try:
-                    pub.put(encode_event(e))
+                    pub.put(payload)
                 except Exception as exc:
                     self.stats.put_errors += 1
                     log.warning("event put failed (will retry): %s", exc)
                     self._stop.wait(0.5)
                     continue
                 self._events.popleft()
+                self._sent.append((e.seq, payload))
                 self.stats.events_published += 1
+                self._last_event_put = time.monotonic()
 
     def _open(self) -> bool:
         """Open the session and declare everything; False (logged) when zenoh refuses."""
@@ -222,6 +237,8 @@ class TelemetryPublisher:
                                                                sporadic_heartbeat=None),
                 publisher_detection=True)
             queryable = session.declare_queryable(key(self._vehicle, "status"), self._on_query)
+            history = session.declare_queryable(key(self._vehicle, "events/history"),
+                                                self._on_history)
             token = session.liveliness().declare_token(key(self._vehicle, "alive"))
         except Exception as exc:
             self.stats.open_failures += 1
@@ -234,7 +251,7 @@ class TelemetryPublisher:
             self._telemetry_pub = telemetry_pub
             self._event_pub = event_pub
             self._token = token
-            self._entities = [queryable]
+            self._entities = [queryable, history]
         self.stats.sessions += 1
         log.info("zenoh telemetry up: fathom/%s (mode %s, listen %s, connect %s)",
                  self._vehicle, c.mode, list(c.listen), list(c.connect))
@@ -272,6 +289,31 @@ class TelemetryPublisher:
         }
         out.update(extra)
         return out
+
+    def _on_history(self, query: zenoh.Query) -> None:
+        """Replay the sent events with seq ≥ `since` (one reply each, oldest first, then an
+        end marker).
+
+        The advanced subscriber recovers what a console missed once it knows the publisher,
+        but the very first events can lose the race against its late-joiner query on a slow
+        link; the console asks here for whatever precedes the first event it saw.
+        """
+        try:
+            since = int(query.parameters.get("since") or 0)
+        except (ValueError, TypeError):
+            since = 0
+        sent = list(self._sent)
+        end = {"v": SCHEMA_VERSION, "end": True, "r": self._run,
+               "first": sent[0][0] if sent else None}  # the last reply: "that was all"
+        try:
+            for seq, payload in sent:
+                if seq >= since:
+                    query.reply(key(self._vehicle, "events/history"), payload,
+                                encoding=zenoh.Encoding.APPLICATION_JSON)
+            query.reply(key(self._vehicle, "events/history"), json.dumps(end).encode(),
+                        encoding=zenoh.Encoding.APPLICATION_JSON)
+        except Exception as exc:
+            log.warning("history reply failed: %s", exc)
 
     def _on_query(self, query: zenoh.Query) -> None:
         """Answer `fathom/<vehicle>/status` (on a zenoh thread)."""

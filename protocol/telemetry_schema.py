@@ -171,11 +171,12 @@ class EventMessage:
     code: str
     text: str
     severity: int  # syslog / MAV_SEVERITY
+    run: str = ""  # the publisher's run id: seq restarts at 0 with each new run
 
 
 def encode_event(e: EventMessage) -> bytes:
-    """Compact JSON: {"v", "n", "t", "w", "c", "x", "s"}."""
-    return json.dumps({"v": SCHEMA_VERSION, "n": e.seq, "t": round(e.t, 3),
+    """Compact JSON: {"v", "r", "n", "t", "w", "c", "x", "s"}."""
+    return json.dumps({"v": SCHEMA_VERSION, "r": e.run, "n": e.seq, "t": round(e.t, 3),
                        "w": round(e.wall, 3), "c": e.code, "x": e.text, "s": e.severity},
                       separators=(",", ":"), ensure_ascii=False).encode()
 
@@ -188,7 +189,7 @@ def decode_event(payload: bytes) -> EventMessage:
             raise SchemaError(f"event schema version {d.get('v')!r}; "
                               f"this build reads {SCHEMA_VERSION}")
         return EventMessage(int(d["n"]), float(d["t"]), float(d["w"]), str(d["c"]),
-                            str(d["x"]), int(d["s"]))
+                            str(d["x"]), int(d["s"]), str(d.get("r", "")))
     except (ValueError, KeyError, TypeError, AttributeError) as exc:
         if isinstance(exc, SchemaError):
             raise
@@ -197,5 +198,5 @@ def decode_event(payload: bytes) -> EventMessage:
 
 def event_dict(e: EventMessage) -> dict[str, object]:
     """A JSON-ready view of an event with readable keys."""
-    return {"seq": e.seq, "t": e.t, "wall": e.wall, "code": e.code, "text": e.text,
-            "severity": e.severity}
+    return {"seq": e.seq, "run": e.run, "t": e.t, "wall": e.wall, "code": e.code,
+            "text": e.text, "severity": e.severity}

@@ -50,6 +50,9 @@ def session_config(t: TelemetrySettings, *, mode: str | None = None,
     _put(conf, "scouting/multicast/enabled", t.scouting)
     _put(conf, "transport/link/tx/lease", int(t.lease_s * 1000))
     _put(conf, "transport/link/tx/keep_alive", KEEP_ALIVES_PER_LEASE)
+    # A handshake stuck behind TCP's SYN back-off after a cut is abandoned after one lease
+    # (at least 3 s) and retried afresh, instead of zenoh's default 10 s.
+    _put(conf, "transport/unicast/open_timeout", int(max(t.lease_s, 3.0) * 1000))
     _put(conf, "timestamping/enabled", True)  # the events cache orders by timestamp
     tls: dict[str, object] = {}
     if t.tls_root_ca:

@@ -274,3 +274,23 @@ def test_console_receives_rate_events_status_and_follows_liveliness(
     rx = [r["mono"] for r in first_run if r["kind"] == "telemetry"]
     rate = (len(rx) - 1) / (rx[-1] - rx[0])  # type: ignore[operator]
     assert 4.0 < rate < 6.0
+
+
+def test_console_delivers_events_in_order_across_gaps_and_runs() -> None:
+    view = FleetView()
+
+    def ev(seq: int, run: str = "a") -> EventMessage:
+        return EventMessage(seq, float(seq), 0.0, "c", f"e{seq}", 6, run)
+
+    assert view.on_event("v", ev(2)) == []  # a late joiner saw 2 first: 0 and 1 come later
+    assert view.on_event("v", ev(3)) == []
+    assert view.gaps() == [("v", "a", 0)]
+    assert [e.seq for e in view.on_event("v", ev(0))] == [0]
+    assert [e.seq for e in view.on_event("v", ev(1))] == [1, 2, 3]
+    assert view.on_event("v", ev(2)) == []  # recovered twice: delivered once
+    assert view.on_event("v", ev(6)) == []
+    assert [e.seq for e in view.history_answered("v", "a")] == [6]  # 4, 5 lost for good
+    assert [e.seq for e in view.on_event("v", ev(0, "b"))] == [0]  # the publisher restarted
+    snap = view.snapshot(0.0)["vehicles"]["v"]  # type: ignore[index]
+    assert snap["events_total"] == 6 and snap["events_skipped"] == 2
+    assert snap["events_duplicate"] == 1

@@ -94,7 +94,7 @@ async def vehicle(args: argparse.Namespace) -> dict[str, object]:
     if pub:
         pub.close()
     return {"lateness_s": lateness, "tick_t": tick_times, "offer_ns": offer_ns,
-            "events_sent": events_sent, "t0_wall": time.time() - (time.monotonic() - t0),
+            "events_sent": events_sent, "t0_mono": t0,
             "stats": asdict(pub.stats) if pub else None}
 
 

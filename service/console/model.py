@@ -43,8 +43,11 @@ class VehicleState:
     seqs: deque[int] = field(default_factory=lambda: deque(maxlen=LOSS_WINDOW))
     events: deque[EventMessage] = field(default_factory=lambda: deque(maxlen=EVENTS_KEPT))
     events_total: int = 0
-    events_out_of_order: int = 0
+    events_duplicate: int = 0
+    events_skipped: int = 0  # lost for good: no longer in the publisher's history
+    run: str | None = None
     next_event_seq: int | None = None
+    pending: dict[int, EventMessage] = field(default_factory=dict)
     status: dict[str, object] | None = None
 
 
@@ -90,17 +93,58 @@ class FleetView:
             while v.rx_times and v.rx_times[0] < now - RATE_WINDOW_S:
                 v.rx_times.popleft()
 
-    def on_event(self, name: str, e: EventMessage) -> None:
-        """An event arrived (live or recovered from the publisher's history)."""
+    def on_event(self, name: str, e: EventMessage) -> list[EventMessage]:
+        """An event arrived (live, recovered or replayed); the events now due, in order.
+
+        Events are delivered strictly in the publisher's sequence: one that arrives ahead
+        of a gap waits in `pending` until the gap is filled (by zenoh's recovery or the
+        history replay, see `gaps`) or known to be lost for good (`history_answered`).
+        """
         with self._lock:
             v = self._get(name)
-            if e.seq == 0 or v.next_event_seq is None:
-                v.next_event_seq = e.seq
-            if e.seq < v.next_event_seq:
-                v.events_out_of_order += 1
-            v.next_event_seq = max(v.next_event_seq, e.seq + 1)
+            if e.run != v.run:  # a new publisher run numbers from 0 again
+                v.run, v.next_event_seq = e.run, None
+                v.pending.clear()
+            if (v.next_event_seq is not None and e.seq < v.next_event_seq) \
+                    or e.seq in v.pending:
+                v.events_duplicate += 1
+                return []
+            v.pending[e.seq] = e
+            if v.next_event_seq is None and e.seq == 0:
+                v.next_event_seq = 0
+            return self._flush(v)
+
+    def _flush(self, v: VehicleState) -> list[EventMessage]:
+        out: list[EventMessage] = []
+        while v.next_event_seq is not None and v.next_event_seq in v.pending:
+            e = v.pending.pop(v.next_event_seq)
+            v.next_event_seq += 1
             v.events.append(e)
             v.events_total += 1
+            out.append(e)
+        return out
+
+    def gaps(self) -> list[tuple[str, str, int]]:
+        """(vehicle, run, first missing seq) of every vehicle waiting on missing events."""
+        with self._lock:
+            return [(n, v.run or "", v.next_event_seq or 0)
+                    for n, v in self._vehicles.items() if v.pending]
+
+    def history_answered(self, name: str, run: str) -> list[EventMessage]:
+        """The publisher replayed its whole history: what is still missing is lost for good,
+        so deliver what waits, skipping (and counting) the gaps."""
+        with self._lock:
+            v = self._get(name)
+            if run != v.run or not v.pending:
+                return []
+            out: list[EventMessage] = []
+            while v.pending:
+                if v.next_event_seq is None or v.next_event_seq not in v.pending:
+                    nxt = min(v.pending)
+                    v.events_skipped += nxt - (v.next_event_seq or 0)
+                    v.next_event_seq = nxt
+                out += self._flush(v)
+            return out
 
     def on_status(self, name: str, status: dict[str, object]) -> None:
         """A reply of the vehicle's status queryable."""
@@ -138,7 +182,8 @@ class FleetView:
             "stale": age is None or age > self.stale_s, "records": v.records,
             "rx_rate_hz": None if rate is None else round(rate, 2),
             "loss_pct": None if loss is None else round(loss, 1),
-            "events_total": v.events_total, "events_out_of_order": v.events_out_of_order,
+            "events_total": v.events_total, "events_duplicate": v.events_duplicate,
+            "events_skipped": v.events_skipped, "events_waiting": len(v.pending),
             "events": [event_dict(e) for e in list(v.events)[-10:]],
             "status": v.status,
         }

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 # braille dot bits, indexed [row 0..3][column 0..1] within one character cell
 _DOTS = ((0x01, 0x08), (0x02, 0x10), (0x04, 0x20), (0x40, 0x80))
@@ -152,7 +152,7 @@ def vehicle_lines(name: str, v: dict[str, object],
 
 
 def snapshot_lines(snapshot: dict[str, object],
-                   histories: dict[str, Sequence[tuple[float, float | None, float | None]]],
+                   histories: Mapping[str, Sequence[tuple[float, float | None, float | None]]],
                    width: int, plot_height: int, window_s: float) -> list[Line]:
     """Every vehicle's panel, or a waiting line when none has been heard of."""
     vehicles = snapshot.get("vehicles") or {}

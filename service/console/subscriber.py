@@ -21,6 +21,7 @@ from zenoh import ext as zext
 
 from config.settings import TelemetrySettings
 from protocol.telemetry_schema import (
+    EventMessage,
     SchemaError,
     decode_event,
     decode_record,
@@ -33,6 +34,9 @@ from protocol.zenoh_session import session_config
 from service.console.model import FleetView
 
 log = logging.getLogger("fathom.console")
+GAP_RETRY_S = 2.0  # how often a gap that zenoh's recovery did not fill is asked for again
+GAP_SETTLE_S = 0.5
+GAP_QUERY_TIMEOUT_S = 10.0
 
 
 class Recording:
@@ -69,6 +73,11 @@ class ConsoleSubscriber:
         self._session: zenoh.Session | None = None
         self._entities: list[Any] = []
         self.decode_errors = 0
+        self._deliver_lock = threading.Lock()
+        self._gap = threading.Event()
+        self._closing = threading.Event()
+        self._filler = threading.Thread(target=self._fill_gaps, name="console-gaps",
+                                        daemon=True)
 
     def open(self) -> None:
         """Open the session and declare the subscribers (raises zenoh errors to the CLI)."""
@@ -84,9 +93,12 @@ class ConsoleSubscriber:
                 recovery=zext.RecoveryConfig(heartbeat=True, periodic_queries=None),
                 subscriber_detection=True),
         ]
+        self._filler.start()
 
     def close(self) -> None:
         """Undeclare everything and close the session."""
+        self._closing.set()
+        self._gap.set()
         for e in self._entities:
             with contextlib.suppress(Exception):
                 e.undeclare()
@@ -145,9 +157,50 @@ class ConsoleSubscriber:
         except SchemaError:
             self.decode_errors += 1
             return
-        self.view.on_event(name, event)
-        if self._rec:
-            self._rec.write("event", name, event_dict(event))
+        self._deliver(name, self.view.on_event(name, event))
+        if self.view.gaps():
+            self._gap.set()
+
+    def _deliver(self, name: str, events: list[EventMessage]) -> None:
+        """Record events the view released (in order) — under a lock, so the live callback
+        and the history replay never interleave their lines."""
+        if self._rec and events:
+            with self._deliver_lock:
+                for e in events:
+                    self._rec.write("event", name, event_dict(e))
+
+    def _fill_gaps(self) -> None:
+        """While events wait behind a gap, replay the publisher's history to fill it."""
+        while not self._closing.is_set():
+            self._gap.wait(GAP_RETRY_S)
+            self._gap.clear()
+            self._closing.wait(GAP_SETTLE_S)  # let zenoh's own recovery go first
+            for name, run, since in self.view.gaps():
+                self._replay(name, run, since)
+
+    def _replay(self, name: str, run: str, since: int) -> None:
+        """Ask `fathom/<name>/events/history?since=N`; feed what comes back, in order."""
+        if self._session is None:
+            return
+        events: list[EventMessage] = []
+        complete = False
+        try:
+            for reply in self._session.get(f"{key(name, 'events/history')}?since={since}",
+                                           timeout=GAP_QUERY_TIMEOUT_S):
+                if reply.ok is None:
+                    continue
+                payload = reply.ok.payload.to_bytes()
+                if b'"end"' in payload:
+                    complete = json.loads(payload).get("r") == run
+                    continue
+                events.append(decode_event(payload))
+        except Exception as exc:  # link down: the next round retries
+            log.info("event history replay from %s failed: %s", name, exc)
+            return
+        for e in sorted(events, key=lambda e: e.seq):
+            self._deliver(name, self.view.on_event(name, e))
+        if complete:
+            self._deliver(name, self.view.history_answered(name, run))
 
 
 def console_config(t: TelemetrySettings, mode: str | None, listen: list[str] | None,
