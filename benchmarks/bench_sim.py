@@ -46,7 +46,10 @@ def monte_carlo(n: int, name: str = "quick-steps-noise") -> tuple[float, float]:
 
 def main(runs: int = 1000) -> str:
     """The Markdown section of docs/benchmarks.md."""
+    load = os.getloadavg()[0]
     rows = ["## Simulator", "",
+            f"Load average when measured: {load:.1f} on {os.cpu_count()} cores "
+            "(other engineers' tests share the machine).", "",
             "| what | wall time | × real time |", "|---|---|---|"]
     for name in SCENARIOS:
         sc = scenarios.get(name)

@@ -95,6 +95,9 @@ def test_precise_controller_follows_quick_steps_with_oscillation_under_10cm() ->
 
 
 def test_precise_controller_recovers_from_step_and_pulse_disturbances() -> None:
+    quick = m("step-disturbance", "precise")["recovery_time_s"]
+    slow = m("step-disturbance", "simple")["recovery_time_s"]
+    assert isinstance(quick, float) and isinstance(slow, float) and quick < 0.8 * slow
     for name in ("step-disturbance", "pulse-disturbance"):
         rec = m(name, "precise")["recovery_time_s"]
         assert isinstance(rec, float) and rec < 50.0, (name, rec)

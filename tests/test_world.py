@@ -154,3 +154,13 @@ def test_altimeter_slant_range_max_range_and_tilt_compensation() -> None:
     r = short.sample(plant.t, plant, rng)
     assert r is not None and math.isnan(r)
     assert Altimeter().sample(0.0, Plant(MODEL, CURVE), rng) is None  # no floor, no echo
+
+
+def test_sensor_announces_its_next_sample_and_delivery() -> None:
+    plant, rng = Plant(MODEL, CURVE, z0=1.0), np.random.default_rng(0)
+    s = DepthSensor(rate_hz=5.0, latency_s=0.05)
+    assert s.next_event_t() is None  # never called: due now
+    assert s.sample(0.0, plant, rng) is None  # taken at 0, delivered at 0.05
+    assert s.next_event_t() == 0.05
+    assert s.sample(0.05, plant, rng) == 1.0
+    assert math.isclose(s.next_event_t() or 0.0, 0.2)

@@ -19,6 +19,7 @@ import numpy as np
 
 from service.offline.closed_loop import Trace
 
+DPI = 90
 COLOURS = {"simple": ("tab:green", "tab:red", "tab:blue"),
            "precise": ("tab:purple", "tab:orange", "tab:cyan"),
            "altitude": ("tab:green", "tab:red", "tab:blue")}
@@ -31,35 +32,45 @@ def _title(trace: Trace) -> str:
 
 
 def plot_runs(traces: Sequence[Trace], path: str | Path, title: str | None = None) -> Path:
-    """Plot one or more runs of the same scenario (e.g. simple and precise) on one figure."""
+    """Plot one or more runs of the same scenario (e.g. simple and precise) on one figure.
+
+    One run: everything on one axis, as the thesis draws it. Several runs (`--compare`): the
+    thruster commands get their own axis below, so the noisy commands do not hide the depths.
+    """
     if not traces:
         raise ValueError("nothing to plot")
     first = traces[0]
     altitude = first.scenario.frame == "altitude"
-    rows = 2 if altitude else 1
-    fig, axes = plt.subplots(rows, 1, figsize=(11, 4.8 * rows), sharex=True, squeeze=False)
+    compare = len(traces) > 1
+    rows = 1 + int(compare) + int(altitude)
+    heights = [3.0] + [1.6] * int(compare) + [2.2] * int(altitude)
+    fig, axes = plt.subplots(rows, 1, figsize=(11, sum(heights) * 1.45), sharex=True,
+                             squeeze=False, gridspec_kw={"height_ratios": heights})
     ax = axes[0][0]
+    ax_u = axes[1][0] if compare else ax
     t = first["t"]
     what = "altitude" if altitude else "depth"
     ax.plot(t, first["reference"], color="navy", lw=1.6, label=f"{what} reference [m]")
-    compare = len(traces) > 1
     for tr in traces:
         c_y, c_u, c_w = COLOURS.get(tr.controller, COLOURS["simple"])
         tag = f" ({tr.controller})" if compare else ""
         ax.plot(tr["t"], tr["filtered_reference"], color=c_y, lw=0.9, ls=":",
                 label=f"filtered reference{tag} [m]")
         ax.plot(tr["t"], tr["value"], color=c_y, lw=1.4, label=f"simulated {what}{tag} [m]")
-        ax.plot(tr["t"], 0.1 * tr["rpm_pct"], color=c_u, lw=0.8,
-                label=f"thruster command ×0.1{tag} [% rpm]")
+        ax_u.plot(tr["t"], 0.1 * tr["rpm_pct"], color=c_u, lw=0.7, alpha=0.85,
+                  label=f"thruster command ×0.1{tag} [% rpm]")
         ax.plot(tr["t"], tr["velocity"], color=c_w, lw=0.9,
                 label=f"vertical velocity{tag} [m/s]")
-    ax.axhline(0.0, color="grey", lw=0.5)
-    ax.set_ylabel("m, m/s, % rpm × 0.1")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=7, ncol=2 if compare else 1)
+    for a in {id(ax): ax, id(ax_u): ax_u}.values():
+        a.axhline(0.0, color="grey", lw=0.5)
+        a.grid(True, alpha=0.3)
+        a.legend(loc="best", fontsize=7, ncol=2 if compare else 1)
+    ax.set_ylabel("m, m/s" if compare else "m, m/s, % rpm × 0.1")
+    if compare:
+        ax_u.set_ylabel("% rpm × 0.1")
     ax.set_title(title or _title(first), fontsize=9)
     if altitude:
-        ax2 = axes[1][0]
+        ax2 = axes[-1][0]
         ax2.plot(t, first["floor"], color="saddlebrown", lw=1.6, label="sea floor depth [m]")
         for tr in traces:
             c_y = COLOURS.get(tr.controller, COLOURS["simple"])[0]
@@ -74,7 +85,7 @@ def plot_runs(traces: Sequence[Trace], path: str | Path, title: str | None = Non
     fig.tight_layout()
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=DPI)
     plt.close(fig)
     return out
 
@@ -103,6 +114,6 @@ def plot_stability_map(x: Sequence[float], y: Sequence[float], stable: Sequence[
     fig.tight_layout()
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=DPI)
     plt.close(fig)
     return out
