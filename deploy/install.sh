@@ -172,9 +172,17 @@ else
     if [ "$NODEPS" = 1 ]; then pip_opts+=(--no-deps); fi
     if [ -n "$WHEELS" ]; then pip_opts+=(--no-index --find-links "$WHEELS"); fi
     run rm -rf "$REL"  # a release without .complete is an interrupted install
-    run "$PY" -m venv "${venv_opts[@]}" "$REL"
-    run env PIP_DISABLE_PIP_VERSION_CHECK=1 "$REL/bin/python" -m pip install \
-        "${pip_opts[@]}" "$WHEEL"
+    if "$PY" -m pip --python "$PY" --version >/dev/null 2>&1; then
+        # pip >= 22.3 installs into another interpreter: the release needs no pip of its own
+        # (releases are immutable; a change is a new release), and skipping ensurepip is
+        # most of a venv's creation time on a slow board.
+        run "$PY" -m venv --without-pip "${venv_opts[@]}" "$REL"
+        pip=("$PY" -m pip --python "$REL/bin/python")
+    else
+        run "$PY" -m venv "${venv_opts[@]}" "$REL"
+        pip=("$REL/bin/python" -m pip)
+    fi
+    run env PIP_DISABLE_PIP_VERSION_CHECK=1 "${pip[@]}" install "${pip_opts[@]}" "$WHEEL"
     run cp "$SRC/constraints.txt" "$REL/constraints.txt"
     run_quiet "$REL/bin/fathom" run --help
     run touch "$REL/.complete"

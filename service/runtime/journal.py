@@ -16,6 +16,7 @@ to stderr instead.
 
 from __future__ import annotations
 
+import atexit
 import logging
 import logging.handlers
 import os
@@ -191,6 +192,7 @@ class _Logs:
 
     handlers: list[logging.Handler] = []  # noqa: RUF012 - module-level registry
     listener: logging.handlers.QueueListener | None = None
+    at_exit = False  # shutdown() registered, so the last records reach events.log
 
 
 def setup(level: str = "info", *, identifier: str = LOGGER_NAME,
@@ -231,6 +233,9 @@ def setup(level: str = "info", *, identifier: str = LOGGER_NAME,
             q: queue.SimpleQueue[logging.LogRecord] = queue.SimpleQueue()
             _Logs.listener = logging.handlers.QueueListener(q, rotating)
             _Logs.listener.start()
+            if not _Logs.at_exit:
+                atexit.register(shutdown)
+                _Logs.at_exit = True
             handlers.append(logging.handlers.QueueHandler(q))
             logger.addHandler(handlers[-1])
     return logger
