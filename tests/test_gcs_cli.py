@@ -1,5 +1,6 @@
 """`fathom gcs` as a real process against a stand-in component 191 (the real GCS
-microservices on a real UDP link): messages, exit codes, profiles, signing."""
+microservices on a real UDP link, no control core): MAVSDK parameters, profile files and
+failed uploads, exit codes. The full loop with the service is in test_gcs_e2e.py."""
 
 from __future__ import annotations
 
@@ -7,7 +8,6 @@ import os
 import socket
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -31,11 +31,9 @@ def gcs(port: int, *args: str, timeout: float = 60.0) -> subprocess.CompletedPro
                           cwd=ROOT, capture_output=True, text=True, timeout=timeout)
 
 
-def _start(port: int, state: Path, key: Path | None = None) -> subprocess.Popen[bytes]:
+def _start(port: int, state: Path) -> subprocess.Popen[bytes]:
     cmd = [sys.executable, str(ROOT / "tests" / "gcs_vehicle.py"), "--gcs-url",
            f"udpout:127.0.0.1:{port}", "--state", str(state)]
-    if key is not None:
-        cmd += ["--key", str(key)]
     return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, env={**os.environ, "MAVLINK20": "1"})
 
@@ -59,18 +57,12 @@ def vehicle(tmp_path: Path) -> Iterator[int]:
         _stop(proc)
 
 
-def test_commands_parameters_and_refusals_through_mavsdk(vehicle: int) -> None:
-    r = gcs(vehicle, "engage")
-    assert (r.returncode, r.stdout.strip()) == (0, "engage: ACCEPTED")
-    r = gcs(vehicle, "depth", "500")
-    assert r.returncode == 1 and r.stdout.strip() == "depth 500: DENIED: depth 500 out of range"
-    r = gcs(vehicle, "command", "31999")
-    assert r.returncode == 1
-    assert r.stdout.strip() == "command 31999: UNSUPPORTED: command 31999 unsupported"
-    r = gcs(vehicle, "param", "set", "FTH_MAX_DEPTH", "9000")
-    assert r.returncode == 1 and "FTH_MAX_DEPTH=9000 refused: 0.1..6000" in r.stdout
+def test_parameters_through_mavsdk(vehicle: int) -> None:
     r = gcs(vehicle, "param", "list")
     assert r.returncode == 0 and "FTH_P_KP" in r.stdout and "FTH_MODE" in r.stdout
+    r = gcs(vehicle, "param", "set", "FTH_P_KP", "0.5")
+    assert (r.returncode, r.stdout.strip()) == (0, "FTH_P_KP = 0.5")
+    assert gcs(vehicle, "param", "get", "FTH_P_KP").stdout.strip() == "FTH_P_KP = 0.5"
 
 
 def test_profile_upload_show_and_a_refused_upload_keeps_the_profile(vehicle: int,
@@ -100,24 +92,3 @@ def test_an_absent_vehicle_is_a_one_line_error_with_exit_1() -> None:
     assert r.returncode == 1
     assert r.stderr.strip() == (f"fathom gcs: vehicle not there: no heartbeat from 1/191 on "
                                 f"udpin:127.0.0.1:{port} within 1 s")
-
-
-def test_with_signing_an_unsigned_engage_is_dropped_and_a_signed_one_works(
-        tmp_path: Path) -> None:
-    key = tmp_path / "key"
-    key.write_text(os.urandom(32).hex())
-    port = free_udp_port()
-    proc = _start(port, tmp_path, key)
-    try:
-        r = gcs(port, "--backend", "pymavlink", "engage")
-        assert r.returncode == 1 and "did not answer" in r.stderr
-        r = gcs(port, "--signing-key-file", str(key), "engage")
-        assert (r.returncode, r.stdout.strip()) == (0, "engage: ACCEPTED")
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            r = gcs(port, "--signing-key-file", str(key), "status", "--listen", "1")
-            if "engaged (ACTIVE)" in r.stdout:
-                break
-        assert "engaged (ACTIVE)" in r.stdout
-    finally:
-        _stop(proc)

@@ -382,7 +382,11 @@ class MissionServer:
         prog = self.profile.progress()
         for index in prog.reached[self._reached_sent:]:
             self.send(self.mav.mission_item_reached_encode(self.offset + index))
+            self._say(f"profile item {self.offset + index} reached", MAV_SEVERITY_INFO)
         self._reached_sent = len(prog.reached)
+        if prog.state.value == "done" and self._last_current is not None \
+                and self._last_current[1] != "done":
+            self._say(f"profile complete: {prog.total} items", MAV_SEVERITY_INFO)
         seq = min(self.offset + prog.current, max(len(self.items) - 1, 0))
         if (seq, prog.state.value) != self._last_current \
                 or now - self._current_sent_at >= CURRENT_PERIOD_S:

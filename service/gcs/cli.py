@@ -16,6 +16,7 @@ from typing import Any
 
 from service.gcs.client import (
     MISSION_RESULT_NAMES,
+    MISSION_STATES,
     CommandResult,
     NoAnswer,
     PymavlinkClient,
@@ -181,7 +182,8 @@ async def _run_pymavlink(args: argparse.Namespace, key: bytes | None) -> int:
             snap = await client.status(args.listen)
             mc = snap.mission_current
             extra = "" if mc is None or not mc.total else \
-                f", profile item {mc.seq} of {mc.total - 1}"
+                f", profile item {mc.seq} of {mc.total - 1} " \
+                f"({MISSION_STATES.get(mc.mission_state, mc.mission_state)})"
             _print_status(describe_heartbeat(snap.heartbeat), snap.values, snap.texts, extra)
             return 0
         if args.action == "param":

@@ -34,6 +34,7 @@ MISSION_RESULT_NAMES = {0: "ACCEPTED", 1: "ERROR", 2: "UNSUPPORTED_FRAME", 3: "U
                         13: "INVALID_SEQUENCE", 14: "DENIED", 15: "OPERATION_CANCELLED"}
 STATES = {3: "STANDBY", 4: "ACTIVE", 5: "CRITICAL", 6: "EMERGENCY"}
 MODES = {0: "off", 1: "depth-simple", 2: "depth-precise", 3: "altitude"}
+MISSION_STATES = {1: "no profile", 2: "not started", 3: "running", 4: "paused", 5: "complete"}
 
 
 class VehicleAbsent(RuntimeError):
@@ -180,9 +181,14 @@ class PymavlinkClient:
                                 and m.command == command, 1.5, send, tries=3)
         result = CommandResult(ack.result)
         if ack.result != 0:
-            await asyncio.sleep(0.3)  # the STATUSTEXT with the reason follows the ACK
-            new = self.snapshot.texts[texts_before:]
-            result.text = new[-1] if new else ""
+            # Fathom says the reason just before the ACK; other components may say it after
+            before_ack = self.snapshot.texts[texts_before:]
+            if before_ack:
+                result.text = before_ack[-1]
+            else:
+                await asyncio.sleep(0.3)
+                after = self.snapshot.texts[texts_before:]
+                result.text = after[0] if after else ""
         return result
 
     async def status(self, listen_s: float) -> Snapshot:

@@ -142,9 +142,14 @@ class MavsdkClient:
             raise NoAnswer(f"no COMMAND_ACK from 191 ({exc.result.name})") from None
         result = CommandResult(int(json.loads(ack.fields_json)["result"]))
         if result.result != 0:
-            time.sleep(0.3)  # the STATUSTEXT with the reason follows the ACK
-            new = self._texts_since(before)
-            result.text = new[-1] if new else ""
+            # Fathom says the reason just before the ACK; other components may say it after
+            before_ack = self._texts_since(before)
+            if before_ack:
+                result.text = before_ack[-1]
+            else:
+                time.sleep(0.3)
+                after = self._texts_since(before)
+                result.text = after[0] if after else ""
         return result
 
     def status(self, listen_s: float) -> tuple[dict[str, Any] | None, dict[str, float],

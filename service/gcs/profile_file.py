@@ -2,11 +2,11 @@
 
 CSV: rows `time_s,value[,frame]` (a header line is allowed; frame `depth` (default) or
 `altitude`): at time t the reference steps to value. Each row becomes one mission item whose
-hold time is the gap to the next row (the last row holds `last_hold_s`); the vehicle holds
-each value for that long *after* reaching it, so the run takes longer than the file's
-timeline by the travel times. A `.waypoints` file (QGroundControl / Mission Planner "QGC WPL
-110", tab separated) is sent as it is, home item included.
-Both become a home item at seq 0 (ArduPilot convention) followed by the profile items.
+hold time is the gap to the next row (the last row's is `last_hold_s`, 0: its value stays
+the target after the end anyway); the vehicle holds each value that long *after* reaching
+it, so the run takes longer than the file's timeline by the travel times. A `.waypoints`
+file (QGroundControl / Mission Planner "QGC WPL 110", tab separated) is sent as it is; a
+CSV goes up behind a home item at seq 0 (the ArduPilot convention).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ def _bad(path: str, line: int, why: str) -> ConfigError:
     return ConfigError(f"{path}:{line}: {why}")
 
 
-def parse_csv(text: str, path: str = "<csv>", last_hold_s: float = 5.0) -> list[WireItem]:
+def parse_csv(text: str, path: str = "<csv>", last_hold_s: float = 0.0) -> list[WireItem]:
     """Mission items (home first) from a time,value[,frame] CSV."""
     rows: list[tuple[int, float, float, str]] = []
     for n, row in enumerate(csv.reader(io.StringIO(text)), start=1):
