@@ -601,6 +601,22 @@ class Runtime:
         self._spawn("tick", self._tick_loop)
         self._spawn("heartbeat", self._heartbeat_loop)
         self._spawn("rates", self._rate_keeper)
+        inject = os.environ.get("FATHOM_INJECT_TASK_FAULT", "")
+        if inject:  # rehearsal hook (docs/safety.md): a task raises that many s after start
+            self._spawn("injected", self._injected_fault(float(inject)))
+
+    def _injected_fault(self, delay: float) -> Callable[[], Any]:
+        """A task factory whose first run raises after `delay` s; restarts then idle."""
+        fired: list[bool] = []
+
+        async def injected() -> None:
+            if fired:
+                await asyncio.Event().wait()
+            await asyncio.sleep(delay)
+            fired.append(True)
+            raise RuntimeError("injected task fault (FATHOM_INJECT_TASK_FAULT)")
+
+        return injected
 
     def request_stop(self) -> None:
         """Ask the service to stop (signal handlers)."""
