@@ -283,7 +283,7 @@ class TelemetryPublisher:
             "v": SCHEMA_VERSION, "vehicle": self._vehicle, "version": self._version,
             "config_digest": self._digest, "uptime_s": round(time.monotonic()
                                                              - self._started_mono, 3),
-            "health": extra.pop("health", "ok"),
+            "health": extra.pop("health", None) or ("fault" if extra.get("faults") else "ok"),
             "counters": asdict(self.stats) | {"queue": len(self._records),
                                              "events_queued": len(self._events)},
         }
