@@ -78,6 +78,7 @@ def test_accepted_set_applies_echoes_and_persists_across_restart(tmp_path: Path)
     echo = wire.of_type("PARAM_VALUE")[-1]
     assert echo.param_id == "FTH_P_KP" and math.isclose(echo.param_value, 0.5)
     assert control.current.controllers.precise.kp == 0.5
+    assert svc.persister.flush()
     restarted, kept, notes = apply_persisted(load(), tmp_path / "params.json")
     assert restarted.controllers.precise.kp == 0.5
     assert kept == {"controllers.precise.kp": 0.5} and notes == []
@@ -132,6 +133,7 @@ def test_truncated_file_falls_back_to_the_last_good_copy(tmp_path: Path) -> None
     svc, _, wire = _service(tmp_path)
     _set(wire, svc, "FTH_P_KP", 0.5)
     _set(wire, svc, "FTH_P_KI", 0.04)
+    assert svc.persister.flush()
     path = tmp_path / "params.json"
     full = path.read_bytes()
     path.write_bytes(full[: len(full) // 2])  # a torn write
@@ -157,3 +159,15 @@ def test_persisted_value_out_of_range_for_the_current_config_is_skipped(tmp_path
 def test_the_ground_station_guide_holds_the_current_parameter_table() -> None:
     doc = (Path(__file__).resolve().parents[1] / "docs" / "ground-station.md").read_text()
     assert markdown_table() in doc, "regenerate: python -m protocol.mavlink.params"
+
+
+def test_a_failed_write_is_said_on_the_next_set(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    control, wire = FakeControl(), Wire()
+    svc = ParamService(wire.vehicle, wire.send, control, blocker / "params.json")
+    _set(wire, svc, "FTH_P_KP", 0.5)
+    assert svc.persister.flush()
+    _set(wire, svc, "FTH_P_KP", 0.6)
+    assert any(t.startswith("params not saved:") for t, _ in control.texts)
+    assert control.current.controllers.precise.kp == 0.6

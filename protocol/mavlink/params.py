@@ -4,16 +4,21 @@ Each parameter is one settings key path (INTERFACES §2: mode, every controller 
 limits, safety limits and timeouts); its range comes from the `config.schema` metadata of that
 field, so the table, the validation and `docs/ground-station.md` cannot drift apart.
 Accepted sets go to the vehicle through `VehicleControl.apply_settings` and persist in a JSON
-file (atomic write, plus a last-good copy) that `apply_persisted` lays over the config at start.
+file (atomic write, plus a last-good copy, written off the event loop) that `apply_persisted`
+lays over the config at start.
 """
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import json
+import logging
 import math
 import os
 import struct
+import threading
+import time
 import typing
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
@@ -24,6 +29,8 @@ from config.load import atomic_write, with_overrides
 from config.schema import ConfigError, validate_value
 from config.settings import Settings
 from protocol.mavlink.control_port import VehicleControl
+
+log = logging.getLogger("fathom.params")
 
 MAV_PARAM_TYPE_REAL32 = 9
 MAV_SEVERITY_WARNING = 4
@@ -246,6 +253,56 @@ def _name(raw: object) -> str:
     return str(raw).split("\x00", 1)[0]
 
 
+class Persister:
+    """Writes the persisted values off the event loop: a set costs two fsync'd atomic writes
+    (about 13 ms here), which must not stall the tick. The latest table wins; `flush()` (also
+    at interpreter exit) waits for the last one."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.errors = 0
+        self.last_error = ""
+        self._pending: dict[str, object] | None = None
+        self._busy = False
+        self._cv = threading.Condition()
+        self._thread = threading.Thread(target=self._run, name="fathom-params", daemon=True)
+        self._thread.start()
+        atexit.register(self.flush)
+
+    def save(self, values: Mapping[str, object]) -> None:
+        """Queue `values` to be written (replaces anything not yet written)."""
+        with self._cv:
+            self._pending = dict(values)
+            self._cv.notify_all()
+
+    def flush(self, timeout: float = 5.0) -> bool:
+        """Wait until everything queued is on disk; False on timeout."""
+        deadline = time.monotonic() + timeout
+        with self._cv:
+            while self._pending is not None or self._busy:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cv.wait(left)
+        return True
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while self._pending is None:
+                    self._cv.wait()
+                values, self._pending, self._busy = self._pending, None, True
+            try:
+                write_persisted(self.path, values)
+            except OSError as exc:
+                self.errors += 1
+                self.last_error = f"{self.path}: {exc.strerror}"
+                log.error("parameters not saved: %s", self.last_error)
+            with self._cv:
+                self._busy = False
+                self._cv.notify_all()
+
+
 class ParamService:
     """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET → PARAM_VALUE for component 191."""
 
@@ -255,6 +312,7 @@ class ParamService:
         self.mav, self.send, self.control, self.path = mav, send, control, path
         self.system_id, self.component_id = system_id, component_id
         self.persisted: dict[str, object] = dict(persisted or {})
+        self.persister = Persister(path)
         self.refused = 0
         self.accepted = 0
 
@@ -338,11 +396,11 @@ class ParamService:
             self._refuse(f"{name}: {refusal.text}", index)
             return
         self.persisted[p.key] = typed
-        try:
-            write_persisted(self.path, self.persisted)
-        except OSError as exc:
-            self.control.status_text(f"{name} set, not saved: {exc.strerror}"[:50],
+        if self.persister.errors:  # the last write failed: say so once per failure
+            self.persister.errors = 0
+            self.control.status_text(f"params not saved: {self.persister.last_error}"[:50],
                                      MAV_SEVERITY_WARNING)
+        self.persister.save(self.persisted)
         self.accepted += 1
         self.control.status_text(f"{name} = {param_value(new, p):g}"[:50], MAV_SEVERITY_NOTICE)
         self._send_value(index)
