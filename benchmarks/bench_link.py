@@ -43,7 +43,8 @@ def _mixed_frames(n: int, signed: bool = False) -> list[bytes]:
 
 
 def parse_rates(n: int = 50_000) -> dict[str, float]:
-    """Messages per second through FrameSplitter and through pymavlink's own parse_buffer."""
+    """Messages per CPU second through FrameSplitter and pymavlink's own parse_buffer (CPU
+    time, so that other load on the shared machine matters less)."""
     plain = b"".join(_mixed_frames(n))
     signed = b"".join(_mixed_frames(n, signed=True))
     rnd = random.Random(2)
@@ -57,33 +58,33 @@ def parse_rates(n: int = 50_000) -> dict[str, float]:
         if key is not None:
             dec.signing.secret_key = key
         splitter = FrameSplitter(dec, stats)
-        start = time.perf_counter()
+        start = time.process_time()
         count = 0
         for i in range(0, len(data), chunk):
             count += len(splitter.feed(data[i:i + chunk]))
-        rates[name] = count / (time.perf_counter() - start)
+        rates[name] = count / (time.process_time() - start)
 
     timed("FrameSplitter, clean stream", plain)
     timed("FrameSplitter, signed frames checked", signed, key=bytes(range(32)))
     timed("FrameSplitter, 0–8 garbage bytes after each frame", dirty)
     mav = new_mavlink()
-    start = time.perf_counter()
+    start = time.process_time()
     count = 0
     for i in range(0, len(plain), 4096):
         count += len(mav.parse_buffer(plain[i:i + 4096]) or [])
     rates["pymavlink parse_buffer, clean stream (reference)"] = count / (
-        time.perf_counter() - start)
+        time.process_time() - start)
     return rates
 
 
 def encode_rate(n: int = 50_000) -> float:
-    """RC_CHANNELS_OVERRIDE packs per second (the sink's message)."""
+    """RC_CHANNELS_OVERRIDE encodes + packs per CPU second (the sink's message)."""
     mav = new_mavlink(255, 190)
     chans = [65535, 65535, 1400, *([65535] * 5), *([0] * 10)]
-    start = time.perf_counter()
+    start = time.process_time()
     for _ in range(n):
         mav.rc_channels_override_encode(1, 1, *chans).pack(mav)
-    return n / (time.perf_counter() - start)
+    return n / (time.process_time() - start)
 
 
 async def _send_cost(n: int = 20_000) -> float:
@@ -185,9 +186,9 @@ def main() -> str:
     tcp = asyncio.run(_latency("tcp"))
     cpu, received = sitl_cpu()
     lines = ["## MAVLink link", "",
-             "`benchmarks/bench_link.py`: the link's parser and encoder, one-way loopback "
-             "latency (both ends in one process, 200 msg/s, 2000 messages) and the SITL "
-             "autopilot's CPU share.", "",
+             "`benchmarks/bench_link.py`: the link's parser and encoder (per CPU second), "
+             "one-way loopback latency (both ends in one process, 200 msg/s, 2000 messages) "
+             "and the SITL autopilot's CPU share.", "",
              "| measurement | value |", "|---|---|"]
     for name, r in rates.items():
         lines.append(f"| parse: {name} | {r / 1000:.0f} k msg/s |")
