@@ -5,6 +5,7 @@ failed uploads, exit codes. The full loop with the service is in test_gcs_e2e.py
 from __future__ import annotations
 
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -92,3 +93,37 @@ def test_an_absent_vehicle_is_a_one_line_error_with_exit_1() -> None:
     assert r.returncode == 1
     assert r.stderr.strip() == (f"fathom gcs: vehicle not there: no heartbeat from 1/191 on "
                                 f"udpin:127.0.0.1:{port} within 1 s")
+
+
+@pytest.mark.skipif(shutil.which("mavproxy.py") is None,
+                    reason="MAVProxy is not installed (not a project dependency)")
+def test_mavproxy_lists_before_setting_and_uploads_a_profile_with_a_home_item(
+        vehicle: int, tmp_path: Path) -> None:
+    """The MAVProxy steps of docs/ground-station.md, driven interactively."""
+    pexpect = pytest.importorskip("pexpect")
+    (tmp_path / "profile.waypoints").write_text(
+        "QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t38.7\t-9.1\t0\t1\n"
+        "1\t0\t1\t19\t3\t0\t0\t0\t0\t0\t2.0\t1\n2\t0\t3\t19\t3\t0\t0\t0\t0\t0\t-3.0\t1\n"
+        "3\t0\t10\t19\t2\t0\t0\t0\t0\t0\t4.0\t1\n")
+    mp = pexpect.spawn(
+        f"mavproxy.py --master=udpin:127.0.0.1:{vehicle} --target-system=1 "
+        "--target-component=191 --no-state --default-modules=param,wp,cmdlong",
+        cwd=str(tmp_path), encoding="utf-8", timeout=30)
+    try:
+        mp.expect("Detected vehicle 1:191")
+        mp.sendline("param fetch")
+        mp.expect(r"Received (\d+) parameters")
+        assert int(mp.match.group(1)) == 35
+        mp.sendline("param set FTH_P_KP 0.42")
+        mp.expect("FTH_P_KP = 0.42")
+        mp.sendline("param set FTH_MAX_DEPTH 9000")
+        mp.expect("FTH_MAX_DEPTH=9000 refused: 0.1..6000")
+        mp.sendline("wp load profile.waypoints")
+        mp.expect("MISSION_ACK: TYPE_MISSION: ACCEPTED")
+        mp.expect("profile of 3 items loaded")
+        mp.sendline("long MISSION_START 0 0")
+        mp.expect("MISSION_START: ACCEPTED")
+    finally:
+        mp.terminate(force=True)
+    r = gcs(vehicle, "profile", "show")
+    assert [row.split()[2] for row in r.stdout.strip().splitlines()] == ["0", "1", "3", "10"]
