@@ -16,7 +16,7 @@ from sim.world import Disturbance
 
 CURVE = ThrusterCurve()
 TRUE = HeaveModel().scaled(alpha=1.2, beta=0.8, gamma=0.9, delta=-1.5)
-CONVERGE_S = 120.0  # documented in docs/identification.md
+CONVERGE_S = 60.0  # β, γ, δ settle within 10 % / 0.01 by then: docs/identification.md
 
 
 def feed(oi: OnlineIdentifier, trial: Trial) -> list[tuple[float, OnlineUpdate]]:
@@ -67,13 +67,13 @@ def test_online_rls_converges_to_the_plant_within_documented_time(trial: Trial) 
     truth = theta_of(TRUE)
     late = [u.estimate for t, u in history if t >= CONVERGE_S and u.estimate is not None]
     assert late
-    for est in late[:: 50]:
+    for est in late:
         th = np.array(est.theta)
         assert abs(th[1] / truth[1] - 1) < 0.10 and abs(th[2] / truth[2] - 1) < 0.10
         assert abs(th[3] - truth[3]) < 0.01
-        assert abs(th[0] / truth[0] - 1) < 0.35  # α: 100 s memory, see the docs
-    final = np.array(late[-1].theta)
-    assert abs(final[0] / truth[0] - 1) < 0.2
+    # α, the weakest parameter, wanders with the 100 s memory; over the last 200 s it is right
+    recent = [u.estimate.theta[0] for t, u in history if t >= 200.0 and u.estimate is not None]
+    assert abs(float(np.median(recent)) / truth[0] - 1) < 0.15
     assert oi.spikes > 0  # the trial's depth spikes were caught, not fitted
 
 
@@ -124,3 +124,41 @@ def test_nothing_is_learnt_while_the_service_is_not_in_charge(trial: Trial) -> N
             di += 1
         oi.add_thrust(float(t), CURVE.thrust(float(u)), known=False)
         assert oi.advance(float(t)).estimate is None
+
+
+def test_tick_identifier_in_closed_loop_flags_a_buoyancy_change_and_never_adapts() -> None:
+    """The service's path: the real core holding depth steps, the identifier fed per tick."""
+    from dataclasses import replace
+
+    from config.settings import Settings
+    from service.core.rls import TickIdentifier
+    from service.core.tick import ControlCore, TickInputs
+    from service.core.types import Measurement, Setpoint
+    from sim.world import DepthSensor, Plant
+
+    s = replace(Settings(), identification=IdentificationSettings(enabled=True))
+    core = ControlCore(s)
+    plant = Plant(s.vehicle.model, s.vehicle.thrusters, z0=2.0,
+                  disturbance=Disturbance(bias_n=3.0, bias_t=300.0))
+    sensor = DepthSensor(rate_hz=5.0, noise_m=0.03, quantum_m=0.005)
+    rng = np.random.default_rng(1)
+    ti = TickIdentifier(s)
+    targets = (2.0, 4.0, 3.0, 6.0, 2.5, 5.0, 3.5)
+    events: list[Event] = []
+    for k in range(5000):
+        t = k * 0.1
+        y = sensor.sample(t, plant, rng)
+        meas = (Measurement(t, "depth", y),) if y is not None else ()
+        if k == 20:
+            assert core.engage(t) is None
+        if k % 150 == 0 and k > 20:
+            core.set_setpoint(t, Setpoint("depth", targets[(k // 150) % len(targets)]))
+        out = core.tick(TickInputs(t, meas))
+        new_events, adapted = ti.on_tick(t, meas, out, s)
+        assert adapted is None  # adapt_controller is off by default
+        events += new_events
+        plant.step(0.1, out.command.rpm_pct if out.command.active else 0.0)
+    assert [e.code for e in events] == ["ident_drift"]
+    assert events[0].t > 300.0
+    status = ti.status()
+    assert status["drifting"] is True and status["rows"] > 1000

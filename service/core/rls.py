@@ -26,9 +26,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import numpy.typing as npt
 
-from config.settings import IdentificationSettings
+from config.settings import IdentificationSettings, Settings
 from config.vehicle import HeaveModel
-from service.core.tick import Event
+from service.core.tick import Event, TickOutput
+from service.core.types import Measurement
 
 Vector = npt.NDArray[np.float64]
 Matrix = npt.NDArray[np.float64]
@@ -327,6 +328,11 @@ class OnlineIdentifier:
         self.threshold = drift_thresholds(s, self.model)
 
     @property
+    def rows(self) -> int:
+        """Regression rows taken so far."""
+        return self._rows
+
+    @property
     def half_span(self) -> float:
         """Seconds from a row's centre to the edge of the samples it needs."""
         return (self.kern.span // 2 + 1) * self.h
@@ -481,3 +487,50 @@ class OnlineIdentifier:
                             f"adapted: a{proposal.alpha:.3g} b{proposal.beta:.3g} "
                             f"g{proposal.gamma:.3g} d{proposal.delta:.3g}"[:50], 5))
         return replace(proposal)
+
+
+@dataclass
+class TickIdentifier:
+    """The service's side of online identification, fed once per tick (pure).
+
+    Takes the tick's depth measurements (with their own times) and the thrust the tick
+    commanded (unknown while released), and returns the events to tell the operator and —
+    only with `adapt_controller` — the settings the controllers should take, whose model stays
+    inside the configured bounds. It never touches the core itself.
+    """
+
+    settings: Settings
+    identifier: OnlineIdentifier = field(init=False)
+    last: OnlineEstimate | None = None
+
+    def __post_init__(self) -> None:
+        self.identifier = OnlineIdentifier(self.settings.identification,
+                                           self.settings.vehicle.model)
+
+    def on_tick(self, now: float, measurements: tuple[Measurement, ...], out: TickOutput,
+                current: Settings) -> tuple[tuple[Event, ...], Settings | None]:
+        """Feed one tick; (events, settings to apply or None)."""
+        ident = self.identifier
+        for m in measurements:
+            if m.kind == "depth" and m.valid:
+                ident.add_depth(m.t, m.value)
+        ident.add_thrust(now, out.command.thrust_n, out.command.active)
+        update = ident.advance(now)
+        self.last = update.estimate
+        if update.adapted is None:
+            return update.events, None
+        adapted = replace(current, vehicle=replace(current.vehicle, model=update.adapted))
+        return update.events, adapted
+
+    def status(self) -> dict[str, object]:
+        """The estimate and its confidence, for the status query and telemetry."""
+        est = self.last
+        out: dict[str, object] = {"rows": self.identifier.rows,
+                                  "spikes": self.identifier.spikes,
+                                  "rejected": self.identifier.rls.rejected}
+        if est is not None:
+            out.update({name: {"value": est.theta[i], "stderr": est.stderr[i],
+                               "confident": est.confident[i]}
+                        for i, name in enumerate(PARAMS)})
+            out.update({"drift": est.drift, "drifting": est.drifting, "data_s": est.data_s})
+        return out

@@ -53,9 +53,10 @@ from protocol.mavlink.link import Link, open_link, parse_url
 from protocol.mavlink.sinks import make_sink
 from protocol.recorder import FlightRecorder
 from service.core.profile import ProfileRunner
+from service.core.rls import TickIdentifier
 from service.core.safety import AutopilotView
 from service.core.tick import ControlCore, TickInputs, TickOutput
-from service.core.types import Reason
+from service.core.types import Measurement, Reason
 from service.runtime import ticklog
 from service.runtime.inputs import SURFACE_FILE, Inputs, SurfaceCalibration, default_state_dir
 from service.runtime.port import CorePort
@@ -66,6 +67,8 @@ HEARTBEAT_PERIOD_S = 1.0
 RATE_CHECK_PERIOD_S = 5.0  # how often delivered sensor rates are checked
 RATE_MIN_FRACTION = 0.5  # below this share of the asked rate, the rates are asked again
 RELEASE_REPEATS = 3  # release messages sent after the last command (UDP may lose one)
+SYNC_SPACING = 0.9  # tick_on_depth: a sample may trigger a tick this far into its period
+SYNC_FALLBACK = 1.5  # tick_on_depth: without a sample, tick this many periods after the last
 TASK_RESTART_S = 1.0  # a failed background task is restarted after this (faults stay)
 STATUSTEXT_LEN = 50
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
@@ -136,6 +139,7 @@ class Runtime:
         self._tasks: dict[str, asyncio.Task[None]] = {}
         self._factories: dict[str, Callable[[], Any]] = {}
         self._stop = asyncio.Event()
+        self._depth_arrived = asyncio.Event()  # tick_on_depth: a depth sample came in
         self._loop: asyncio.AbstractEventLoop | None = None
         self._depth_count_mark = (time.monotonic(), 0)
         self._reconnects_seen = 0
@@ -145,6 +149,8 @@ class Runtime:
         self.notifier = notify.SystemdNotifier() if notify is not None else None
         self._watchdog_period = self._watchdog_interval()
         self.telemetry: Any = None
+        self.last_measurements: tuple[Measurement, ...] = ()
+        self.identifier: TickIdentifier | None = None
         self.gcs_services: Any = None
         self.guard: Any = None
         if gcs_services is not None:
@@ -255,6 +261,8 @@ class Runtime:
             self.fault("autopilot inputs", exc)
             return
         kind = msg.get_type()
+        if kind == self.inputs.depth_message:
+            self._depth_arrived.set()
         if kind in ("COMMAND_LONG", "COMMAND_INT"):
             assert self.autopilot is not None
             self.commands.handle(msg, self.autopilot.mav, self.autopilot.send)
@@ -305,7 +313,9 @@ class Runtime:
         """One control step: inputs → core → sink, recorder, events, hooks."""
         out: TickOutput | None = None
         try:
-            out = self.core.tick(TickInputs(now, self.inputs.take(), self.inputs.autopilot(),
+            self.last_measurements = self.inputs.take()
+            out = self.core.tick(TickInputs(now, self.last_measurements,
+                                            self.inputs.autopilot(),
                                             self.faults | self._gcs_fault(now), late))
         except Exception as exc:
             self.fault("tick", exc)
@@ -347,18 +357,34 @@ class Runtime:
         return 0
 
     async def _tick_loop(self) -> None:
+        """Fixed-rate ticks on the loop's monotonic clock; with `tick_on_depth`, each tick
+        runs as soon as a depth sample arrives once `SYNC_SPACING` of a period has passed,
+        the slot `SYNC_FALLBACK` periods after the last tick being the fallback."""
         loop = asyncio.get_running_loop()
         period = 1.0 / self.settings.mavlink.tick_hz
+        sync = self.settings.mavlink.tick_on_depth
         slot = loop.time()
+        last = slot
         while True:
-            slot += period
-            delay = slot - loop.time()
-            if delay > 0:
-                await asyncio.sleep(delay)
+            if sync:
+                slot = last + SYNC_FALLBACK * period
+                delay = last + SYNC_SPACING * period - loop.time()
+                if delay > 0:
+                    await asyncio.sleep(delay)
+                self._depth_arrived.clear()
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._depth_arrived.wait(),
+                                           max(slot - loop.time(), 0.0))
+            else:
+                slot += period
+                delay = slot - loop.time()
+                if delay > 0:
+                    await asyncio.sleep(delay)
             now = loop.time()
             late = max(now - slot, 0.0)
-            if late > period:  # missed slots: keep the phase, report how late we are
+            if late > period and not sync:  # missed slots: keep the phase, report lateness
                 slot += math.floor(late / period) * period
+            last = now
             self.max_late_s = max(self.max_late_s, late)
             self.tick_once(now, late)
 
@@ -491,6 +517,8 @@ class Runtime:
             out["recorder"] = dict(self.recorder.stats.__dict__)
         if self.gcs_services is not None:
             out["gcs"] = self.gcs_services.counters()
+        if self.identifier is not None:
+            out["identification"] = self.identifier.status()
         return out
 
     # -- integrations ------------------------------------------------------------------------
@@ -533,6 +561,22 @@ class Runtime:
             if refusal is not None:
                 self.say(f"profile: {refusal.text}"[:STATUSTEXT_LEN], MAV_SEVERITY_WARNING,
                          "profile")
+
+    def _install_identification(self) -> None:
+        """Online RLS ([identification], ident engineer's `service.core.rls`): estimates in
+        status, drift events; the controllers change only with adapt_controller, bounded."""
+        if not self.settings.identification.enabled:
+            return
+        ident = self.identifier = TickIdentifier(self.settings)
+
+        def hook(now: float, out: TickOutput) -> None:
+            events, adapted = ident.on_tick(now, self.last_measurements, out, self.settings)
+            for event in events:
+                self.say(event.text, event.severity, event.code)
+            if adapted is not None:
+                self.port.apply_settings(adapted)
+
+        self.add_tick_hook("identification", hook)
 
     def _install_telemetry(self) -> None:
         """Zenoh publisher (telemetry engineer's): offer per tick, events via `say`."""
@@ -591,6 +635,7 @@ class Runtime:
         self._install_ground_station()
         self.add_tick_hook("profile", self._profile_hook)
         self._install_telemetry()
+        self._install_identification()
         if not self.calibration.calibrated and m.depth_source == "pressure":
             self.say("depth uncalibrated: standard atmosphere",
                      MAV_SEVERITY_WARNING, "calibration")

@@ -1,0 +1,143 @@
+"""Regenerate the figures and numbers of docs/identification.md: `python -m
+service.offline.ident_figures [OUTDIR]` (default docs/img). Deterministic (fixed seeds)."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from config.settings import IdentificationSettings
+from config.vehicle import HeaveModel, ThrusterCurve
+from service.core.excitation import ExcitationPlan
+from service.core.rls import PARAMS, SYMBOLS, OnlineIdentifier, theta_of
+from service.offline.identify import plot as plot_fit
+from service.offline.synthetic import TrialSetup, simulate_trial
+from service.offline.trial import Options, identify_trial
+from sim.world import Disturbance
+
+TRUE = HeaveModel().scaled(alpha=1.2, beta=0.8, gamma=0.9, delta=-1.5)  # as the tests
+CURVE = ThrusterCurve()
+
+
+def accuracy_table(seeds: int = 8, duration_s: float = 600.0, noise_m: float = 0.02) -> str:
+    """Markdown: identification error over seeds for a trial length and noise."""
+    errs = []
+    for seed in range(seeds):
+        tr = simulate_trial(TrialSetup(model=TRUE, plan=ExcitationPlan(duration_s=duration_s,
+                                                                       seed=seed + 1),
+                                       noise_m=noise_m, seed=seed))
+        fit = identify_trial(tr, CURVE, Options()).fit
+        th = theta_of(TRUE)
+        errs.append([*(100 * (fit.theta[:3] / th[:3] - 1)), fit.theta[3] - th[3]])
+    e = np.abs(np.array(errs))
+    return (f"| {duration_s:.0f} s | {100 * noise_m:.0f} cm | "
+            + " | ".join(f"{np.median(e[:, i]):.1f} / {e[:, i].max():.1f} %" for i in range(3))
+            + f" | {np.median(e[:, 3]):.4f} / {e[:, 3].max():.4f} |")
+
+
+def rls_figure(path: Path) -> str:
+    """Online estimates (±2σ) against the truth, with a buoyancy change at 400 s."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    shift_n, shift_t = 3.0, 400.0
+    tr = simulate_trial(TrialSetup(model=TRUE, plan=ExcitationPlan(duration_s=800.0),
+                                   disturbance=Disturbance(bias_n=shift_n, bias_t=shift_t),
+                                   seed=2))
+    oi = OnlineIdentifier(IdentificationSettings(), TRUE)  # the config was identified
+    ts, th, sd, events = [], [], [], []
+    di = 0
+    for t, u in zip(tr.cmd_t, tr.cmd_pct, strict=True):
+        while di < tr.t.size and tr.t[di] <= t:
+            oi.add_depth(float(tr.t[di]), float(tr.depth[di]))
+            di += 1
+        oi.add_thrust(float(t), CURVE.thrust(float(u)))
+        up = oi.advance(float(t))
+        events += up.events
+        if up.estimate is not None:
+            ts.append(t)
+            th.append(up.estimate.theta)
+            sd.append(up.estimate.stderr)
+    t_arr, th_arr, sd_arr = np.array(ts), np.array(th), np.array(sd)
+    truth = theta_of(TRUE)
+    fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
+    for i, ax in enumerate(axes):
+        ax.fill_between(t_arr, th_arr[:, i] - 2 * sd_arr[:, i], th_arr[:, i] + 2 * sd_arr[:, i],
+                        color="C0", alpha=0.2, lw=0)
+        ax.plot(t_arr, th_arr[:, i], color="C0", lw=1, label="RLS estimate ± 2σ")
+        true_i = np.full(t_arr.size, truth[i])
+        if i == 3:
+            true_i[t_arr >= shift_t] += TRUE.gamma * shift_n
+        ax.plot(t_arr, true_i, color="k", lw=1, ls="--", label="plant")
+        ax.axhline(truth[i], color="C3", lw=0.8, ls=":", label="configured")
+        ax.set_ylabel(f"{SYMBOLS[i]}")
+        for e in events:
+            ax.axvline(e.t, color="C1", lw=1)
+    axes[0].legend(loc="upper right", fontsize=8, ncol=3)
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle("online RLS (λ = 0.998, 5 Hz rows) on a PRBS trial: configured = plant "
+                 "until +3 N of weight at 400 s; orange: the drift event", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return "; ".join(f"{e.t:.0f} s {e.code}: {e.text}" for e in events)
+
+
+def convergence_time(tol_rel: float = 0.10, tol_delta: float = 0.01,
+                     tol_alpha: float = 0.35) -> str:
+    """When the online α, β, γ, δ enter and then stay inside the tolerances (per seed),
+    starting from the nominal Medusa as prior."""
+    out = []
+    for seed in range(4):
+        tr = simulate_trial(TrialSetup(model=TRUE, plan=ExcitationPlan(duration_s=400.0,
+                                                                       seed=seed + 1),
+                                       seed=seed))
+        oi = OnlineIdentifier(IdentificationSettings(), HeaveModel())
+        di, last_bad = 0, 0.0
+        truth = theta_of(TRUE)
+        for t, u in zip(tr.cmd_t, tr.cmd_pct, strict=True):
+            while di < tr.t.size and tr.t[di] <= t:
+                oi.add_depth(float(tr.t[di]), float(tr.depth[di]))
+                di += 1
+            oi.add_thrust(float(t), CURVE.thrust(float(u)))
+            est = oi.advance(float(t)).estimate
+            if est is None:
+                last_bad = t
+                continue
+            e = np.array(est.theta)
+            ok = (abs(e[1] / truth[1] - 1) < tol_rel and abs(e[2] / truth[2] - 1) < tol_rel
+                  and abs(e[3] - truth[3]) < tol_delta and abs(e[0] / truth[0] - 1) < tol_alpha)
+            if not ok:
+                last_bad = t
+        out.append(last_bad)
+    return ", ".join(f"{t:.0f} s" for t in out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Write the figures and print the numbers quoted in the docs."""
+    args = sys.argv[1:] if argv is None else argv
+    outdir = Path(args[0] if args else "docs/img")
+    outdir.mkdir(parents=True, exist_ok=True)
+    tr = simulate_trial(TrialSetup(model=TRUE, plan=ExcitationPlan(duration_s=600.0)))
+    t0 = time.perf_counter()
+    ident = identify_trial(tr, CURVE, Options())
+    cost = time.perf_counter() - t0
+    plot_fit(ident, 30.0, str(outdir / "ident-fit.png"))
+    fit = ident.fit
+    print("simulated 10 min trial:", ", ".join(
+        f"{p}={fit.theta[i]:.5g}±{fit.stderr[i]:.2g} (true {theta_of(TRUE)[i]:.5g})"
+        for i, p in enumerate(PARAMS)), f"; identify took {cost * 1000:.0f} ms")
+    print("rls events:", rls_figure(outdir / "ident-rls.png"))
+    print("rls convergence (α within 35 %, β, γ within 10 %, δ within 0.01):",
+          convergence_time())
+    print("| trial | noise | α median / worst | β | γ | δ (m/s²) |")
+    for dur, noise in ((300.0, 0.02), (600.0, 0.02), (600.0, 0.03)):
+        print(accuracy_table(duration_s=dur, noise_m=noise))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
