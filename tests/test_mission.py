@@ -192,3 +192,14 @@ def test_set_current_selects_an_item_by_mission_seq() -> None:
     srv.handle(wire.to_vehicle(wire.gcs.mission_set_current_encode(1, 191, 2)), 0.0)
     assert runner.current == 1
     assert wire.sent[-1].get_type() == "MISSION_CURRENT" and wire.sent[-1].seq == 2
+
+
+def test_set_current_by_command_and_bad_sequence_numbers() -> None:
+    srv, runner, _, wire = _loaded()
+    assert srv.command(m.MAV_CMD_DO_SET_MISSION_CURRENT, (2.0,), 0.0) is None
+    assert runner.current == 1 and wire.sent[-1].seq == 2
+    refusal = srv.command(m.MAV_CMD_DO_SET_MISSION_CURRENT, (9.0,), 0.0)
+    assert refusal is not None and refusal.kind == "denied"
+    assert refusal.text == "set current: item 8 not in 0..1"
+    refusal = srv.command(m.MAV_CMD_DO_SET_MISSION_CURRENT, (1.5,), 0.0)
+    assert refusal is not None and refusal.kind == "denied"

@@ -34,6 +34,7 @@ MAV_MISSION_OPERATION_CANCELLED = 15
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_NAV_LOITER_TIME = 19
 MAV_CMD_DO_PAUSE_CONTINUE = 193
+MAV_CMD_DO_SET_MISSION_CURRENT = 224
 MAV_CMD_MISSION_START = 300
 
 MAV_FRAME_GLOBAL = 0
@@ -329,11 +330,13 @@ class MissionServer:
         self._send_current(now)
 
     # -- commands from the dispatch ---------------------------------------------------------
-    COMMANDS = (MAV_CMD_MISSION_START, MAV_CMD_DO_PAUSE_CONTINUE)
+    COMMANDS = (MAV_CMD_MISSION_START, MAV_CMD_DO_PAUSE_CONTINUE,
+                MAV_CMD_DO_SET_MISSION_CURRENT)
 
     def command(self, command: int, params: Sequence[float], now: float) -> Refusal | None:
         """MAV_CMD_MISSION_START (param1 first seq) / MAV_CMD_DO_PAUSE_CONTINUE (param1
-        0 pause, 1 continue): None when accepted, else the refusal for the COMMAND_ACK."""
+        0 pause, 1 continue) / MAV_CMD_DO_SET_MISSION_CURRENT (param1 seq): None when
+        accepted, else the refusal for the COMMAND_ACK."""
         if command == MAV_CMD_MISSION_START:
             first = int(params[0]) if params and math.isfinite(params[0]) else 0
             first = max(first - self.offset, 0)
@@ -353,6 +356,13 @@ class MissionServer:
                 return Refusal("denied", "pause/continue: param1 must be 0 or 1")
             if why is None:
                 self._say(text, MAV_SEVERITY_INFO)
+        elif command == MAV_CMD_DO_SET_MISSION_CURRENT:
+            p1 = params[0] if params else math.nan
+            if not math.isfinite(p1) or p1 < 0 or p1 != int(p1):
+                return Refusal("denied", "set current: param1 must be a mission seq")
+            why = self.profile.set_current(max(int(p1) - self.offset, 0))
+            if why is not None:
+                return Refusal("denied", f"set current: {why}")
         else:
             return Refusal("unsupported", f"command {command} unsupported")
         self._send_current(now)
