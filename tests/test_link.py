@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import socket
 import tty
 from collections.abc import Awaitable, Callable
 from typing import Any
@@ -283,4 +284,27 @@ def test_serial_link_over_a_pty_both_ways() -> None:
             await link.close()
             os.close(master)
             os.close(slave)
+    run(body())
+
+
+def test_a_client_that_never_reads_makes_sends_drop_not_block() -> None:
+    async def body() -> None:
+        server = await open_link("tcpin:127.0.0.1:0", source_system=1, source_component=1,
+                                 on_message=Inbox())
+        assert server.local_address is not None
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        sock.connect(("127.0.0.1", server.local_address[1]))
+        try:
+            await until(lambda: server.connected)
+            text = server.mav.statustext_encode(6, b"x" * 50)
+            sent = 0
+            while server.stats.tx_dropped == 0 and sent < 200_000:  # ≤ 12 MB
+                server.send(text)  # returns at once even when nothing can go out
+                sent += 1
+            assert server.stats.tx_dropped > 0 and server.stats.tx_msgs > 0
+            assert server.connected  # the slow client is still served once it reads
+        finally:
+            sock.close()
+            await server.close()
     run(body())
