@@ -123,3 +123,11 @@ def test_priority_and_level_mappings_round_trip_the_syslog_scale() -> None:
     for severity in (2, 3, 4, 6, 7):
         assert journal.syslog_priority(journal.logging_level(severity)) == severity
     assert journal.field_name("depth-m") == "FATHOM_DEPTH_M"
+
+
+def test_shutdown_hands_the_logger_back_to_the_root(tmp_path: Path) -> None:
+    log = journal.setup("error", environ={}, journal_socket=str(tmp_path / "none"),
+                        logs_dir="", stream=io.StringIO())
+    assert not log.propagate
+    journal.shutdown()
+    assert log.propagate and log.handlers == [] and log.level == logging.NOTSET

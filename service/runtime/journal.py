@@ -247,8 +247,13 @@ def set_level(level: str) -> None:
 
 
 def shutdown() -> None:
-    """Flush and remove what `setup` installed (the file writer thread is joined)."""
+    """Flush and remove what `setup` installed (the file writer thread is joined); the
+    `fathom` logger propagates to the root logger again, as before `setup`."""
     logger = logging.getLogger(LOGGER_NAME)
+    if not _Logs.handlers and _Logs.listener is None:
+        return
+    logger.propagate = True
+    logger.setLevel(logging.NOTSET)
     if _Logs.listener is not None:
         _Logs.listener.stop()
         for h in _Logs.listener.handlers:
