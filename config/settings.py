@@ -193,6 +193,10 @@ class MavlinkSettings:
     sensor_rate_hz: float = num(10.0, 0.5, 100.0, "rate asked of the autopilot's depth, "
                                                   "attitude and rangefinder messages", "Hz")
     tick_hz: float = num(10.0, 1.0, 100.0, "control tick rate", "Hz")
+    tick_on_depth: bool = flag(False, "run each tick as soon as a depth sample arrives (at "
+                                      "most tick_hz; the fixed-rate slot stays the fallback): "
+                                      "sensor-to-thruster latency becomes the processing time "
+                                      "instead of up to one tick period")
     telemetry_hz: float = num(2.0, 0.1, 50.0, "NAMED_VALUE_FLOAT rate to the ground station",
                               "Hz")
     signing_key_file: str = text("", "file holding the 32-byte signing key (hex or raw) for "
