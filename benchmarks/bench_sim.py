@@ -7,6 +7,7 @@ Both run the real control core (one tick per 0.1 s) against the RK4 plant at ≥
 from __future__ import annotations
 
 import os
+import resource
 import statistics
 import sys
 import time
@@ -22,44 +23,55 @@ from sim import scenarios
 SCENARIOS = ("step-noise", "quick-steps-noise", "terrain-steps", "sea-trial")
 
 
-def speed(name: str, controller: str | None = None, repeats: int = 7) -> float:
-    """Median wall time (s) of one 120 s run of scenario `name`."""
+def speed(name: str, controller: str | None = None, repeats: int = 7) -> tuple[float, float]:
+    """Median wall time and median CPU time (s) of one 120 s run of scenario `name`.
+
+    CPU time (`time.process_time`) is what a run costs on an idle core; on a shared machine
+    the wall time also counts the time other processes held the core.
+    """
     sc = replace(scenarios.get(name), duration_s=120.0)
-    times = []
+    walls, cpus = [], []
     for i in range(repeats):
-        start = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         closed_loop.run(sc, controller, Settings(), seed=i)
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        walls.append(time.perf_counter() - w0)
+        cpus.append(time.process_time() - c0)
+    return statistics.median(walls), statistics.median(cpus)
 
 
-def monte_carlo(n: int, name: str = "quick-steps-noise") -> tuple[float, float]:
-    """Wall time (s) of `n` Monte-Carlo runs of a 120 s scenario on every core, and the
-    stable fraction."""
+def monte_carlo(n: int, name: str = "quick-steps-noise") -> tuple[float, float, float]:
+    """`n` Monte-Carlo runs of a 120 s scenario on every core: wall time (s), the CPU time
+    the worker processes used (s), and the stable fraction."""
     sc = replace(scenarios.get(name), duration_s=120.0)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     mc = montecarlo.run(sc, "precise", Settings(), n, seed=1, progress=False)
     wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
     ok = mc.stable()
-    return wall, sum(1 for x in ok if x) / len(ok)
+    return wall, cpu, sum(1 for x in ok if x) / len(ok)
 
 
 def main(runs: int = 1000) -> str:
     """The Markdown section of docs/benchmarks.md."""
+    cores = os.cpu_count() or 1
     load = os.getloadavg()[0]
     rows = ["## Simulator", "",
-            f"Load average when measured: {load:.1f} on {os.cpu_count()} cores "
-            "(other engineers' tests share the machine).", "",
-            "| what | wall time | × real time |", "|---|---|---|"]
+            f"Load average when measured: {load:.1f} on {cores} cores "
+            "(other engineers' tests share the machine). CPU time is what a run costs on an "
+            "idle core; wall time also counts the time other processes held the core.", "",
+            "| what | wall time | CPU time | × real time (wall / CPU) |", "|---|---|---|---|"]
     for name in SCENARIOS:
         sc = scenarios.get(name)
-        wall = speed(name)
+        wall, cpu = speed(name)
         rows.append(f"| 120 s `{name}` ({sc.controller}), median of 7 | {wall * 1e3:.0f} ms "
-                    f"| {120.0 / wall:.0f}× |")
-    wall, stable = monte_carlo(runs)
-    rows.append(f"| `--montecarlo {runs}` of 120 s `quick-steps-noise` (precise), "
-                f"{os.cpu_count()} processes | {wall:.1f} s | "
-                f"{runs * 120.0 / wall:.0f}× (stable {100 * stable:.1f} %) |")
+                    f"| {cpu * 1e3:.0f} ms | {120.0 / wall:.0f}× / {120.0 / cpu:.0f}× |")
+    wall, cpu, stable = monte_carlo(runs)
+    rows.append(f"| `--montecarlo {runs}` of 120 s `quick-steps-noise` (precise), {cores} "
+                f"processes, stable {100 * stable:.1f} % | {wall:.1f} s | {cpu:.1f} s "
+                f"(= {cpu / cores:.1f} s on {cores} idle cores) | "
+                f"{runs * 120.0 / wall:.0f}× / {runs * 120.0 / cpu:.0f}× per core |")
     return "\n".join(rows) + "\n"
 
 

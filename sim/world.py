@@ -150,11 +150,25 @@ class Plant:
         self.rpm_pct = 0.0  # command acting on the thrusters now (after the delay)
         self.floor_contacts = 0  # substeps spent pressed on the floor
         self._queue: deque[tuple[float, float]] = deque()
+        self._tc_u, self._tc = 0.0, 0.0  # last command mapped to thrust, and its thrust
+        self._floor_cache = ((math.nan, 0.0), (math.nan, 0.0))
 
     def _thrust_demand(self, u: float) -> float:
-        if abs(u) < self.dead_zone_pct:
-            return 0.0
-        return self.curve.thrust(u)
+        if u == self._tc_u:  # the command is held for many steps: map it once
+            return self._tc
+        self._tc_u = u
+        self._tc = 0.0 if abs(u) < self.dead_zone_pct else self.curve.thrust(u)
+        return self._tc
+
+    def _floor_at(self, t: float) -> float:
+        """Floor depth at t, remembering the last two instants (step ends are asked often)."""
+        if t == self._floor_cache[0][0]:
+            return self._floor_cache[0][1]
+        if t == self._floor_cache[1][0]:
+            return self._floor_cache[1][1]
+        f = self.floor.depth_at(t)  # type: ignore[union-attr]
+        self._floor_cache = (self._floor_cache[1], (t, f))
+        return f
 
     def step(self, dt: float, rpm_pct: float) -> None:
         """Advance dt seconds with `rpm_pct` commanded from now on (zero-order hold).
@@ -181,7 +195,7 @@ class Plant:
         tc = self._thrust_demand(u_now)
         # the floor is checked per substep only when the vehicle is near it
         near_floor = floor is not None and z + abs(w) * dt + 0.5 >= min(
-            floor.depth_at(t0), floor.depth_at(t0 + dt))
+            self._floor_at(t0), self._floor_at(t0 + dt))
         for i in range(n):
             ts = t0 + i * h
             if queue and queue[0][0] <= ts + 1e-9:
@@ -222,11 +236,11 @@ class Plant:
         """True height above the floor h = f − z (m), None without a floor."""
         if self.floor is None:
             return None
-        return self.floor.depth_at(self.t) - self.z
+        return self._floor_at(self.t) - self.z
 
     def floor_depth(self) -> float | None:
         """True floor depth under the vehicle now (m), None without a floor."""
-        return None if self.floor is None else self.floor.depth_at(self.t)
+        return None if self.floor is None else self._floor_at(self.t)
 
     def roll_pitch(self) -> tuple[float, float]:
         """True (roll, pitch) now (rad); level without an attitude motion."""

@@ -22,6 +22,9 @@ from service.offline import closed_loop, metrics
 from sim.scenarios import Scenario
 
 FACTORS = ("alpha", "beta", "gamma", "delta", "disturbance", "delay_s")
+LABELS = {"alpha": "α (true / configured)", "beta": "β (true / configured)",
+          "gamma": "γ (true / configured)", "delta": "δ (true / configured)",
+          "disturbance": "disturbance size (× the scenario's)", "delay_s": "thruster delay [s]"}
 WORST_IS_MAX = ("rms_error_m", "max_abs_error_m", "overshoot_m", "overshoot_pct",
                 "settling_time_s", "steady_pp_m", "u_rms_pct", "saturation_fraction",
                 "max_tracking_error_m", "rms_tracking_error_m")

@@ -104,10 +104,12 @@ def plot_stability_map(x: Sequence[float], y: Sequence[float], stable: Sequence[
         fig.colorbar(sc, ax=ax, label=colour_label)
     if (~ok).any():
         ax.scatter(xs[~ok], ys[~ok], marker="x", color="red", s=24, label="diverged")
-    ax.axvline(1.0, color="grey", lw=0.5)
-    ax.axhline(1.0, color="grey", lw=0.5)
-    ax.set_xlabel(f"{labels[0]} (true / configured)")
-    ax.set_ylabel(f"{labels[1]} (true / configured)")
+    if "[s]" not in labels[0]:
+        ax.axvline(1.0, color="grey", lw=0.5)
+    if "[s]" not in labels[1]:
+        ax.axhline(1.0, color="grey", lw=0.5)
+    ax.set_xlabel(labels[0])
+    ax.set_ylabel(labels[1])
     ax.set_title(title, fontsize=9)
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(True, alpha=0.3)

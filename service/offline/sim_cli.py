@@ -145,9 +145,10 @@ def _montecarlo(args: argparse.Namespace, sc: scenarios.Scenario) -> int:
         x, y = mc.factor(axes[0]), mc.factor(axes[1])
         plots.plot_stability_map(
             x, y, mc.stable(), mc.column("steady_pp_m"),
-            (axes[0], axes[1]), args.plot,
-            f"{sc.name} / {controller}: {len(x)} draws (±{100 * args.spread:.0f} % on α β γ δ), "
-            f"stable {100 * float(summary['stable_fraction']):.1f} %")  # type: ignore[arg-type]
+            (montecarlo.LABELS[axes[0]], montecarlo.LABELS[axes[1]]), args.plot,
+            f"{sc.name} / {controller}: {len(x)} draws (±{100 * args.spread:.0f} % on α β γ δ"
+            + (f", delay ≤ {args.delay_max:g} s" if args.delay_max > 0 else "")
+            + f"), stable {100 * float(summary['stable_fraction']):.1f} %")  # type: ignore[arg-type]
     return 0
 
 
