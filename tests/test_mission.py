@@ -203,3 +203,14 @@ def test_set_current_by_command_and_bad_sequence_numbers() -> None:
     assert refusal.text == "set current: item 8 not in 0..1"
     refusal = srv.command(m.MAV_CMD_DO_SET_MISSION_CURRENT, (1.5,), 0.0)
     assert refusal is not None and refusal.kind == "denied"
+
+
+def test_a_profile_that_paused_itself_is_reported_once() -> None:
+    srv, runner, control, _ = _loaded()
+    srv.command(m.MAV_CMD_MISSION_START, (0.0,), 0.0)
+    runner.pause()
+    runner.note = "profile paused at item 0: target changed"
+    srv.poll(0.1)
+    srv.poll(0.2)
+    said = [t for t, _ in control.texts if t == runner.note]
+    assert said == ["profile paused at item 0: target changed"]

@@ -124,3 +124,21 @@ def test_set_current_jumps_to_an_item_and_restarts_a_finished_run() -> None:
     assert runner.set_current(0) is None and runner.state is RunState.RUNNING
     loop.run(runner, 0.1)
     assert loop.setpoints[-1] == Setpoint("depth", 1.0)
+
+
+def test_a_target_set_by_someone_else_pauses_the_profile_and_says_why() -> None:
+    runner = ProfileRunner()
+    runner.load([("depth", 2.0, 5.0), ("depth", 1.0, 0.0)])
+    runner.start()
+    loop = _Loop()
+    loop.run(runner, 3.0)
+    loop.target = 3.3  # an operator's depth command (or a refused / clamped setpoint)
+    loop.run(runner, 0.2)
+    assert runner.state is RunState.RUNNING
+    loop.run(runner, 0.2)
+    progress = runner.progress()
+    assert progress.state is RunState.PAUSED
+    assert progress.note == "profile paused at item 0: target changed"
+    assert runner.resume() is None and runner.progress().note == ""
+    loop.run(runner, 0.1)
+    assert loop.target == 2.0

@@ -163,6 +163,7 @@ class MissionServer:
         self._last_current: tuple[int, str] | None = None
         self._current_sent_at = -math.inf
         self._reached_sent = 0
+        self._last_note = ""
 
     # -- helpers ---------------------------------------------------------------------------
     @property
@@ -397,6 +398,10 @@ class MissionServer:
         if prog.state.value == "done" and self._last_current is not None \
                 and self._last_current[1] != "done":
             self._say(f"profile complete: {prog.total} items", MAV_SEVERITY_INFO)
+        note = getattr(prog, "note", "")
+        if note and note != self._last_note:
+            self._say(note)
+        self._last_note = note
         seq = min(self.offset + prog.current, max(len(self.items) - 1, 0))
         if (seq, prog.state.value) != self._last_current \
                 or now - self._current_sent_at >= CURRENT_PERIOD_S:

@@ -18,6 +18,7 @@ from typing import Literal
 from service.core.types import Frame, Setpoint, TelemetryRecord
 
 ON_TARGET = 1e-6  # m: the core's target is this item's value
+OFF_TARGET_TICKS = 3  # ticks with another target (or frame) in force before pausing
 
 
 class RunState(Enum):
@@ -48,6 +49,7 @@ class Progress:
     total: int
     reached: tuple[int, ...]  # indices reached since the last start, in order
     holding_s: float  # how long the current item has been held
+    note: str = ""  # why the runner paused itself, until the next start or resume
 
 
 def _as_item(raw: ProfileItem | tuple[str, float, float]) -> ProfileItem:
@@ -79,6 +81,8 @@ class ProfileRunner:
     _issued: bool = False  # the current item's setpoint went out
     _pause_hold: Setpoint | None = None
     _last_now: float = 0.0
+    _off_target: int = 0
+    note: str = ""
 
     def load(self, items: Sequence[ProfileItem | tuple[str, float, float]]) -> None:
         """Replace the profile (stops any run); an empty list clears it."""
@@ -94,7 +98,7 @@ class ProfileRunner:
 
     def _reset_item(self) -> None:
         self._held_since, self._held_before_pause, self._issued = None, 0.0, False
-        self._pause_hold = None
+        self._pause_hold, self._off_target = None, 0
 
     def start(self, first: int = 0) -> str | None:
         """Run from item `first`; a refusal reason or None."""
@@ -104,6 +108,7 @@ class ProfileRunner:
             return f"item {first} not in 0..{len(self.items) - 1}"
         self.current, self.reached, self.state = first, [], RunState.RUNNING
         self._reset_item()
+        self.note = ""
         return None
 
     def pause(self) -> str | None:
@@ -121,8 +126,9 @@ class ProfileRunner:
         if self.state is not RunState.PAUSED:
             return f"profile is {self.state.value}, not paused"
         self.state = RunState.RUNNING
-        self._issued = False
+        self._issued, self._off_target = False, 0
         self._pause_hold = None
+        self.note = ""
         return None
 
     def set_current(self, index: int) -> str | None:
@@ -144,7 +150,7 @@ class ProfileRunner:
         if self._held_since is not None:
             holding += max(self._last_now - self._held_since, 0.0)
         return Progress(self.state, self.current, len(self.items), tuple(self.reached),
-                        holding)
+                        holding, self.note)
 
     def step(self, now: float, record: TelemetryRecord | None) -> Setpoint | None:
         """Advance the run with this tick's record; the setpoint to apply now, or None."""
@@ -161,6 +167,10 @@ class ProfileRunner:
         if not self._issued:
             self._issued = True
             return Setpoint(item.frame, item.value)
+        if self._overridden(item, record):
+            self.pause()
+            self.note = f"profile paused at item {self.current}: target changed"
+            return None
         if self._held_since is None:
             if record is not None and self._arrived(item, record):
                 self._held_since = now
@@ -177,6 +187,18 @@ class ProfileRunner:
         item = self.items[self.current]
         self._issued = True
         return Setpoint(item.frame, item.value)
+
+    def _overridden(self, item: ProfileItem, record: TelemetryRecord | None) -> bool:
+        """Another command (or a refusal, a clamp, an altitude fallback) put a different
+        target in force for a few ticks: the profile cannot reach its item."""
+        ref = record.reference if record is not None else None
+        if ref is None:
+            return False
+        if ref.frame == item.frame and abs(ref.target - item.value) <= ON_TARGET:
+            self._off_target = 0
+            return False
+        self._off_target += 1
+        return self._off_target >= OFF_TARGET_TICKS
 
     def _arrived(self, item: ProfileItem, record: TelemetryRecord) -> bool:
         """The core targets the item's value, and both the reference and the estimate are
