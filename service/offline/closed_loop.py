@@ -93,7 +93,8 @@ def run(scenario: Scenario, controller: str | None = None, settings: Settings | 
 
     dt = 1.0 / s.mavlink.tick_hz
     n = math.floor(scenario.duration_s / dt + 1e-9) + 1
-    cols = {c: np.full(n, np.nan) for c in COLUMNS}
+    rows: list[tuple[float, ...]] = []
+    depth_frame = frame == "depth"
     events: list[Event] = []
     pending: list[Measurement] = []
     roll_pitch = (0.0, 0.0)
@@ -153,25 +154,24 @@ def run(scenario: Scenario, controller: str | None = None, settings: Settings | 
         rec = out.record
         est, ref = rec.estimate, rec.reference
         alt = plant.altitude()
-        value = plant.z if frame == "depth" else (alt if alt is not None else math.nan)
-        row = cols
-        row["t"][k] = now
-        row["reference"][k] = wanted if (wanted is not None and core.engaged) else math.nan
-        row["filtered_reference"][k] = ref.r if (ref is not None and core.engaged) else math.nan
-        row["value"][k] = value
-        if est is not None:
-            row["estimate"][k] = est.z if frame == "depth" else (
-                est.altitude if est.altitude is not None else math.nan)
-            row["delta_hat"][k] = est.delta
-        row["velocity"][k] = plant.w
-        row["thrust_n"][k] = cmd.thrust_n if cmd.active else 0.0
-        row["rpm_pct"][k] = rpm
-        row["depth"][k] = plant.z
-        row["altitude"][k] = alt if alt is not None else math.nan
+        nan = math.nan
+        engaged = core.engaged
+        if est is None:
+            y_est = d_hat = nan
+        else:
+            d_hat = est.delta
+            y_est = est.z if depth_frame else (
+                est.altitude if est.altitude is not None else nan)
         fd = plant.floor_depth()
-        row["floor"][k] = fd if fd is not None else math.nan
-        row["engaged"][k] = 1.0 if core.engaged else 0.0
-        row["reasons"][k] = float(rec.reasons)
+        rows.append((
+            now, wanted if (wanted is not None and engaged) else nan,
+            ref.r if (ref is not None and engaged) else nan,
+            plant.z if depth_frame else (alt if alt is not None else nan), y_est, plant.w,
+            cmd.thrust_n if cmd.active else 0.0, rpm, plant.z,
+            alt if alt is not None else nan, fd if fd is not None else nan, d_hat,
+            1.0 if engaged else 0.0, float(rec.reasons)))
+    table = np.array(rows, dtype=np.float64).reshape(len(rows), len(COLUMNS))
+    cols = {c: np.ascontiguousarray(table[:, i]) for i, c in enumerate(COLUMNS)}
     return Trace(scenario, controller, seed, s, cols, events,
                  delta_true=true_model.delta + (
                      true_model.gamma * scenario.disturbance.bias_n
