@@ -5,10 +5,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import os
 import re
 import subprocess
 import sys
 import time
+import tty
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -17,7 +19,7 @@ import pytest
 
 from config.settings import MavlinkSettings
 from protocol.mavlink import messages as mm
-from protocol.mavlink.link import Link, open_link
+from protocol.mavlink.link import FrameSplitter, Link, LinkStats, new_mavlink, open_link
 from protocol.mavlink.sinks import RcOverrideSink
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -26,7 +28,8 @@ DEADLINE_S = 30.0
 
 @contextlib.contextmanager
 def start_sitl(tmp_path: Path, *extra: str) -> Iterator[tuple[int, Path]]:
-    """A SITL process on a free port; yields (port, truth CSV path); always killed."""
+    """A SITL process (by default on a free TCP port); yields (the port or baud it reports,
+    truth CSV path) once it is ready; always killed."""
     log = tmp_path / "sitl.log"
     truth = tmp_path / "truth.csv"
     with log.open("w") as out:
@@ -38,7 +41,7 @@ def start_sitl(tmp_path: Path, *extra: str) -> Iterator[tuple[int, Path]]:
         deadline = time.monotonic() + DEADLINE_S
         port = None
         while port is None:
-            m = re.search(r"ready on tcpin:127\.0\.0\.1:(\d+)", log.read_text())
+            m = re.search(r"ready on \S+:(\d+) \(", log.read_text())
             if m:
                 port = int(m.group(1))
             elif proc.poll() is not None or time.monotonic() > deadline:
@@ -192,3 +195,43 @@ def test_sitl_bad_options_exit_2_with_one_line(tmp_path: Path) -> None:
                               capture_output=True, text=True, timeout=60)
         assert done.returncode == 2, done
         assert len(done.stderr.strip().splitlines()) == 1 and "Traceback" not in done.stderr
+
+
+@pytest.mark.e2e
+def test_sitl_over_udp_and_serial_endpoints(tmp_path: Path) -> None:
+    """The same autopilot behind `udpout:` (to our udpin) and a serial pty."""
+    async def over_udp() -> None:
+        watch = Watch()
+        link = await open_link("udpin:127.0.0.1:0", source_system=255, source_component=190,
+                               on_message=watch)
+        assert link.local_address is not None
+        with start_sitl(tmp_path, "--endpoint", f"udpout:127.0.0.1:{link.local_address[1]}"):
+            try:
+                await until(lambda: bool(watch.of("HEARTBEAT")), "heartbeat over UDP")
+                assert await ack(link, watch, 400, 1) == 0
+            finally:
+                await link.close()
+
+    async def over_serial() -> None:
+        master, slave = os.openpty()
+        tty.setraw(master)
+        watch = Watch()
+        splitter = FrameSplitter(new_mavlink(), LinkStats())
+        loop = asyncio.get_running_loop()
+        loop.add_reader(master, lambda: [watch(m) for m in splitter.feed(os.read(master, 4096))])
+        gcs = new_mavlink(255, 190)
+        try:
+            with start_sitl(tmp_path, "--endpoint", f"serial:{os.ttyname(slave)}:57600"):
+                await until(lambda: bool(watch.of("HEARTBEAT")), "heartbeat over serial")
+                since = time.monotonic()
+                os.write(master, gcs.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0,
+                                                         0).pack(gcs))
+                await until(lambda: any(a.command == 400 and a.result == 0
+                                        for a in watch.of("COMMAND_ACK", since)), "arm ACK")
+        finally:
+            loop.remove_reader(master)
+            os.close(master)
+            os.close(slave)
+
+    asyncio.run(over_udp())
+    asyncio.run(over_serial())
