@@ -109,6 +109,7 @@ TERRAIN = SeaFloor(kind="steps", depth=10.0, speed_mps=0.5,
 
 
 def _catalog() -> dict[str, Scenario]:
+    """Build the catalog of SPEC §8's experiments, keyed by name."""
     waves = AttitudeMotion()
     half = PlantSpec(alpha_scale=0.5, beta_scale=0.5, gamma_scale=0.5, delta_scale=0.5)
     medusa = PlantSpec(lag_s=0.3, delay_s=0.35, dead_zone_pct=8.6)
@@ -166,6 +167,7 @@ def get(name: str) -> Scenario:
 
 # -- user scenarios from TOML ------------------------------------------------------------
 def _number(path: str, value: object, lo: float | None = 0.0) -> float:
+    """A TOML number at `path`, at least `lo` unless lo is None."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ConfigError(f"{path}: got {value!r}; expected a number")
     if lo is not None and value < lo:
@@ -174,6 +176,7 @@ def _number(path: str, value: object, lo: float | None = 0.0) -> float:
 
 
 def _pairs(path: str, value: object) -> tuple[tuple[float, float], ...]:
+    """A TOML list of [a, b] number pairs (outages, floor steps)."""
     if not isinstance(value, list) or not all(isinstance(v, list) and len(v) == 2
                                               for v in value):
         raise ConfigError(f"{path}: got {value!r}; expected a list of [a, b] pairs")
@@ -214,6 +217,7 @@ def _build(cls: Callable[..., T], table: object, path: str) -> T:
 
 
 def _points(value: object) -> tuple[tuple[float, float | None], ...]:
+    """The reference points: [time, value or "off"], times non-decreasing."""
     path = "reference.points"
     if not isinstance(value, list) or not value:
         raise ConfigError(f"{path}: got {value!r}; expected a non-empty list of [time, value]")
@@ -231,11 +235,13 @@ def _points(value: object) -> tuple[tuple[float, float | None], ...]:
 
 
 def _settings(value: object) -> tuple[tuple[str, object], ...]:
+    """The [settings] table flattened to dotted config keys."""
     if not isinstance(value, Mapping):
         raise ConfigError(f"settings: got {value!r}; expected a table of dotted keys")
     out: list[tuple[str, object]] = []
 
     def walk(prefix: str, node: Mapping[str, object]) -> None:
+        """Collect the leaves of `node` under `prefix`."""
         for k, v in node.items():
             key = f"{prefix}.{k}" if prefix else k
             if isinstance(v, Mapping):

@@ -47,6 +47,7 @@ class SeaFloor:
                                                            compare=False, default=())
 
     def __post_init__(self) -> None:
+        """Draw the roughness waves once, from the seed."""
         if self.kind == "rough" or self.roughness_m > 0.0:
             rng = np.random.default_rng(self.seed)
             n = 6
@@ -135,6 +136,7 @@ class Plant:
                  dead_zone_pct: float = 0.0, floor: SeaFloor | None = None,
                  disturbance: Disturbance | None = None,
                  attitude: AttitudeMotion | None = None) -> None:
+        """A plant at rest at z0 (clipped to the surface) with its thruster path empty."""
         self.model = model
         self.curve = curve
         self.lag_s = lag_s
@@ -154,6 +156,7 @@ class Plant:
         self._floor_cache = ((math.nan, 0.0), (math.nan, 0.0))
 
     def _thrust_demand(self, u: float) -> float:
+        """Thrust the thrusters give for command u after the dead zone."""
         if u == self._tc_u:  # the command is held for many steps: map it once
             return self._tc
         self._tc_u = u
@@ -287,6 +290,7 @@ class _Periodic(Generic[R]):
         return min(self._next_t, self._pipe[0][0]) if self._pipe else self._next_t
 
     def _due(self, t: float) -> bool:
+        """Whether a sample is due at t (and schedule the next one)."""
         if self._next_t is None:
             self._next_t = t + self.phase_s
         if t + 1e-9 < self._next_t:
@@ -298,6 +302,7 @@ class _Periodic(Generic[R]):
         return True
 
     def _silent(self, t: float, rng: np.random.Generator) -> bool:
+        """Whether this sample is lost to an outage window or a dropout."""
         if any(a <= t < b for a, b in self.outages):
             return True
         return self.dropout_prob > 0.0 and rng.random() < self.dropout_prob
@@ -335,6 +340,7 @@ class DepthSensor(_Periodic[float]):
     max_depth_m: float = 300.0
 
     def _measure(self, plant: Plant, rng: np.random.Generator) -> float | None:
+        """One reading of the plant now (noise, quantisation, validity)."""
         y = plant.z + self.bias_m
         if self.noise_m > 0.0:
             y += self.noise_m * float(rng.standard_normal())
@@ -363,6 +369,7 @@ class Altimeter(_Periodic[float]):
     quantum_m: float = 0.0
 
     def _measure(self, plant: Plant, rng: np.random.Generator) -> float | None:
+        """One reading of the plant now (noise, quantisation, validity)."""
         h = plant.altitude()
         if h is None:
             return None
@@ -386,6 +393,7 @@ class AttitudeSensor(_Periodic[tuple[float, float]]):
     noise_rad: float = 0.0
 
     def _measure(self, plant: Plant, rng: np.random.Generator) -> tuple[float, float] | None:
+        """One reading of the plant now (noise, quantisation, validity)."""
         roll, pitch = plant.roll_pitch()
         if self.noise_rad > 0.0:
             roll += self.noise_rad * float(rng.standard_normal())

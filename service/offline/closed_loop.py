@@ -66,6 +66,7 @@ def settings_for(scenario: Scenario, base: Settings) -> Settings:
 
 
 def _check(scenario: Scenario, controller: str) -> None:
+    """Refuse a controller that cannot run the scenario's frame."""
     if controller not in scenario.controllers():
         from config.schema import ConfigError
         raise ConfigError(f"controller: {controller!r} cannot run {scenario.name!r} (a "
@@ -104,6 +105,7 @@ def run(scenario: Scenario, controller: str | None = None, settings: Settings | 
     rpm = 0.0
 
     def sample(t: float) -> None:
+        """Poll every sensor at t and queue what they deliver for the next tick."""
         nonlocal roll_pitch
         y = depth_cell.sample(t, plant, rng)
         if y is not None:

@@ -69,6 +69,7 @@ def steps(trace: Trace) -> list[Step]:
 
 
 def _window(t: Array, a: float, b: float) -> Array:
+    """Mask of the ticks in [a, b)."""
     return np.asarray((t >= a - 1e-9) & (t < b), dtype=bool)
 
 

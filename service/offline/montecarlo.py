@@ -75,6 +75,7 @@ _JOB: tuple[Scenario, str, Settings] | None = None
 
 
 def _init(scenario: Scenario, controller: str, settings: Settings) -> None:
+    """Install the study in a worker once, so each task only carries its draw."""
     global _JOB
     _JOB = (scenario, controller, settings)
 
@@ -150,6 +151,7 @@ class MonteCarlo:
 
 def _pool_map(draw_list: list[Draw], scenario: Scenario, controller: str, settings: Settings,
               workers: int) -> Iterator[Run]:
+    """Run the draws on `workers` processes (in order of completion)."""
     if workers <= 1:
         _init(scenario, controller, settings)
         for d in draw_list:

@@ -26,6 +26,7 @@ COLOURS = {"simple": ("tab:green", "tab:red", "tab:blue"),
 
 
 def _title(trace: Trace) -> str:
+    """Scenario name, description and the thesis figure it reproduces."""
     sc = trace.scenario
     fig = f" — cf. thesis {sc.thesis_figure}" if sc.thesis_figure else ""
     return f"{sc.name}: {sc.description}{fig}"

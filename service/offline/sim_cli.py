@@ -59,6 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _scenario(args: argparse.Namespace) -> scenarios.Scenario:
+    """The scenario the arguments name, with --duration applied."""
     if args.scenario_file:
         if args.scenario:
             raise ConfigError("give SCENARIO or --scenario-file, not both")
@@ -75,6 +76,7 @@ def _scenario(args: argparse.Namespace) -> scenarios.Scenario:
 
 
 def _fmt(v: object) -> str:
+    """A metric value as the table shows it."""
     if v is None:
         return "–"
     if isinstance(v, bool):
@@ -99,12 +101,14 @@ def table(docs: list[dict[str, object]]) -> str:
 
 
 def _list() -> int:
+    """Print the catalog, one scenario a line."""
     for sc in scenarios.CATALOG.values():
         print(f"{sc.name:18s} {sc.frame:8s} {sc.duration_s:5.0f} s  {sc.description}")
     return 0
 
 
 def _controllers(args: argparse.Namespace, sc: scenarios.Scenario) -> list[str]:
+    """The controllers to run: --compare's list, or one."""
     if args.compare:
         names = [c.strip() for c in args.compare.split(",") if c.strip()]
         bad = [c for c in names if c not in sc.controllers()]
@@ -116,6 +120,7 @@ def _controllers(args: argparse.Namespace, sc: scenarios.Scenario) -> list[str]:
 
 
 def _montecarlo(args: argparse.Namespace, sc: scenarios.Scenario) -> int:
+    """`--montecarlo N`: run the study, print its summary, write JSON and the map."""
     axes = [a.strip() for a in args.map.split(",")]
     if len(axes) != 2 or any(a not in montecarlo.FACTORS for a in axes):
         raise ConfigError(f"--map: got {args.map!r}; expected two of "
