@@ -219,3 +219,19 @@ def test_refusals_map_to_ack_kinds(tmp_path: Path) -> None:
     assert port.set_mode(7) is not None and port.set_mode(7).kind == "denied"  # type: ignore
     early = port.engage()  # no depth yet
     assert early is not None and early.kind == "temporarily_rejected"
+
+
+def test_sighup_reload_keeps_command_line_overrides(tmp_path: Path) -> None:
+    import asyncio
+
+    config = tmp_path / "fathom.toml"
+    config.write_text("[controllers.precise]\nkp = 0.3\n")
+    overrides = {"service.state_dir": str(tmp_path), "telemetry.enabled": False,
+                 "recorder.enabled": False, "safety.max_depth_m": 12.0}
+    rt = Runtime(with_overrides(load(config), overrides), str(config), overrides)
+    rt.gcs = FakeLink()  # type: ignore[assignment]
+    config.write_text("[controllers.precise]\nkp = 0.4\n[safety]\nmax_depth_m = 15.0\n")
+    asyncio.run(rt.reload())
+    assert rt.core.settings.controllers.precise.kp == 0.4  # the file's change applied
+    assert rt.core.settings.safety.max_depth_m == 12.0  # --set still wins
+    assert any(m.text.startswith("reloaded:") for m in rt.gcs.of("STATUSTEXT"))

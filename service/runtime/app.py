@@ -99,8 +99,10 @@ def _optional(module: str) -> Any:
 class Runtime:
     """The onboard service of one vehicle: links, inputs, tick, sink, recorder, plug-ins."""
 
-    def __init__(self, settings: Settings, config_path: str | None = None) -> None:
+    def __init__(self, settings: Settings, config_path: str | None = None,
+                 overrides: dict[str, object] | None = None) -> None:
         self.config_path = config_path
+        self.overrides = dict(overrides or {})  # `--set`, laid over the file on reload too
         self.persisted: dict[str, object] = {}
         gcs_services = _optional("protocol.mavlink.gcs_services")
         if gcs_services is not None:  # FTH_* parameters persisted by the GCS microservice
@@ -476,6 +478,8 @@ class Runtime:
             self.notifier.reloading()
         try:
             new = load(self.config_path)
+            if self.overrides:
+                new = with_overrides(new, self.overrides)
             gcs_services = _optional("protocol.mavlink.gcs_services")
             if gcs_services is not None:
                 new, _, _ = gcs_services.load_parameters(new)
@@ -704,9 +708,10 @@ class Runtime:
         log.info("fathom run: stopped", extra={"event": "stopped", "fields": {}})
 
 
-async def serve(settings: Settings, config_path: str | None = None) -> int:
+async def serve(settings: Settings, config_path: str | None = None,
+                overrides: dict[str, object] | None = None) -> int:
     """Run the service until SIGINT/SIGTERM; SIGHUP reloads."""
-    runtime = Runtime(settings, config_path)
+    runtime = Runtime(settings, config_path, overrides)
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, runtime.request_stop)
@@ -775,7 +780,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         logging.basicConfig(level=settings.service.log_level.upper())
     try:
-        return asyncio.run(serve(settings, args.config))
+        return asyncio.run(serve(settings, args.config, parse_overrides(args.set)))
     except OSError as exc:
         log.error("cannot open a link: %s", exc)
         import sys
