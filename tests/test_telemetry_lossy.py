@@ -11,7 +11,6 @@ no console.
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -25,7 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 VEHICLE = ROOT / "tests" / "zenoh_vehicle.py"
 UP_S, CUT_S, AFTER_S = 10.0, 10.0, 8.0
 RECOVERY_LIMIT_S = 15.0
-LEASE_S = float(os.environ.get("FTH_LEASE", "4"))
+LEASE_S = 4.0  # both ends; why: docs/telemetry.md "Lease, transport and recovery"
 
 
 def _read(path: Path) -> list[dict[str, object]]:
