@@ -8,7 +8,7 @@ import pytest
 from config.schema import ConfigError
 from config.settings import Settings
 from config.vehicle import HeaveModel
-from service.offline import closed_loop
+from service.offline import closed_loop, metrics
 from sim import scenarios
 
 ISSUE_NAMES = ("step", "quick-steps", "step-noise", "quick-steps-noise", "step-disturbance",
@@ -50,6 +50,12 @@ def test_example_file_parses_and_runs() -> None:
     tr = closed_loop.run(sc)
     assert tr.settings.reference.max_speed_mps == 0.3
     assert Settings().reference.max_speed_mps != 0.3
+    # spikes, dropouts, a short outage, latency, lag, delay, dead zone and mismatch: held
+    m = metrics.compute(tr)
+    assert m["diverged"] is False and m["failsafes"] == 0
+    assert m["max_tracking_error_m"] < 0.5  # type: ignore[operator]
+    assert tr["engaged"][-1] == 0.0  # released at the "off" point
+    assert tr["depth"][-1] > tr["depth"][-101]  # and the current, stronger than buoyancy, sinks it
 
 
 def test_scenario_file_can_start_from_a_catalog_scenario(tmp_path: Path) -> None:
