@@ -209,8 +209,8 @@ def test_a_profile_that_paused_itself_is_reported_once() -> None:
     srv, runner, control, _ = _loaded()
     srv.command(m.MAV_CMD_MISSION_START, (0.0,), 0.0)
     runner.pause()
-    runner.note = "profile paused at item 0: target changed"
+    runner.note = "target changed"
     srv.poll(0.1)
     srv.poll(0.2)
-    said = [t for t, _ in control.texts if t == runner.note]
-    assert said == ["profile paused at item 0: target changed"]
+    said = [t for t, _ in control.texts if "target changed" in t]
+    assert said == ["profile paused at item 1: target changed"]

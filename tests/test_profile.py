@@ -138,7 +138,7 @@ def test_a_target_set_by_someone_else_pauses_the_profile_and_says_why() -> None:
     loop.run(runner, 0.2)
     progress = runner.progress()
     assert progress.state is RunState.PAUSED
-    assert progress.note == "profile paused at item 0: target changed"
+    assert progress.note == "target changed"
     assert runner.resume() is None and runner.progress().note == ""
     loop.run(runner, 0.1)
     assert loop.target == 2.0

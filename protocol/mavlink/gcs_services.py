@@ -8,6 +8,7 @@ its COMMAND_LONG dispatch for the mission commands, and `poll(now, record)` each
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -17,13 +18,20 @@ from protocol.mavlink.gcs_telemetry import GcsTelemetry
 from protocol.mavlink.mission import MissionServer, ProfileControl
 from protocol.mavlink.params import ParamService, apply_persisted, default_param_file
 from protocol.mavlink.setpoints import SetpointStream
-from protocol.mavlink.signing import SigningGuard, load_key
+from protocol.mavlink.signing import SigningGuard, key_file_is_private, load_key
+
+log = logging.getLogger("fathom.gcs")
 
 
 def signing_guard(settings: Settings) -> SigningGuard | None:
     """The guard for `[mavlink].signing_key_file`, or None when signing is off."""
     path = settings.mavlink.signing_key_file
-    return SigningGuard(load_key(path)) if path else None
+    if not path:
+        return None
+    guard = SigningGuard(load_key(path))
+    if not key_file_is_private(path):
+        log.warning("signing key file %s is readable by group or others (chmod 600 it)", path)
+    return guard
 
 
 def load_parameters(settings: Settings) -> tuple[Settings, dict[str, object], list[str]]:

@@ -400,7 +400,7 @@ class MissionServer:
             self._say(f"profile complete: {prog.total} items", MAV_SEVERITY_INFO)
         note = getattr(prog, "note", "")
         if note and note != self._last_note:
-            self._say(note)
+            self._say(f"profile paused at item {self.offset + prog.current}: {note}")
         self._last_note = note
         seq = min(self.offset + prog.current, max(len(self.items) - 1, 0))
         if (seq, prog.state.value) != self._last_current \

@@ -169,7 +169,7 @@ class ProfileRunner:
             return Setpoint(item.frame, item.value)
         if self._overridden(item, record):
             self.pause()
-            self.note = f"profile paused at item {self.current}: target changed"
+            self.note = "target changed"
             return None
         if self._held_since is None:
             if record is not None and self._arrived(item, record):

@@ -382,7 +382,7 @@ class OnlineIdentifier:
         est = self.estimate(now)
         events.extend(self._drift_events(now, est))
         adapted = self._adapt(now, est, events)
-        return OnlineUpdate(self.estimate(now), tuple(events), adapted)
+        return OnlineUpdate(replace(est, drifting=self._drifting), tuple(events), adapted)
 
     def _grid_depth(self, grid: Vector) -> Vector | None:
         ts = np.array([s[0] for s in self._depth])

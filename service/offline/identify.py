@@ -185,16 +185,18 @@ def run(args: argparse.Namespace) -> int:
     """Entry point of `fathom identify`."""
     settings = load(args.config)
     log = args.log
+    surface_hpa = args.surface_hpa
     if args.manoeuvre:
-        from service.offline.manoeuvre import fly
+        from service.offline.manoeuvre import fly, surface_of
         log = fly(args, settings)
+        surface_hpa = surface_of(args)  # read depth back as the manoeuvre saw it
     if not log:
         sys.stderr.write("fathom identify: error: give a LOG (or --manoeuvre URL)\n")
         return 2
     mav = settings.mavlink
     topts = TlogOptions(depth_source=args.depth_source or mav.depth_source,
                         thrust_source=args.thrust_source, servo_channel=args.servo_channel,
-                        surface_hpa=args.surface_hpa, system_id=args.sysid)
+                        surface_hpa=surface_hpa, system_id=args.sysid)
     try:
         trial = read_log(log, mav, topts, progress=sys.stderr.isatty())
         ident = identify_trial(trial, settings.vehicle.thrusters, options_from(args, settings),

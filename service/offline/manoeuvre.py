@@ -243,13 +243,18 @@ def plan_from(args: argparse.Namespace) -> ExcitationPlan:
         raise ConfigError(f"manoeuvre: {exc}") from None
 
 
+def surface_of(args: argparse.Namespace) -> float:
+    """The surface pressure the manoeuvre converts with (hPa)."""
+    return float(args.surface_hpa) if args.surface_hpa is not None else STANDARD_SURFACE_HPA
+
+
 def fly(args: argparse.Namespace, settings: Settings) -> str:
     """Fly the manoeuvre the options describe; returns the tlog written."""
     plan = plan_from(args)
     path = Path(args.log or time.strftime("ident-%Y%m%d-%H%M%S.tlog", time.gmtime()))
     if not math.isfinite(args.time_scale) or args.time_scale <= 0:
         raise ConfigError(f"--time-scale: got {args.time_scale!r}; expected > 0")
-    surface = args.surface_hpa if args.surface_hpa is not None else STANDARD_SURFACE_HPA
+    surface = surface_of(args)
 
     async def main() -> str:
         with path.open("wb") as fh:

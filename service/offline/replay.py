@@ -7,7 +7,9 @@ operator actions (mode, engage/disengage, target) to a fresh `service.core.tick.
 built from `--config` — the very tick the service runs — and compares what it would have
 commanded with what was commanded. With the flight's own config the two agree (a check of the
 log and of determinism); with new gains or limits it shows what they would have done, without
-a dive. It is open loop: the vehicle's recorded motion answers the recorded commands.
+a dive. It is open loop: the vehicle's recorded motion answers the recorded commands, so the
+replayed observer is given the thrust that was really applied (the log's `thrust_n`), while the
+replayed controller computes its own.
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ class TickRow:
     frame: str
     target: float | None
     rpm_pct: float
+    thrust_n: float  # the thrust the recorded command gave (0 when released)
     z_est: float | None
     delta_est: float | None
 
@@ -103,7 +106,9 @@ def read_ticks(paths: list[Path]) -> list[TickRow]:
                     mode=int(_num(r.get("mode")) or 0), engaged=_flag(r.get("engaged")),
                     active=_flag(r.get("active")), frame=(r.get("frame") or "depth").strip()
                     or "depth", target=_num(r.get("target")),
-                    rpm_pct=_num(r.get("rpm_pct")) or 0.0, z_est=_num(r.get("z_est")),
+                    rpm_pct=_num(r.get("rpm_pct")) or 0.0,
+                    thrust_n=(_num(r.get("thrust_n")) or 0.0) if _flag(r.get("active")) else 0.0,
+                    z_est=_num(r.get("z_est")),
                     delta_est=_num(r.get("delta_est"))))
     if len(rows) < 2:
         raise ReplayError("the log holds fewer than two ticks")
@@ -185,6 +190,7 @@ def replay(rows: list[TickRow], settings: Settings) -> Replay:
             core.disengage(r.t, "as recorded")
         was_engaged = r.engaged
         out = core.tick(TickInputs(r.t, tuple(meas)))
+        core.applied_thrust = r.thrust_n  # the observer predicts with what the vehicle got
         rec[i], rec_on[i] = (r.rpm_pct if r.active else 0.0), r.active
         rep[i] = out.command.rpm_pct if out.command.active else 0.0
         rep_on[i] = out.command.active
