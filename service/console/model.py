@@ -172,15 +172,16 @@ class FleetView:
         age = None if v.last_rx is None else now - v.last_rx
         span = (v.seqs[-1] - v.seqs[0] + 1) if v.seqs else 0
         loss = 100.0 * (1.0 - len(v.seqs) / span) if span else None
-        rate = (len(v.rx_times) - 1) / (v.rx_times[-1] - v.rx_times[0]) \
-            if len(v.rx_times) > 1 and v.rx_times[-1] > v.rx_times[0] else None
+        recent = [t for t in v.rx_times if t >= now - RATE_WINDOW_S]
+        rate = (len(recent) - 1) / (recent[-1] - recent[0]) \
+            if len(recent) > 1 and recent[-1] > recent[0] else (0.0 if v.records else None)
         last = v.last
         state = "lost" if v.seen_alive and not v.alive else (
             "stale" if age is None or age > self.stale_s else "live")
         out: dict[str, object] = {
             "state": state, "alive": v.alive, "age_s": None if age is None else round(age, 3),
             "stale": age is None or age > self.stale_s, "records": v.records,
-            "rx_rate_hz": None if rate is None else round(rate, 2),
+            "rx_rate_hz": None if rate is None else round(rate if state == "live" else 0.0, 2),
             "loss_pct": None if loss is None else round(loss, 1),
             "events_total": v.events_total, "events_duplicate": v.events_duplicate,
             "events_skipped": v.events_skipped, "events_waiting": len(v.pending),

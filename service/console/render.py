@@ -27,6 +27,10 @@ def _fmt(v: object, unit: str = "", digits: int = 2, signed: bool = False) -> st
     return f"{v:+.{digits}f}{unit}" if signed else f"{v:.{digits}f}{unit}"
 
 
+def _span(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.0f} min"
+
+
 def _seq(v: object) -> list[object]:
     return list(v) if isinstance(v, list | tuple) else []
 
@@ -88,8 +92,9 @@ def vehicle_lines(name: str, v: dict[str, object],
     """The panel of one vehicle: state line, values, links, plot, last events."""
     state = str(v.get("state"))
     age = v.get("age_s")
-    badge = {"live": ("ok", "● live"), "stale": ("warn", f"◌ STALE {_fmt(age, ' s', 1)}"),
-             "lost": ("bad", "✕ LOST")}.get(state, ("warn", state))
+    seen = f" (last record {_fmt(age, ' s', 1)} ago)" if isinstance(age, float) else ""
+    badge = {"live": ("ok", "● live"), "stale": ("warn", f"◌ STALE{seen}"),
+             "lost": ("bad", f"✕ LOST{seen}")}.get(state, ("warn", state))
     last = v.get("last")
     lines: list[Line] = []
     head = f"{name}  {badge[1]}"
@@ -106,14 +111,15 @@ def vehicle_lines(name: str, v: dict[str, object],
         frame = "altitude" if altitude_frame else "depth"
         value = last.get("altitude_est" if altitude_frame else "depth_est")
         lines.append([("text", (
-            f"  {frame} {_fmt(value, ' m')}  ref {_fmt(last.get('r'), ' m')} "
-            f"(target {_fmt(last.get('target'), ' m')})  ṙ {_fmt(last.get('r_dot'), '', 2, True)}"
-            f"  w {_fmt(last.get('velocity'), ' m/s', 2, True)}"
-            f"  δ̂ {_fmt(last.get('delta'), '', 3, True)}")[:width])])
+            f"  {frame} est {_fmt(value, ' m')}   ref {_fmt(last.get('r'), ' m')} → target "
+            f"{_fmt(last.get('target'), ' m')}   ṙ {_fmt(last.get('r_dot'), ' m/s', 2, True)}"
+            f"   w {_fmt(last.get('velocity'), ' m/s', 2, True)}"
+            f"   δ̂ {_fmt(last.get('delta'), ' m/s²', 3, True)}")[:width])])
         lines.append([("text", (
-            f"  depth {_fmt(last.get('depth'), ' m')}  altitude {_fmt(last.get('altitude'), ' m')}"
-            f"  thrust {_fmt(last.get('thrust_n'), ' N', 1, True)}"
-            f"  u {_fmt(last.get('rpm_pct'), ' %', 1, True)}")[:width])])
+            f"  measured depth {_fmt(last.get('depth'), ' m')}   altitude "
+            f"{_fmt(last.get('altitude'), ' m')}   thrust "
+            f"{_fmt(last.get('thrust_n'), ' N', 1, True)}   u "
+            f"{_fmt(last.get('rpm_pct'), ' %', 1, True)}")[:width])])
         reasons = [str(r) for r in _seq(v.get("reasons"))]
         links = [str(x) for x in _seq(last.get("links"))]
         lines.append([("warn" if reasons else "dim", (
@@ -134,7 +140,7 @@ def vehicle_lines(name: str, v: dict[str, object],
                 else:
                     line.append((style, ch))
             lines.append(line)
-        lines.append([("dim", f"{'':>10} └ last {window_s / 60:.0f} min of {frame} "
+        lines.append([("dim", f"{'':>10} └ last {_span(window_s)} of {frame} "
                               f"(white: estimate, cyan: reference)"[:width])])
     status = v.get("status")
     if isinstance(status, dict):
