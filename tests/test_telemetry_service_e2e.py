@@ -2,7 +2,8 @@
 
 `fathom sitl`, `fathom run` (telemetry on, listening on a free loopback port, scouting off)
 and `fathom console --once --json` as real processes; the ground station engages over MAVLink
-and the console's snapshot must show it: live, engaged, the engage event, the status answer.
+and the console's snapshot must show it: live, engaged, the engage event, the status answer;
+a watching console sees the liveliness token go when the service stops.
 """
 
 from __future__ import annotations
@@ -23,21 +24,30 @@ def test_console_sees_the_running_service_engage(tmp_path: Path) -> None:
     sitl, ap_port, _ = start_sitl(tmp_path)
     gcs = Gcs()
     service = None
+    watcher: subprocess.Popen[bytes] | None = None
+    rec = tmp_path / "watch.jsonl"
     try:
         service = start_service(tmp_path, ap_port, gcs.port, tmp_path / "state",
                                 "telemetry.enabled=true",
                                 f'telemetry.listen=["tcp/127.0.0.1:{port}"]')
+        watcher = subprocess.Popen(
+            [sys.executable, "-m", "service", "console", "--connect", f"tcp/127.0.0.1:{port}",
+             "--headless", "--record", str(rec)], cwd=ROOT)
         wait_for(lambda: gcs.heartbeat_191(), 60, what="the service's heartbeat")
         assert sitl_command(ap_port, 400, 1) == 0  # arm the autopilot
         gcs.engage(timeout=30)
 
-        def snapshot() -> dict[str, object] | None:
+        def vehicles() -> dict[str, dict[str, object]]:
             once = subprocess.run(
                 [sys.executable, "-m", "service", "console", "--connect",
                  f"tcp/127.0.0.1:{port}", "--once", "--json", "--wait", "3"],
                 cwd=ROOT, capture_output=True, timeout=60)
             assert once.returncode == 0, once.stderr
-            v = json.loads(once.stdout)["vehicles"].get("medusa")
+            found: dict[str, dict[str, object]] = json.loads(once.stdout)["vehicles"]
+            return found
+
+        def snapshot() -> dict[str, object] | None:
+            v = vehicles().get("medusa")
             return v if v and v.get("engaged") and v.get("status") else None
 
         v = wait_for(snapshot, 90, step=1.0, what="an engaged vehicle in the console")
@@ -47,7 +57,14 @@ def test_console_sees_the_running_service_engage(tmp_path: Path) -> None:
         assert status["health"] == "ok" and int(status["ticks"]) > 0
         assert status["counters"]["published"] > 0 and status["counters"]["dropped"] == 0
         assert v["last"]["depth"] is not None and "autopilot" in v["last"]["links"]
+        assert service.stop() == 0  # SIGTERM: the token goes with the service
+        service = None
+        wait_for(lambda: '"kind":"alive","vehicle":"medusa","data":false' in rec.read_text(),
+                 30, what="the watching console to see the vehicle leave")
     finally:
+        if watcher is not None:
+            watcher.kill()
+            watcher.wait(timeout=10)
         if service is not None:
             service.stop()
         sitl.stop()
