@@ -365,3 +365,13 @@ def test_observer_divergence_fails_safe() -> None:
     assert "observer_reset" in p.codes(start) and "failsafe" in p.codes(start)
     assert all(abs(o.command.thrust_n - p.outputs[start].command.thrust_n) < 1.0
                for o in p.outputs[start:-1] if o.command.active)  # no kick before it
+
+
+def test_an_altitude_target_beyond_any_altimeter_is_refused() -> None:
+    """Found by the wire fuzz: a COMMAND_INT DO_CHANGE_ALTITUDE of 3.4e38 m in the terrain
+    frame was accepted and the vehicle climbed to the surface."""
+    core = ControlCore(Settings())
+    refusal = core.set_setpoint(0.0, Setpoint("altitude", 3.4e38))
+    assert refusal is not None and "altimeter" in refusal
+    assert core.set_setpoint(0.0, Setpoint("altitude", 1000.5)) is not None
+    assert core.set_setpoint(0.0, Setpoint("altitude", 50.0)) is None

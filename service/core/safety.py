@@ -17,6 +17,7 @@ from service.core.types import Estimate, Frame, Reason
 FAILSAFE = (Reason.DEPTH_STALE | Reason.OBSERVER_UNHEALTHY | Reason.AUTOPILOT_LOST
             | Reason.AUTOPILOT_DISARMED | Reason.TASK_FAILED | Reason.TICK_OVERRUN
             | Reason.DEPTH_FROZEN | Reason.AUTOPILOT_MODE)
+MAX_ALTITUDE_M = 1000.0  # no echo sounder ranges further: a larger altitude target is garbage
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,8 @@ def target_allowed(settings: SafetySettings, frame: Frame, value: float) -> str 
         return f"depth {value:.2f} m outside [0, {settings.max_depth_m:g}] m"
     if frame == "altitude" and value < settings.min_altitude_m:
         return f"altitude {value:.2f} m below the minimum {settings.min_altitude_m:g} m"
+    if frame == "altitude" and value > MAX_ALTITUDE_M:
+        return f"altitude {value:.3g} m beyond any altimeter ({MAX_ALTITUDE_M:g} m)"
     return None
 
 

@@ -1,0 +1,310 @@
+"""A real `fathom sitl` + `fathom run` pair on loopback, as the fault and fuzz tests use it.
+
+The service starts first and retries its TCP link until the SITL listens, so a slow start on
+a loaded machine never eats the timeline (SITL time 0 is when the SITL says it is ready; it
+paces itself in real time). A pymavlink ground station sits on the service's GCS link
+(heartbeats at 2 Hz until told to go silent) and a second client on the SITL's TCP endpoint
+reads the truth it reports (NAMED_VALUE_FLOAT SIM_Z/SIM_W/SIM_U/SIM_H) and can play the third
+party that disarms the autopilot or changes its mode.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+os.environ["MAVLINK20"] = "1"  # before any pymavlink dialect import (LIBRARIES.md)
+
+from pymavlink import mavutil
+
+ROOT = Path(__file__).resolve().parent.parent
+FAULT_AT = 24.0  # SITL seconds: every rig is engaged and settled well before this
+RUN_FOR = FAULT_AT + 14.0  # SITL seconds each rig lives
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_DO_CHANGE_ALTITUDE = 186
+MAV_FRAME_LOCAL_NED, MAV_FRAME_GLOBAL_TERRAIN_ALT = 1, 10
+MAV_STATE_ACTIVE = 4
+NEUTRAL_PCT = 0.5  # |rpm %| at or below this is neutral
+
+
+def free_port() -> int:
+    """A TCP port free on loopback right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class Row:
+    """One fault-table row as a rig: SITL options, service settings, scripted actions."""
+
+    name: str
+    sitl: list[str] = field(default_factory=list)
+    service: dict[str, object] = field(default_factory=dict)
+    depth0: float = 4.0
+    target: tuple[int, float] = (MAV_FRAME_LOCAL_NED, 4.0)
+    actions: list[tuple[float, str]] = field(default_factory=list)  # (SITL s, action)
+    env: dict[str, str] = field(default_factory=dict)  # extra environment of the service
+
+
+class Rig:
+    """A SITL + service pair, a ground station on the service and a client on the SITL."""
+
+    def __init__(self, row: Row, tmp: Path) -> None:
+        self.row = row
+        self.tmp = tmp / row.name
+        self.tmp.mkdir(parents=True)
+        self.port = free_port()
+        self.gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255,
+                                              source_component=190)
+        self.gcs_port = int(self.gcs.port.getsockname()[1])
+        self.sitl: subprocess.Popen[bytes] | None = None
+        self.service: subprocess.Popen[bytes] | None = None
+        self.observer: Any = None
+        self.ready_wall: float | None = None  # wall time of SITL t = 0
+        self.lock = threading.Lock()
+        self.texts: list[tuple[float, int, str]] = []  # (SITL s, severity, text) from 191
+        self.status: list[tuple[float, int, int]] = []  # (SITL s, system_status, mode)
+        self.truth: dict[str, list[tuple[float, float]]] = {}
+        self.acks: list[tuple[float, int, int]] = []
+        self.engaged_at: float | None = None
+        self.gcs_silent = False
+        self.stop = threading.Event()
+        self.threads: list[threading.Thread] = []
+        self.errors: list[str] = []
+
+    # -- processes -------------------------------------------------------------------------
+    def start(self) -> None:
+        """The service; it retries its TCP link until the SITL listens (`start_sitl`)."""
+        r = self.row
+        sets = {"mavlink.autopilot_url": f"tcp:127.0.0.1:{self.port}",
+                "mavlink.gcs_url": f"udpout:127.0.0.1:{self.gcs_port}",
+                "service.state_dir": str(self.tmp / "state"), "recorder.enabled": False,
+                "telemetry.enabled": False, "safety.overrun_limit": 40, **r.service}
+        args = [sys.executable, "-m", "service", "run"]
+        for k, v in sets.items():
+            args += ["--set", f"{k}={_toml(v)}"]
+        env = dict(os.environ, **r.env)
+        self.service = subprocess.Popen(args, cwd=ROOT, env=env,
+                                        stdout=(self.tmp / "service.log").open("wb"),
+                                        stderr=subprocess.STDOUT)
+
+    def start_sitl(self) -> bool:
+        """The SITL, once the service is up (so a slow start never eats the timeline)."""
+        if self.sitl is not None:
+            return True
+        if "fathom run: autopilot" not in self.log("service"):
+            return False
+        r = self.row
+        self.sitl = subprocess.Popen(
+            [sys.executable, "-m", "service", "sitl", "--endpoint",
+             f"tcpin:127.0.0.1:{self.port}", "--depth", str(r.depth0), "--arm",
+             "--failsafe-timeout", "0", "--truth-hz", "10", *r.sitl],
+            cwd=ROOT, stdout=(self.tmp / "sitl.log").open("wb"), stderr=subprocess.STDOUT)
+        return True
+
+    def poll_ready(self) -> bool:
+        """Whether the SITL says it is ready (and note when)."""
+        if self.start_sitl() and self.ready_wall is None and "ready on" in self.log("sitl"):
+            self.ready_wall = time.monotonic()
+            self.observer = mavutil.mavlink_connection(f"tcp:127.0.0.1:{self.port}",
+                                                       source_system=250, source_component=1)
+            for target in (self._read_gcs, self._read_observer, self._script):
+                th = threading.Thread(target=self._guard(target), daemon=True)
+                th.start()
+                self.threads.append(th)
+        for name, proc in (("sitl", self.sitl), ("service", self.service)):
+            if proc is not None and proc.poll() is not None:
+                raise AssertionError(f"{self.row.name}: {name} exited: {self.log(name)[-2000:]}")
+        return self.ready_wall is not None
+
+    def t(self) -> float:
+        """SITL time now (real-time pacing: wall seconds since it was ready)."""
+        return 0.0 if self.ready_wall is None else time.monotonic() - self.ready_wall
+
+    def log(self, which: str) -> str:
+        """A process's output so far."""
+        p = self.tmp / f"{which}.log"
+        return p.read_text(errors="replace") if p.exists() else ""
+
+    def close(self) -> None:
+        """Kill both processes and the reader threads."""
+        self.stop.set()
+        for proc in (self.service, self.sitl):
+            if proc is None:
+                continue
+            with contextlib.suppress(ProcessLookupError):
+                proc.send_signal(signal.SIGCONT)
+            proc.terminate()
+        for proc in (self.service, self.sitl):
+            if proc is None:
+                continue
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        for th in self.threads:
+            th.join(2)
+        with self.lock:  # what the rig saw, for a post-mortem of a failed row
+            (self.tmp / "seen.json").write_text(json.dumps(
+                {"texts": self.texts, "status": self.status, "truth": self.truth,
+                 "acks": self.acks, "engaged_at": self.engaged_at}))
+        for conn in (self.gcs, self.observer):
+            if conn is not None:
+                with contextlib.suppress(Exception):
+                    conn.close()
+
+    # -- threads ---------------------------------------------------------------------------
+    def _guard(self, fn: Callable[[], None]) -> Callable[[], None]:
+        def run() -> None:
+            try:
+                fn()
+            except Exception as exc:  # recorded and reported by the tests
+                self.errors.append(f"{fn.__name__}: {exc!r}")
+        return run
+
+    def _read_gcs(self) -> None:
+        next_hb = 0.0
+        while not self.stop.is_set():
+            now = time.monotonic()
+            if now >= next_hb and not self.gcs_silent:
+                self.gcs.mav.heartbeat_send(6, 8, 0, 0, 4)  # GCS, MAV_AUTOPILOT_INVALID
+                next_hb = now + 0.5
+            m = self.gcs.recv_match(blocking=True, timeout=0.1)
+            if m is None or m.get_srcComponent() != 191:
+                continue
+            kind, t = m.get_type(), self.t()
+            with self.lock:
+                if kind == "STATUSTEXT":
+                    self.texts.append((t, int(m.severity), str(m.text)))
+                elif kind == "HEARTBEAT":
+                    self.status.append((t, int(m.system_status), int(m.custom_mode)))
+                elif kind == "COMMAND_ACK":
+                    self.acks.append((t, int(m.command), int(m.result)))
+                    if m.command == MAV_CMD_COMPONENT_ARM_DISARM and m.result == 0 \
+                            and self.engaged_at is None:
+                        self.engaged_at = t
+
+    def _read_observer(self) -> None:
+        while not self.stop.is_set():
+            m = self.observer.recv_match(type="NAMED_VALUE_FLOAT", blocking=True, timeout=0.2)
+            if m is None:
+                continue
+            with self.lock:
+                self.truth.setdefault(str(m.name), []).append((self.t(), float(m.value)))
+
+    def _command(self, cmd: int, *params: float) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.gcs.mav.command_long_send(1, 191, cmd, 0, *p)
+
+    def _script(self) -> None:
+        """Engage and command the row's target as soon as possible, then its actions."""
+        while not self.stop.is_set() and self.engaged_at is None:
+            if self.status and self.truth.get("SIM_Z"):
+                self._command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            time.sleep(0.5)
+        frame, value = self.row.target
+        self._command(MAV_CMD_DO_CHANGE_ALTITUDE, value, frame)
+        for at, action in sorted(self.row.actions):
+            while not self.stop.is_set() and self.t() < at:
+                time.sleep(0.02)
+            self._act(action)
+
+    def _act(self, action: str) -> None:
+        name, _, arg = action.partition(":")
+        if name == "target":
+            self._command(MAV_CMD_DO_CHANGE_ALTITUDE, float(arg), MAV_FRAME_LOCAL_NED)
+        elif name == "disarm":  # someone else disarms the autopilot
+            self.observer.mav.command_long_send(1, 1, MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                0, 0, 0, 0, 0, 0, 0)
+        elif name == "mode":  # someone else switches the autopilot's mode
+            self.observer.mav.set_mode_send(1, 1, int(arg))
+        elif name == "gcs_silent":
+            self.gcs_silent = True
+        elif name == "stall":  # the service's process stops: its loop cannot tick
+            assert self.service is not None
+            self.service.send_signal(signal.SIGSTOP)
+            time.sleep(float(arg))
+            self.service.send_signal(signal.SIGCONT)
+
+    # -- what the tests read ---------------------------------------------------------------
+    def series(self, name: str, t0: float = 0.0, t1: float = 1e9) -> list[tuple[float, float]]:
+        """Truth samples of `name` with t0 ≤ t < t1."""
+        with self.lock:
+            return [(t, v) for t, v in self.truth.get(name, []) if t0 <= t < t1]
+
+    def said(self, *words: str, after: float = 0.0) -> list[tuple[float, int, str]]:
+        """STATUSTEXTs from the service after `after` containing every word."""
+        with self.lock:
+            return [x for x in self.texts if x[0] >= after and all(w in x[2] for w in words)]
+
+    def first_said(self, *words: str, after: float = 0.0) -> float:
+        """When the service first said a text with every word (fails when it never did)."""
+        hits = self.said(*words, after=after)
+        assert hits, (f"{self.row.name}: never said {words!r}; said "
+                      f"{[x[2] for x in self.texts]}")
+        return hits[0][0]
+
+    def severity(self, *words: str) -> int:
+        """MAV_SEVERITY of the first STATUSTEXT with every word (2 is critical)."""
+        return next(s for (_, s, _) in self.said(*words))
+
+    def settled_before_fault(self) -> float:
+        """Mean rpm % of the 3 s before the fault, after checking the rig was engaged."""
+        assert not self.errors, self.errors
+        assert self.engaged_at is not None and self.engaged_at < FAULT_AT - 8.0, \
+            f"{self.row.name}: engaged at {self.engaged_at} (service log: " \
+            f"{self.log('service')[-1500:]})"
+        u = [v for _, v in self.series("SIM_U", FAULT_AT - 3.0, FAULT_AT)]
+        assert u, f"{self.row.name}: no truth before the fault"
+        return sum(u) / len(u)
+
+    def assert_no_kick(self, t0: float, t1: float, steady: float, band: float = 12.0) -> None:
+        """Between t0 and t1 the thrusters stayed within `band` % of the steady command, or
+        neutral: the fault never turned into a thrust command."""
+        for t, u in self.series("SIM_U", t0, t1):
+            assert abs(u - steady) <= band or abs(u) <= NEUTRAL_PCT, \
+                f"{self.row.name}: rpm {u:.1f} % at t={t:.1f} (steady {steady:.1f})"
+
+    def assert_neutral(self, t0: float, t1: float) -> None:
+        """The thrusters were neutral on [t0, t1)."""
+        u = self.series("SIM_U", t0, t1)
+        assert u, f"{self.row.name}: no truth in [{t0:.1f}, {t1:.1f})"
+        worst = max(abs(v) for _, v in u)
+        assert worst <= NEUTRAL_PCT, f"{self.row.name}: rpm {worst:.1f} % after the failsafe"
+
+    def assert_failsafe(self, reason: str, within: float) -> float:
+        """The service failed safe naming `reason` within `within` s of the fault, said so
+        at critical severity, released (neutral) and stayed disengaged; returns when."""
+        t = self.first_said("failsafe", reason, after=FAULT_AT - 0.5)
+        assert t <= FAULT_AT + within, f"{self.row.name}: failsafe only at {t:.1f}"
+        sev = self.severity("failsafe", reason)
+        assert sev <= 2, f"{self.row.name}: failsafe said at severity {sev}"
+        self.assert_neutral(t + 1.5, RUN_FOR)  # 0.5 s SITL input hold, one truth period
+        with self.lock:
+            later = [s for (tt, s, _) in self.status if tt > t + 1.5]
+        assert later and MAV_STATE_ACTIVE not in later, \
+            f"{self.row.name}: service active again after the failsafe"
+        return t
+
+
+def _toml(v: object) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    return repr(v)
+
+
