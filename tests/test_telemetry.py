@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 
 from config.load import digest, load, with_overrides
+from config.schema import ConfigError
 from config.settings import Settings
 from protocol.telemetry import TelemetryPublisher
 from protocol.telemetry_schema import (
@@ -37,6 +38,7 @@ from protocol.telemetry_schema import (
     encode_event,
     encode_record,
 )
+from protocol.zenoh_session import session_config
 from service.console.model import FleetView
 from service.console.render import braille_plot, plain, snapshot_lines
 from service.core.tick import ControlCore, TickInputs
@@ -294,3 +296,30 @@ def test_console_delivers_events_in_order_across_gaps_and_runs() -> None:
     snap = view.snapshot(0.0)["vehicles"]["v"]  # type: ignore[index]
     assert snap["events_total"] == 6 and snap["events_skipped"] == 2
     assert snap["events_duplicate"] == 1
+
+
+def test_session_config_maps_lease_retry_tls_and_auth(tmp_path: Path) -> None:
+    pw = tmp_path / "pw"
+    pw.write_text("s3cret\n")
+    t = with_overrides(Settings(), {
+        "telemetry.mode": "client", "telemetry.connect": ["tls/shore:7447"],
+        "telemetry.lease_s": 4.0, "telemetry.retry_max_s": 2.0,
+        "telemetry.tls_root_ca": "ca.pem", "telemetry.tls_cert": "v.pem",
+        "telemetry.tls_key": "v.key", "telemetry.tls_mtls": True, "telemetry.user": "fleet",
+        "telemetry.password_file": str(pw)}).telemetry
+    conf = session_config(t)
+    get = lambda k: json.loads(conf.get_json(k))  # noqa: E731
+    assert get("mode") == "client" and get("connect/endpoints") == ["tls/shore:7447"]
+    assert get("transport/link/tx/lease") == 4000 and get("transport/link/tx/keep_alive") == 4
+    assert get("transport/unicast/open_timeout") == 4000
+    assert get("connect/retry")["period_max_ms"] == 2000
+    assert get("scouting/multicast/enabled") is False
+    tls = get("transport/link/tls")
+    assert tls["root_ca_certificate"] == "ca.pem" and tls["connect_certificate"] == "v.pem"
+    assert tls["listen_private_key"] == "v.key" and tls["enable_mtls"] is True
+    auth = get("transport/auth/usrpwd")
+    assert auth["user"] == "fleet" and auth["password"] == "s3cret"
+    with pytest.raises(ConfigError, match="password_file"):
+        session_config(with_overrides(Settings(), {"telemetry.user": "x"}).telemetry)
+    with pytest.raises(ConfigError, match="tls_cert"):
+        session_config(with_overrides(Settings(), {"telemetry.tls_cert": "v.pem"}).telemetry)
