@@ -18,6 +18,7 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -308,7 +309,10 @@ def test_session_config_maps_lease_retry_tls_and_auth(tmp_path: Path) -> None:
         "telemetry.tls_key": "v.key", "telemetry.tls_mtls": True, "telemetry.user": "fleet",
         "telemetry.password_file": str(pw)}).telemetry
     conf = session_config(t)
-    get = lambda k: json.loads(conf.get_json(k))  # noqa: E731
+
+    def get(k: str) -> Any:
+        return json.loads(conf.get_json(k))
+
     assert get("mode") == "client" and get("connect/endpoints") == ["tls/shore:7447"]
     assert get("transport/link/tx/lease") == 4000 and get("transport/link/tx/keep_alive") == 4
     assert get("transport/unicast/open_timeout") == 4000
