@@ -86,7 +86,7 @@ def test_drift_event_once_when_buoyancy_changes_mid_run() -> None:
     drift = [e for e in events if e.code == "ident_drift"]
     assert len(drift) == 1, events
     assert 300.0 < drift[0].t < 300.0 + 200.0
-    assert "δ" in drift[0].text
+    assert "delta" in drift[0].text
     assert oi.estimate(600.0).drifting
 
 

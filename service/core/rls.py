@@ -457,8 +457,9 @@ class OnlineIdentifier:
                 return []
             self._drifting = True
             worst = self._worst(est)
-            sym, new, old = SYMBOLS[worst], est.theta[worst], theta_of(self.model)[worst]
-            return [Event(now, "ident_drift", f"model drift: {sym} {old:.4g} -> {new:.4g}", 4)]
+            # ASCII names: STATUSTEXT is 50 bytes of ASCII on most ground stations
+            name, new, old = PARAMS[worst], est.theta[worst], theta_of(self.model)[worst]
+            return [Event(now, "ident_drift", f"model drift: {name} {old:.4g} -> {new:.4g}", 4)]
         if est.drift < s.drift_clear:
             self._drifting = False
             self._over_since = None
