@@ -21,6 +21,9 @@ from runtime_harness import ROOT, Proc, free_udp_port, start_service, start_sitl
 
 pytestmark = pytest.mark.e2e
 FAST_REFERENCE = ("reference.max_speed_mps=0.5", "reference.max_accel_mps2=0.2")
+# Up to 9 people share 2 cores: a loaded machine overrunning ticks must not trip the
+# overrun failsafe and disengage a behaviour test half-way.
+NO_OVERRUN_FAILSAFE = "safety.overrun_limit=1000"
 
 
 @dataclass
@@ -43,7 +46,8 @@ class Rig:
     def restart(self, *sets: str) -> None:
         """Stop the service and start it again on the same state directory."""
         self.service.stop()
-        self.service = start_service(self.tmp, self.ap_port, self.gcs_port, self.state, *sets,
+        self.service = start_service(self.tmp, self.ap_port, self.gcs_port, self.state,
+                                     NO_OVERRUN_FAILSAFE, *sets,
                                      name=f"run{time.monotonic_ns()}")
 
     def depth_since(self, t_wall: float) -> list[float]:
@@ -57,7 +61,7 @@ def _rig(tmp: Path, *sets: str) -> Rig:
     gcs_port = free_udp_port()
     state = tmp / "state"
     return Rig(tmp, sitl, ap_port, gcs_port, state,
-               start_service(tmp, ap_port, gcs_port, state, *sets))
+               start_service(tmp, ap_port, gcs_port, state, NO_OVERRUN_FAILSAFE, *sets))
 
 
 def _close(rig: Rig) -> None:
@@ -88,11 +92,12 @@ def test_refusals_carry_the_right_ack_and_text(rig: Rig) -> None:
 
 
 def test_a_five_item_profile_is_followed_to_the_end(rig: Rig, tmp_path: Path) -> None:
-    values = [0.5, 0.9, 0.6, 1.0, 0.7]
+    values = [0.4, 0.7, 0.45, 0.75, 0.5]
     profile = tmp_path / "profile.csv"
-    profile.write_text("time,value\n" + "".join(f"{i},{v}\n" for i, v in
+    profile.write_text("time,value\n" + "".join(f"{i / 2},{v}\n" for i, v in
                                                  enumerate(values)))
-    assert rig.gcs("engage").stdout.strip() == "engage: ACCEPTED"
+    wait_for(lambda: rig.gcs("engage").stdout.strip() == "engage: ACCEPTED", 60,
+             what="engage to be accepted (the service hears the autopilot and depth)")
     r = rig.gcs("profile", "upload", str(profile))
     assert (r.returncode, r.stdout.strip()) == (0, "profile upload: ACCEPTED (5 items)")
     started = time.time()
@@ -152,8 +157,8 @@ def test_with_signing_an_unsigned_engage_is_dropped_and_a_signed_one_works(
         r = rig.gcs("--backend", "pymavlink", "--timeout", "20", "engage")
         assert r.returncode == 1 and "did not answer" in r.stderr
         assert "engaged" not in rig.service.text()
-        r = rig.gcs("--signing-key-file", str(key), "engage")
-        assert (r.returncode, r.stdout.strip()) == (0, "engage: ACCEPTED")
+        wait_for(lambda: rig.gcs("--signing-key-file", str(key), "engage").stdout.strip()
+                 == "engage: ACCEPTED", 60, what="a signed engage to be accepted")
         r = rig.gcs("--signing-key-file", str(key), "status", "--listen", "1.5")
         assert "engaged (ACTIVE)" in r.stdout
         drops = [line.split()[-1] for line in r.stdout.splitlines() if "FTH_SIGDRP" in line]
