@@ -214,3 +214,20 @@ def test_a_profile_that_paused_itself_is_reported_once() -> None:
     srv.poll(0.2)
     said = [t for t, _ in control.texts if "target changed" in t]
     assert said == ["profile paused at item 1: target changed"]
+
+
+def test_a_second_ground_station_cannot_interleave_an_upload() -> None:
+    srv, runner, _, wire = _server()
+    other = Wire()
+    other.gcs.srcSystem, other.gcs.srcComponent = 254, 1
+    srv.handle(wire.to_vehicle(wire.gcs.mission_count_encode(1, 191, 2, 0)), 0.0)
+    srv.handle(wire.to_vehicle(other.gcs.mission_count_encode(1, 191, 1, 0)), 0.1)
+    denied = wire.sent[-1]
+    assert denied.get_type() == "MISSION_ACK" and denied.type == m.MAV_MISSION_DENIED
+    assert (denied.target_system, denied.target_component) == (254, 1)
+    srv.handle(wire.to_vehicle(other.gcs.mission_item_int_encode(
+        1, 191, 0, 1, 19, 0, 1, 1.0, 0, 0, 0, 0, 0, 5.0, 0)), 0.2)  # not its upload
+    srv.handle(_item(wire, 0, 1.0), 0.3)
+    srv.handle(_item(wire, 1, 2.0), 0.4)
+    assert wire.sent[-1].type == m.MAV_MISSION_ACCEPTED
+    assert [i.value for i in runner.items] == [1.0, 2.0]

@@ -230,12 +230,17 @@ class MissionServer:
             self._ack(src, comp, MAV_MISSION_ERROR)
             self._say(f"profile of {msg.count} items: at most {MAX_ITEMS}")
             return
+        busy = self.upload
+        if busy is not None and (busy.sysid, busy.compid) != (src, comp):
+            self._ack(src, comp, MAV_MISSION_DENIED)  # one upload at a time; its owner may
+            self._say(f"profile upload from {src}/{comp} refused: another in progress")
+            return  # restart it by sending MISSION_COUNT again
         self.upload = _Upload(msg.count, src, comp, [], now)
         self._request(self.upload, now)
 
     def _item(self, msg: Any, now: float) -> None:
         up = self.upload
-        if up is None or msg.get_srcSystem() != up.sysid:
+        if up is None or (msg.get_srcSystem(), msg.get_srcComponent()) != (up.sysid, up.compid):
             return
         if getattr(msg, "mission_type", 0) != MAV_MISSION_TYPE_MISSION:
             return
