@@ -221,11 +221,11 @@ def test_a_second_ground_station_cannot_interleave_an_upload() -> None:
     other = Wire()
     other.gcs.srcSystem, other.gcs.srcComponent = 254, 1
     srv.handle(wire.to_vehicle(wire.gcs.mission_count_encode(1, 191, 2, 0)), 0.0)
-    srv.handle(wire.to_vehicle(other.gcs.mission_count_encode(1, 191, 1, 0)), 0.1)
+    srv.handle(other.to_vehicle(other.gcs.mission_count_encode(1, 191, 1, 0)), 0.1)
     denied = wire.sent[-1]
     assert denied.get_type() == "MISSION_ACK" and denied.type == m.MAV_MISSION_DENIED
     assert (denied.target_system, denied.target_component) == (254, 1)
-    srv.handle(wire.to_vehicle(other.gcs.mission_item_int_encode(
+    srv.handle(other.to_vehicle(other.gcs.mission_item_int_encode(
         1, 191, 0, 1, 19, 0, 1, 1.0, 0, 0, 0, 0, 0, 5.0, 0)), 0.2)  # not its upload
     srv.handle(_item(wire, 0, 1.0), 0.3)
     srv.handle(_item(wire, 1, 2.0), 0.4)
