@@ -189,7 +189,10 @@ async def _run_pymavlink(args: argparse.Namespace, key: bytes | None) -> int:
         if args.action == "param":
             return await _param_pymavlink(args, client)
         if args.profile_action == "show":
-            for it in await client.download():
+            held = await client.download()
+            if not held:
+                print("no profile on the vehicle")
+            for it in held:
                 print(f"{it.seq:3d} frame {it.frame:2d} cmd {it.command:3d} "
                       f"hold {it.param1:g} s z {it.z:g}")
             return 0
