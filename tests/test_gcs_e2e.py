@@ -17,7 +17,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from runtime_harness import ROOT, Proc, free_udp_port, start_service, start_sitl, ticks, wait_for
+from runtime_harness import (
+    ROOT,
+    Gcs,
+    Proc,
+    free_udp_port,
+    start_service,
+    start_sitl,
+    ticks,
+    wait_for,
+)
 
 pytestmark = pytest.mark.e2e
 FAST_REFERENCE = ("reference.max_speed_mps=0.5", "reference.max_accel_mps2=0.2")
@@ -120,6 +129,24 @@ def test_a_five_item_profile_is_followed_to_the_end(rig: Rig, tmp_path: Path) ->
     assert max(abs(float(r["r_dot"])) for r in rows if r["r_dot"]) <= 0.5 + 1e-6
     r = rig.gcs("--backend", "pymavlink", "status", "--listen", "1.5")
     assert "(complete)" in r.stdout and "engaged (ACTIVE)" in r.stdout
+
+
+def test_a_setpoint_stream_sets_the_target_and_a_stale_one_holds_the_last_value(
+        rig: Rig) -> None:
+    gcs = Gcs(rig.gcs_port)
+    try:
+        wait_for(lambda: gcs.heartbeat_191() is not None, 30, what="the service's heartbeat")
+        only_z = 0b110111111011
+        for i in range(10):  # 5 Hz for 2 s, guidance creeping down
+            gcs.conn.mav.set_position_target_local_ned_send(
+                0, 1, 191, 1, only_z, 0, 0, 0.5 + 0.02 * i, 0, 0, 0, 0, 0, 0, 0, 0)
+            time.sleep(0.2)
+        wait_for(lambda: "setpoint stream stale: holding 0.68 m" in rig.service.text(), 30,
+                 what="the stale-stream notice")
+        last = [r for r in ticks(rig.state) if r["target"]][-1]
+        assert float(last["target"]) == pytest.approx(0.68, abs=1e-5)
+    finally:
+        gcs.close()
 
 
 def test_a_gain_set_over_mavlink_takes_effect_and_survives_a_restart(tmp_path: Path) -> None:
