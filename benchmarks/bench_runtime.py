@@ -198,10 +198,33 @@ def _ms(x: float) -> str:
     return f"{x * 1e3:.2f}"
 
 
+BARE_LOOP = """
+import asyncio, sys
+async def main():
+    loop = asyncio.get_running_loop(); slot = loop.time(); late = []
+    for _ in range(int(float(sys.argv[1]) * 10)):
+        slot += 0.1
+        await asyncio.sleep(max(slot - loop.time(), 0.0))
+        late.append(loop.time() - slot)
+    print(" ".join(f"{x:.6f}" for x in late))
+asyncio.run(main())
+"""
+
+
+def _bare_loop(seconds: float, nice: int) -> subprocess.Popen[str]:
+    """A control: an asyncio loop that only sleeps to 10 Hz slots, at the same time and
+    priority as the service, so the machine's own scheduling delay is visible."""
+    return subprocess.Popen([*(["nice", "-n", str(nice)] if nice else []), sys.executable,
+                             "-c", BARE_LOOP, str(seconds)], stdout=subprocess.PIPE, text=True)
+
+
 def _section(nice: int) -> list[str]:
     lat_fixed = asyncio.run(scenario(50.0, 0.0, 20.0, [], nice))
     lat_sync = asyncio.run(scenario(50.0, 0.0, 20.0, ["mavlink.tick_on_depth=true"], nice))
+    bare = _bare_loop(35.0, nice)
     flood = asyncio.run(scenario(10.0, 5000.0, 20.0, [], nice))
+    bare_out, _ = bare.communicate(timeout=120)
+    bare_late = [float(x) for x in bare_out.split()]
     quiet = asyncio.run(scenario(10.0, 0.0, 30.0, [], nice))
     lines = ["Sensor message in → thruster message out (50 Hz SCALED_PRESSURE2, 10 Hz tick, "
              "engaged; newest depth sent before each RC_CHANNELS_OVERRIDE):", "",
@@ -225,6 +248,10 @@ def _section(nice: int) -> list[str]:
               f"| thruster-message interval − 100 ms (as received) | "
               f"{_ms(statistics.median(dev))} | {_ms(_pct(dev, 0.99))} | {_ms(max(dev))} | "
               f"{sum(1 for x in dev if x > 0.005) / len(dev):.1%} |",
+              f"| control: a bare asyncio loop sleeping to 10 Hz slots, same time | "
+              f"{_ms(statistics.median(bare_late))} | {_ms(_pct(bare_late, 0.99))} | "
+              f"{_ms(max(bare_late))} | "
+              f"{sum(1 for x in bare_late if x > 0.005) / len(bare_late):.1%} |",
               "", "CPU share of the service process at 10 Hz (ArduSub-like input: 10 Hz "
               "depth and attitude, engaged, recorder on, Zenoh off, 30 s): "
               f"**{quiet['cpu'] * 100:.1f} % of one core**; under the 5,000 msg/s flood: "

@@ -217,8 +217,9 @@ class Runtime:
         first = not self.faults
         self.faults |= Reason.TASK_FAILED
         what = type(exc).__name__ if exc is not None else "stopped"
+        repeated = self.fault_text == f"{where}: {what}"
         self.fault_text = f"{where}: {what}"
-        if exc is not None:
+        if exc is not None and not repeated:  # a tick that raises every time logs once
             log.error("task %s failed", where, exc_info=exc,
                       extra={"event": "task_failed", "fields": {"task": where}})
         self._release_now()
