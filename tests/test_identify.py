@@ -183,3 +183,33 @@ def test_tlog_reader_gives_the_same_identification(trial: Trial, tmp_path: Path)
     assert ident.fit.theta[1] == pytest.approx(TRUE.beta, rel=0.1)
     # the CLI path reads it too (pressure, rc_override as configured)
     assert main(["identify", str(log), "--surface-hpa", "1013"]) == 0
+
+
+def test_known_thruster_delay_and_lag_are_modelled() -> None:
+    """The Medusa stack's thrusters (0.35 s delay, 0.3 s lag, 8.6 % dead zone): ignoring them
+    biases the fit badly; giving them back recovers the plant."""
+    from service.core.excitation import Excitation
+    from sim.world import DepthSensor, Plant
+    rng = np.random.default_rng(0)
+    plant = Plant(TRUE, CURVE, z0=3.0, delay_s=0.35, lag_s=0.3, dead_zone_pct=8.6)
+    sensor = DepthSensor(rate_hz=5.0, noise_m=0.02, quantum_m=0.001)
+    ex = Excitation(ExcitationPlan(duration_s=600.0))
+    ts, zs, us, last = [], [], [], None
+    for k in range(6000):
+        t = k * 0.1
+        y = sensor.sample(t, plant, rng)
+        if y is not None:
+            ts.append(t)
+            zs.append(y)
+            last = y
+        us.append(ex.command(t, last))
+        plant.step(0.1, us[-1])
+    tr = Trial(np.array(ts), np.array(zs), np.arange(6000) * 0.1, np.array(us))
+    naive = identify_trial(tr, CURVE, Options()).fit
+    assert abs(naive.theta[2] / TRUE.gamma - 1) > 0.2
+    fit = identify_trial(tr, CURVE, Options(thrust_delay_s=0.35, thrust_lag_s=0.3,
+                                            dead_zone_pct=8.6)).fit
+    assert fit.theta[1] == pytest.approx(TRUE.beta, rel=0.10)
+    assert fit.theta[2] == pytest.approx(TRUE.gamma, rel=0.10)
+    assert abs(fit.theta[3] - TRUE.delta) < 0.01
+    assert fit.theta[0] == pytest.approx(TRUE.alpha, rel=0.25)

@@ -48,6 +48,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "[identification].min_depth_m)")
     parser.add_argument("--thrust-delay", type=float, default=0.0, metavar="S",
                         help="thrusters act this long after the command (default 0)")
+    parser.add_argument("--thrust-lag", type=float, default=0.0, metavar="S",
+                        help="first-order thrust lag time constant after the delay (default 0)")
+    parser.add_argument("--dead-zone", type=float, default=0.0, metavar="PCT",
+                        help="|command| below this gives no thrust (default 0)")
     parser.add_argument("--depth-latency", type=float, default=0.0, metavar="S",
                         help="depth was logged this long after it was measured (default 0)")
     parser.add_argument("--depth-source", choices=("pressure", "vfr_hud", "global_position"),
@@ -91,7 +95,8 @@ def options_from(args: argparse.Namespace, settings: Settings) -> Options:
                    rate_hz=args.rate,
                    min_depth_m=(args.min_depth if args.min_depth is not None
                                 else ident.min_depth_m),
-                   thrust_delay_s=args.thrust_delay, depth_latency_s=args.depth_latency)
+                   thrust_delay_s=args.thrust_delay, thrust_lag_s=args.thrust_lag,
+                   dead_zone_pct=args.dead_zone, depth_latency_s=args.depth_latency)
 
 
 def result_table(ident: Identification, mass: float) -> dict[str, Any]:

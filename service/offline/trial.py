@@ -62,6 +62,8 @@ class Options:
     rate_hz: float | None = None  # grid rate; None: the depth's median sample rate
     min_depth_m: float = 0.3  # rows whose window is shallower are left out (the surface)
     thrust_delay_s: float = 0.0  # the command acts this much later (thruster delay)
+    thrust_lag_s: float = 0.0  # first-order thrust lag (time constant) after the delay
+    dead_zone_pct: float = 0.0  # |command| below this gives no thrust
     depth_latency_s: float = 0.0  # depth samples were logged this much after the fact
     spike_sigma: float = 6.0  # robust outlier rejection on depth (0: off)
 
@@ -97,6 +99,25 @@ def median_step(t: Vector) -> float:
     if d.size == 0:
         raise ValueError("need at least two depth samples at distinct times")
     return float(np.median(d))
+
+
+def lagged_means(t_cmd: Vector, value: Vector, grid: Vector, step: float, lag: float,
+                 sub: int = 20) -> Vector:
+    """Interval means of a piecewise-constant command passed through a first-order lag
+    (exact discretisation on a grid `sub` times finer, started five time constants early)."""
+    h = step / sub
+    pre = math.ceil(5.0 * lag / h)
+    fine = grid[0] + h * np.arange(-pre, grid.size * sub)
+    idx = np.clip(np.searchsorted(t_cmd, fine, side="right") - 1, 0, t_cmd.size - 1)
+    u = value[idx]
+    a = 1.0 - math.exp(-h / lag)
+    y = np.empty_like(u)
+    acc = float(u[0])
+    for k in range(u.size):  # y_k is the mean-ish thrust over [fine_k, fine_k + h)
+        y[k] = acc
+        acc += a * (float(u[k]) - acc)
+    means: Vector = y[pre:].reshape(grid.size, sub).mean(axis=1)
+    return means
 
 
 def despike(z: Vector, sigma: float, passes: int = 6) -> Vector:
@@ -162,10 +183,12 @@ def identify_trial(trial: Trial, curve: ThrusterCurve, opts: Options,
     if trial.cmd_t.size == 0:
         raise ValueError("the log holds no thruster commands")
     unknown = ~np.isfinite(trial.cmd_pct)
-    thrust_cmd = np.array([0.0 if bad else curve.thrust(float(u))
+    thrust_cmd = np.array([0.0 if bad or abs(u) < opts.dead_zone_pct
+                           else curve.thrust(float(u))
                            for u, bad in zip(trial.cmd_pct, unknown, strict=True)])
     t_cmd = trial.cmd_t + opts.thrust_delay_s
-    thrust = interval_means(t_cmd, thrust_cmd, grid, step)
+    thrust = (lagged_means(t_cmd, thrust_cmd, grid, step, opts.thrust_lag_s)
+              if opts.thrust_lag_s > 0.0 else interval_means(t_cmd, thrust_cmd, grid, step))
     if unknown.any():  # intervals touched by unknown thrust (released channel) are left out
         thrust[interval_means(t_cmd, unknown.astype(float), grid, step) > 1e-9] = np.nan
     kern = kernels(window_samples(opts.window_s, step), opts.polyorder, step)
