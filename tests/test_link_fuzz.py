@@ -14,7 +14,7 @@ import random
 import struct
 from typing import Any
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from config.settings import MavlinkSettings, Settings
@@ -74,6 +74,19 @@ def unknown_frame(msg_id: int, payload: bytes) -> bytes:
     return header + payload + b"\x12\x34"
 
 
+def assert_all_arrive(msgs: list[Any], expected: list[bytes], real: list[bytes]) -> None:
+    """Every expected frame came out, in order.
+
+    Garbage forms a frame that passes length and CRC checks once in about 65,536 false
+    starts; such a false frame may cover real ones, a limit of any MAVLink parser, so an
+    example where one appeared is discarded rather than counted as a failure.
+    """
+    got = [bytes(m.get_msgbuf()) for m in msgs]
+    assume(all(g in real for g in got))
+    it = iter(got)
+    assert all(any(f == g for g in it) for f in expected)
+
+
 @FUZZ
 @given(st.binary(max_size=4096), st.lists(st.integers(0, 5000), max_size=20))
 def test_random_bytes_never_raise_and_are_accounted(data: bytes, cuts: list[int]) -> None:
@@ -91,10 +104,7 @@ def test_every_frame_survives_garbage_between_frames(n: int, seed: int, junk: li
     good = frames(n, seed)
     stream = b"".join(f + (junk[i] if i < len(junk) else b"") for i, f in enumerate(good))
     msgs, _ = feed_all(split(stream, cuts))
-    # a garbage run can (1 in 65536) form a frame with a valid CRC; the real ones all arrive
-    got = [bytes(m.get_msgbuf()) for m in msgs]
-    it = iter(got)
-    assert all(any(f == g for g in it) for f in good)
+    assert_all_arrive(msgs, good, good)
 
 
 @FUZZ
@@ -111,9 +121,7 @@ def test_truncated_frames_lose_only_themselves(n: int, seed: int, data: st.DataO
             stream += f
             kept.append(f)
     msgs, _ = feed_all([stream])
-    got = [bytes(m.get_msgbuf()) for m in msgs]
-    it = iter(got)
-    assert all(any(f == g for g in it) for f in kept)
+    assert_all_arrive(msgs, kept, good)
 
 
 @FUZZ
@@ -127,9 +135,7 @@ def test_mutated_frames_never_raise_and_intact_ones_arrive(n: int, seed: int,
         bad[data.draw(st.integers(0, len(bad) - 1))] = data.draw(st.integers(0, 255))
     stream = b"".join(bytes(bad) if i == victim else f for i, f in enumerate(good))
     msgs, _ = feed_all([stream])
-    got = [bytes(m.get_msgbuf()) for m in msgs]
-    it = iter(got)
-    assert all(any(f == g for g in it) for i, f in enumerate(good) if i != victim)
+    assert_all_arrive(msgs, [f for i, f in enumerate(good) if i != victim], good)
 
 
 @FUZZ
@@ -140,8 +146,7 @@ def test_unknown_message_ids_are_counted_and_skipped(msg_id: int, payload: bytes
     known = msg_id in mavlink2.mavlink_map
     stream = good[0] + unknown_frame(msg_id, payload) + good[1] + good[2]
     msgs, stats = feed_all([stream])
-    got = [bytes(m.get_msgbuf()) for m in msgs]
-    assert all(f in got for f in good)
+    assert_all_arrive(msgs, good, good)
     if not known:
         assert stats.rx_unknown >= 1
 
