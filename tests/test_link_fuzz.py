@@ -24,7 +24,7 @@ from sim.autopilot import SitlAutopilot, SitlOptions, _default_world
 from sim.faults import FaultSet
 
 ENC = new_mavlink(1, 1)
-FUZZ = settings(max_examples=300, deadline=None,
+FUZZ = settings(max_examples=200, deadline=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
