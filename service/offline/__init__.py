@@ -1,1 +1,2 @@
-"""Offline tools: closed-loop simulation, metrics, plots, Monte-Carlo, design, identification, replay."""
+"""Offline tools: closed-loop simulation, metrics, plots, Monte-Carlo, LQR design,
+identification and replay."""
