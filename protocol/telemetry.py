@@ -175,7 +175,8 @@ class TelemetryPublisher:
         while not self._stop.is_set() and not self._open():
             self._stop.wait(wait)
             wait = min(wait * 2.0, OPEN_RETRY_S[1])
-        if self._stop.is_set():
+        if self._stop.is_set():  # closed while the session was opening
+            self._teardown()
             return
         ev = threading.Thread(target=self._run_events, name="fathom-events", daemon=True)
         self._threads.append(ev)
