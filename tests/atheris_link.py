@@ -7,7 +7,12 @@ resulting measurements through one `ControlCore.tick`. Anything that raises is a
 is a non-finite thrust or a command outside the thrusters' range.
 
     python3 -m pip install atheris
+    python3 tests/atheris_link.py --write-seeds corpus/   # valid frames to start from
     python3 tests/atheris_link.py -atheris_runs=2000000 -max_len=600 corpus/
+
+Random bytes almost never carry a valid CRC, so the seeds (whole frames of every message
+the service reads, from the autopilot's identity) are what lets the mutations reach the
+handlers.
 
 See docs/safety.md ("Bad input on the wire").
 """
@@ -62,8 +67,28 @@ def one_input(data: bytes) -> None:
         raise AssertionError(f"unsafe command {cmd}")
 
 
+def write_seeds(directory: Path) -> None:
+    """A seed corpus: streams of valid frames the service reads, some back to back."""
+    mav = new_mavlink(1, 1)
+    frames = [mav.heartbeat_encode(12, 3, 209, 19, 4),
+              mav.scaled_pressure2_encode(1000, 1053.4, 0.0, 1500),
+              mav.vfr_hud_encode(0, 0, 0, 0, -4.0, 0),
+              mav.global_position_int_encode(1000, 0, 0, 0, -4000, 0, 0, 0, 0),
+              mav.distance_sensor_encode(1000, 30, 3000, 1600, 1, 0, 25, 0, signal_quality=100),
+              mav.attitude_encode(1000, 0.02, -0.01, 0.5, 0, 0, 0)]
+    raw = [bytes(f.pack(mav)) for f in frames]
+    directory.mkdir(parents=True, exist_ok=True)
+    for i, frame in enumerate(raw):
+        # leading bytes steer the FuzzedDataProvider: chunk length, datagram flag
+        (directory / f"seed-{i}").write_bytes(b"\x40\x00" + frame)
+    (directory / "seed-all").write_bytes(b"\x7f\x00" + b"".join(raw))
+
+
 def main() -> None:
     """Run libFuzzer over `one_input` with the command line's options."""
+    if len(sys.argv) == 3 and sys.argv[1] == "--write-seeds":
+        write_seeds(Path(sys.argv[2]))
+        return
     atheris.Setup(sys.argv, one_input)
     atheris.Fuzz()
 
