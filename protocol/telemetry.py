@@ -80,6 +80,7 @@ class TelemetryPublisher:
     """Mirrors the service's state to shore over Zenoh without ever blocking the tick."""
 
     def __init__(self, settings: Settings, status: Callable[[], dict[str, object]]) -> None:
+        """Prepare queues and counters; raises ConfigError for an unusable [telemetry]."""
         self._settings = settings
         self._cfg = settings.telemetry
         self._vehicle = settings.vehicle.name
@@ -105,6 +106,8 @@ class TelemetryPublisher:
         self._last_event_put = -math.inf
         self._lock = threading.Lock()  # guards the session objects between threads
         self.stats = TelemetryStats()
+        if self._cfg.enabled:
+            session_config(self._cfg)  # a bad TLS/auth setting is a ConfigError now, not later
 
     @property
     def vehicle(self) -> str:

@@ -327,3 +327,10 @@ def test_session_config_maps_lease_retry_tls_and_auth(tmp_path: Path) -> None:
         session_config(with_overrides(Settings(), {"telemetry.user": "x"}).telemetry)
     with pytest.raises(ConfigError, match="tls_cert"):
         session_config(with_overrides(Settings(), {"telemetry.tls_cert": "v.pem"}).telemetry)
+
+
+def test_publisher_refuses_an_unreadable_password_file_at_construction(tmp_path: Path) -> None:
+    settings = with_overrides(Settings(), {"telemetry.user": "fleet",
+                                           "telemetry.password_file": str(tmp_path / "no")})
+    with pytest.raises(ConfigError, match="password_file"):
+        TelemetryPublisher(settings, dict)
