@@ -137,7 +137,7 @@ def _catalog() -> dict[str, Scenario]:
                  points=((0.0, 1.0), (40.0, 2.0)), depth_sensor=NOISE,
                  plant=PlantSpec(delta=HEAVY_DELTA)),
         Scenario("terrain-steps", "hold 3 m altitude at 0.5 m/s over smoothed floor steps of "
-                 "0.5–2 m; echo sounder 10 cm noise", "Fig. 12", frame="altitude",
+                 "0.5–1.5 m; echo sounder 10 cm noise", "Fig. 12", frame="altitude",
                  controller="altitude", duration_s=280.0, z0=7.0, points=((0.0, 3.0),),
                  depth_sensor=NOISE, altimeter=Altimeter(noise_m=0.10), attitude=waves,
                  floor=TERRAIN),

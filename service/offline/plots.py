@@ -8,6 +8,7 @@ velocity. Altitude runs get a second panel with depth and the sea floor.
 from __future__ import annotations
 
 import math
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -69,7 +70,7 @@ def plot_runs(traces: Sequence[Trace], path: str | Path, title: str | None = Non
     ax.set_ylabel("m, m/s" if compare else "m, m/s, % rpm × 0.1")
     if compare:
         ax_u.set_ylabel("% rpm × 0.1")
-    ax.set_title(title or _title(first), fontsize=9)
+    ax.set_title(textwrap.fill(title or _title(first), 130), fontsize=9)
     if altitude:
         ax2 = axes[-1][0]
         ax2.plot(t, first["floor"], color="saddlebrown", lw=1.6, label="sea floor depth [m]")
