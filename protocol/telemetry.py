@@ -72,6 +72,7 @@ class TelemetryStats:
     put_errors: int = 0  # records or events zenoh refused
     events: int = 0  # events handed to event()
     events_published: int = 0  # events put on the wire
+    events_dropped: int = 0  # only if zenoh never took any for EVENT_QUEUE_MAX events
     sessions: int = 0  # sessions opened (more than one: reopened after a failure)
     open_failures: int = 0
 
@@ -146,6 +147,7 @@ class TelemetryPublisher:
         self.stats.events += 1
         if len(self._events) >= EVENT_QUEUE_MAX:
             self._events.popleft()
+            self.stats.events_dropped += 1
         self._events.append(EventMessage(next(self._event_seq), t, time.time(), code, text,
                                          int(severity), self._run))
 
