@@ -25,6 +25,7 @@ from runtime_harness import (
     wait_for,
 )
 
+from config.load import load
 from protocol.recorder import read_tlog
 
 pytestmark = pytest.mark.e2e
@@ -108,11 +109,13 @@ def test_depth_steps_kill_restart_reacquire(tmp_path: Path) -> None:
         assert gcs.command(CHANGE_ALTITUDE, 3.0, MAV_FRAME_LOCAL_NED) == ACCEPTED
         wait_for(lambda: _held(truth_path, 3.0), 60, 0.5, "3.0 m re-acquired")
         engaged = [r for r in ticks(state)[rows_before:] if r["engaged"] == "1"]
-        u = [float(r["rpm_pct"]) for r in engaged[:30]]
+        thrust = [float(r["thrust_n"]) for r in engaged[:30]]
         # Starts from the neutral the vehicle had; the only step allowed is the reference's
-        # acceleration feed-forward (≤ max_accel/γ ≈ 4 N ≈ 8 %) as it brakes the drift.
-        assert abs(u[0]) < 10.0, u[:5]
-        assert max(abs(b - a) for a, b in itertools.pairwise(u)) < 10.0, u
+        # acceleration feed-forward as it brakes the drift: at most max_accel/γ (≈ 4 N).
+        s = load()
+        bound = s.reference.max_accel_mps2 / s.vehicle.model.gamma + 1.0
+        assert abs(thrust[0]) < bound, thrust[:5]
+        assert max(abs(b - a) for a, b in itertools.pairwise(thrust)) < bound, thrust
 
         assert svc2.stop() == 0  # SIGTERM: clean exit, thrusters released
         assert "thrusters released" in " ".join(gcs.texts(t_restart))
