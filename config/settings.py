@@ -219,7 +219,8 @@ class TelemetrySettings:
     scouting: bool = flag(False, "multicast scouting (off on radio links)")
     rate_hz: float = num(5.0, 0.1, 100.0, "telemetry record rate (decimated from the tick)",
                          "Hz")
-    lease_s: float = num(10.0, 1.0, 3600.0, "zenoh transport lease", "s")
+    lease_s: float = num(4.0, 1.0, 3600.0, "zenoh transport lease: shorter than the radio's "
+                                          "cuts (docs/telemetry.md)", "s")
     history: int = integer(1000, 1, 100000, "events kept for late joiners and recovery")
     queue: int = integer(256, 1, 100000, "records queued off the tick before the oldest drop")
     tls_root_ca: str = text("", "TLS root CA file (tls/ endpoints)")
