@@ -47,6 +47,7 @@ ROWS = [
     Row("autopilot_mode", actions=[(F, "mode:2")]),
     Row("gcs_lost", service={"safety.gcs_timeout_s": 2.0, "safety.gcs_lost_action": "surface"},
         actions=[(F, "gcs_silent")]),
+    Row("task_failed", env={"FATHOM_INJECT_TASK_FAULT": str(F + 6.0)}),  # s after start
     Row("tick_overrun", service=dict(ISOLATE, **{"safety.overrun_limit": 15}),
         actions=[(F, "stall:3.0")]),
     Row("max_depth", [f"--fault=thruster-stuck:60@{F}+4"],
@@ -180,6 +181,15 @@ def test_gcs_lost_surfaces_as_configured(rigs: dict[str, Rig]) -> None:
     assert min(up) < -NEUTRAL_PCT and max(up) <= 100.0  # thrust upward, within range
     z = rig.series("SIM_Z", t, RUN_FOR)
     assert z[-1][1] < z[0][1] - 2.0  # on its way up at the reference's speed
+
+
+def test_task_raising_fails_safe(rigs: dict[str, Rig]) -> None:
+    rig = rigs["task_failed"]
+    steady = rig.settled_before_fault()
+    t = rig.first_said("task", "failed")
+    assert rig.severity("task", "failed") <= 2
+    rig.assert_no_kick(FAULT_AT - 3.0, t, steady)
+    rig.assert_neutral(t + 1.5, RUN_FOR)
 
 
 def test_tick_overrun_fails_safe(rigs: dict[str, Rig]) -> None:
