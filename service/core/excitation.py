@@ -37,6 +37,7 @@ class ExcitationPlan:
     seed: int = 1
 
     def __post_init__(self) -> None:
+        """Check the plan's ranges."""
         if not 0.0 <= self.band_top_m < self.band_bottom_m:
             raise ValueError(f"depth band must be 0 ≤ top < bottom; got {self.band_top_m}, "
                              f"{self.band_bottom_m}")
@@ -61,16 +62,19 @@ class Excitation:
     _sign: float = 1.0
 
     def __post_init__(self) -> None:
+        """Seed the generator; the first step dives into the band."""
         self._rng = np.random.default_rng(self.plan.seed)
         self._sign = 1.0  # start by diving into the band
         self._level = self._draw_level()
         self._switch_t = self._draw_hold()
 
     def _draw_level(self) -> float:
+        """The next PRBS step magnitude."""
         p = self.plan
         return float(self._rng.uniform(p.level_min_pct, p.level_max_pct))
 
     def _draw_hold(self) -> float:
+        """The next PRBS hold time."""
         p = self.plan
         return float(self._rng.uniform(p.hold_min_s, p.hold_max_s))
 
@@ -79,6 +83,7 @@ class Excitation:
         return t >= self.plan.duration_s
 
     def _prbs(self, t: float) -> float:
+        """The multi-level PRBS value at t (switching when its hold is over)."""
         if t >= self._switch_t:
             self._sign = -self._sign
             self._level = self._draw_level()
@@ -86,6 +91,7 @@ class Excitation:
         return self._sign * self._level
 
     def _chirp(self, t: float) -> float:
+        """A linear chirp from chirp_f0_hz to chirp_f1_hz over the duration."""
         p = self.plan
         rate = (p.chirp_f1_hz - p.chirp_f0_hz) / p.duration_s
         phase = 2.0 * math.pi * (p.chirp_f0_hz * t + 0.5 * rate * t * t)
@@ -110,6 +116,7 @@ class Excitation:
         return float(min(max(u + p.bias_pct, -100.0), 100.0))
 
     def _turn(self, direction: int) -> None:
+        """Start (or keep) turning the vehicle back into the band."""
         if self.guarding != direction:
             self.guarding = direction
             self.guard_events += 1

@@ -149,6 +149,7 @@ def interval_means(t_cmd: Vector, value: Vector, grid: Vector, step: float) -> V
     """Mean over [g, g + step) of a piecewise-constant signal (value[i] from t_cmd[i] on),
     for each g in `grid`; before the first command the signal is its first value."""
     def integral(t: Vector) -> Vector:
+        """∫ of the signal from t_cmd[0] to each t."""
         idx = np.clip(np.searchsorted(t_cmd, t, side="right") - 1, 0, t_cmd.size - 1)
         seg = np.concatenate([[0.0], np.cumsum(value[:-1] * np.diff(t_cmd))])
         out: Vector = seg[idx] + value[idx] * (t - t_cmd[idx])
@@ -318,6 +319,7 @@ class OnlineIdentifier:
     spikes: int = 0  # all samples rejected as spikes
 
     def __post_init__(self) -> None:
+        """Kernels, prior and thresholds from the settings."""
         s = self.settings
         self.h = 1.0 / s.update_hz
         self.kern = kernels(window_samples(s.window_s, self.h), s.polyorder, self.h)
@@ -385,6 +387,7 @@ class OnlineIdentifier:
         return OnlineUpdate(replace(est, drifting=self._drifting), tuple(events), adapted)
 
     def _grid_depth(self, grid: Vector) -> Vector | None:
+        """Depth interpolated onto `grid`; None when the samples miss part of it or gap."""
         ts = np.array([s[0] for s in self._depth])
         zs = np.array([s[1] for s in self._depth])
         if ts[0] > grid[0] or ts[-1] < grid[-1]:
@@ -398,6 +401,7 @@ class OnlineIdentifier:
         return z
 
     def _grid_thrust(self, grid: Vector) -> Vector | None:
+        """Mean thrust per grid interval, or None when any of it was not ours to know."""
         if not self._thrust or self._thrust[0][0] > grid[0]:
             return None
         ts = np.array([s[0] for s in self._thrust])
@@ -409,6 +413,7 @@ class OnlineIdentifier:
         return interval_means(ts, values, grid, self.h)
 
     def _row(self, centre: float) -> tuple[Vector, float] | None:
+        """The regression row centred at `centre`, or None when it cannot be made."""
         half = self.kern.span // 2
         grid = centre + self.h * np.arange(-half, half + 1, dtype=float)
         z = self._grid_depth(grid)
@@ -421,6 +426,7 @@ class OnlineIdentifier:
         return rows.h[0], float(rows.y[0])
 
     def _trim(self) -> None:
+        """Forget samples no future row needs."""
         if self._next is None:
             return
         keep = self._next - self.half_span - 2.0 * self.h
@@ -467,6 +473,7 @@ class OnlineIdentifier:
         return []
 
     def _worst(self, est: OnlineEstimate) -> int:
+        """Index of the confident parameter furthest from the configured model."""
         dev = np.abs(np.array(est.theta) - theta_of(self.model)) / self.threshold
         return int(np.argmax(np.where(np.array(est.confident), dev, -1.0)))
 
@@ -505,6 +512,7 @@ class TickIdentifier:
     last: OnlineEstimate | None = None
 
     def __post_init__(self) -> None:
+        """The online identifier on the configured model."""
         self.identifier = OnlineIdentifier(self.settings.identification,
                                            self.settings.vehicle.model)
 

@@ -53,6 +53,7 @@ def read_csv(path: str | os.PathLike[str]) -> Trial:
         reader = csv.DictReader(fh)
         names = reader.fieldnames or []
         def pick(options: tuple[str, ...]) -> str:
+            """The first of `options` the header has (LogError otherwise)."""
             for n in options:
                 if n in names:
                     return n
@@ -79,6 +80,7 @@ def read_csv(path: str | os.PathLike[str]) -> Trial:
 
 
 def _num(text: str | None) -> float | None:
+    """A float from a CSV cell, None when empty or not a number."""
     if text is None or text.strip() == "":
         return None
     try:
@@ -89,6 +91,7 @@ def _num(text: str | None) -> float | None:
 
 def _trial(t_dep: list[float], dep: list[float], t_cmd: list[float], cmd: list[float],
            source: str, collapse: bool = False) -> Trial:
+    """Sorted, de-duplicated arrays as a `Trial` (LogError when too little)."""
     if len(t_dep) < 2:
         raise LogError(f"{source}: fewer than two depth samples")
     if collapse:  # a stream faster than its sensor repeats the last reading: changes only
@@ -148,6 +151,7 @@ def read_tlog(path: str | os.PathLike[str], mav: MavlinkSettings, opts: TlogOpti
     servo = f"servo{opts.servo_channel}_raw"
 
     def add(kind: str, t: float, u: float) -> None:
+        """Record one command (rpm %, NaN: unknown)."""
         cmds[kind][0].append(t)
         cmds[kind][1].append(u if math.isnan(u) else max(-100.0, min(100.0, u)))
 
@@ -164,6 +168,7 @@ def read_tlog(path: str | os.PathLike[str], mav: MavlinkSettings, opts: TlogOpti
                        "global_position")
 
     def rc(m: Any, t: float) -> None:
+        """RC_CHANNELS_OVERRIDE → command."""
         pwm = int(getattr(m, chan, UINT16_MAX))
         if pwm == UINT16_MAX:
             return  # "leave this channel alone": no new information

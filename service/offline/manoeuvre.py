@@ -88,6 +88,7 @@ class Manoeuvre:
 
     def __init__(self, settings: Settings, plan: ExcitationPlan, tlog: IO[bytes],
                  surface_hpa: float, scale: float = 1.0, depth_rate_hz: float = 20.0) -> None:
+        """Check the band against the envelope; nothing is sent yet."""
         s = settings.safety
         if plan.band_bottom_m > s.max_depth_m - s.surface_margin_m:
             raise ConfigError(f"--band: bottom {plan.band_bottom_m} m is beyond "
@@ -109,6 +110,7 @@ class Manoeuvre:
 
     # -- the link's side -----------------------------------------------------------------
     def _stamp(self, msg: Any | None = None) -> float:
+        """Autopilot time of a message (its own stamp) or of now."""
         wall = time.monotonic()
         if msg is not None:
             boot = getattr(msg, "time_boot_ms", None)
@@ -139,6 +141,7 @@ class Manoeuvre:
 
     # -- the run -------------------------------------------------------------------------
     def _request_rates(self, link: Link) -> None:
+        """Ask the autopilot for the depth message at `depth_rate_hz`."""
         mav = self.settings.mavlink
         interval_us = int(1e6 / self.depth_rate_hz)
         for name in (DEPTH_MESSAGES[mav.depth_source],):
@@ -148,6 +151,7 @@ class Manoeuvre:
                 0, 0, 0, 0, 0))
 
     async def _sleep(self, autopilot_s: float) -> None:
+        """Sleep `autopilot_s` of vehicle time, waking early on stop."""
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(self.stop.wait(), autopilot_s / self.scale)
 
@@ -194,6 +198,7 @@ class Manoeuvre:
             await link.close()
 
     async def _fly(self, link: Link, bar: Any) -> str:
+        """The command loop: envelope first, then the excitation, until done."""
         s = self.settings.safety
         period = 1.0 / self.settings.mavlink.tick_hz
         t0 = self._stamp()
@@ -257,6 +262,7 @@ def fly(args: argparse.Namespace, settings: Settings) -> str:
     surface = surface_of(args)
 
     async def main() -> str:
+        """Open the log, fly, report."""
         with path.open("wb") as fh:
             m = Manoeuvre(settings, plan, fh, surface, args.time_scale, args.depth_rate)
             loop = asyncio.get_running_loop()

@@ -57,6 +57,7 @@ class TickRow:
 
 
 def _num(text: str | None) -> float | None:
+    """A finite float from a CSV cell, else None."""
     if text is None or text.strip() == "":
         return None
     try:
@@ -67,6 +68,7 @@ def _num(text: str | None) -> float | None:
 
 
 def _flag(text: str | None) -> bool:
+    """A CSV boolean (1/true)."""
     return (text or "").strip().lower() in ("1", "true")
 
 

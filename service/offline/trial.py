@@ -49,6 +49,7 @@ class Trial:
     source: str = ""  # what the readers took the data from
 
     def __post_init__(self) -> None:
+        """The arrays must pair up."""
         if self.t.size != self.depth.size or self.cmd_t.size != self.cmd_pct.size:
             raise ValueError("trial arrays differ in length")
 
