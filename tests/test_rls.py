@@ -162,3 +162,27 @@ def test_tick_identifier_in_closed_loop_flags_a_buoyancy_change_and_never_adapts
     assert events[0].t > 300.0
     status = ti.status()
     assert status["drifting"] is True and status["rows"] > 1000
+
+
+def test_buffers_stay_short_through_a_long_depth_outage() -> None:
+    oi = OnlineIdentifier(IdentificationSettings(), HeaveModel())
+    t = 0.0
+    for k in range(600):  # 60 s with depth
+        t = k * 0.1
+        if k % 2 == 0:
+            oi.add_depth(t, 3.0 + 0.5 * np.sin(0.2 * t))
+        oi.add_thrust(t, 10.0 * np.sign(np.sin(0.3 * t)))
+        oi.advance(t)
+    for k in range(600, 36600):  # an hour of ticks without depth
+        t = k * 0.1
+        oi.add_thrust(t, 0.0)
+        oi.advance(t)
+    assert len(oi._thrust) < 200 and len(oi._depth) < 200
+    rows = oi.rows
+    for k in range(36600, 37200):  # depth is back: rows resume
+        t = k * 0.1
+        if k % 2 == 0:
+            oi.add_depth(t, 3.0 + 0.5 * np.sin(0.2 * t))
+        oi.add_thrust(t, 10.0 * np.sign(np.sin(0.3 * t)))
+        oi.advance(t)
+    assert oi.rows > rows + 200

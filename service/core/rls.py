@@ -39,6 +39,7 @@ POINT_WINDOW, POINT_ORDER = 7, 4  # the v|v| column's velocity differentiator
 # Online spike guard: a depth sample further than this from the line through the last two is
 # a spike (real heave cannot bend that fast); after SPIKE_RUN in a row it is a real jump.
 SPIKE_FLOOR_M, MAX_ACCEL, SPIKE_RUN = 0.25, 3.0, 3
+STALE_S = 10.0  # depth silent this long: the row schedule skips ahead
 SYMBOLS = ("α", "β", "γ", "δ")
 
 
@@ -368,6 +369,10 @@ class OnlineIdentifier:
         events: list[Event] = []
         adapted: HeaveModel | None = None
         made = False
+        if self._next is not None and now - self._next > STALE_S + 2.0 * self.half_span:
+            # depth has been silent: no row before now can be complete, skip ahead so the
+            # buffers stay short (the gap check would refuse those rows anyway)
+            self._next = math.ceil((now - 2.0 * self.half_span) / self.h) * self.h
         while (self._next is not None and self._depth
                and self._depth[-1][0] >= self._next + self.half_span):
             row = self._row(self._next)
@@ -428,6 +433,8 @@ class OnlineIdentifier:
     def _trim(self) -> None:
         """Forget samples no future row needs."""
         if self._next is None:
+            while len(self._thrust) > 1:  # no depth yet: only the thrust in force matters
+                self._thrust.popleft()
             return
         keep = self._next - self.half_span - 2.0 * self.h
         while len(self._depth) > 2 and self._depth[1][0] < keep:
