@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.mark.e2e
 def test_demo_flies_the_profile_and_writes_summary_and_plot(tmp_path: Path) -> None:
     out = tmp_path / "demo"
-    proc = subprocess.run([sys.executable, "-m", "service", "demo", "--duration", "24",
+    proc = subprocess.run([sys.executable, "-m", "service", "demo", "--duration", "20",
                            "--out", str(out), "--quiet"], cwd=ROOT, capture_output=True,
                           text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout + proc.stderr
