@@ -303,12 +303,14 @@ class _Periodic(Generic[R]):
 
     def _silent(self, t: float, rng: np.random.Generator) -> bool:
         """Whether this sample is lost to an outage window or a dropout."""
-        if any(a <= t < b for a, b in self.outages):
+        if self.outages and any(a <= t < b for a, b in self.outages):
             return True
         return self.dropout_prob > 0.0 and rng.random() < self.dropout_prob
 
     def sample(self, t: float, plant: Plant, rng: np.random.Generator) -> R | None:
         """The reading delivered at time t, or None."""
+        if not self._pipe and self._next_t is not None and t + 1e-9 < self._next_t:
+            return None  # the common case in a fast loop: nothing due, nothing in flight
         if self._due(t):
             self.samples += 1
             if self._silent(t, rng):
