@@ -213,3 +213,23 @@ def test_known_thruster_delay_and_lag_are_modelled() -> None:
     assert fit.theta[2] == pytest.approx(TRUE.gamma, rel=0.10)
     assert abs(fit.theta[3] - TRUE.delta) < 0.01
     assert fit.theta[0] == pytest.approx(TRUE.alpha, rel=0.25)
+
+
+def test_rotated_tlogs_read_as_one_flight(trial: Trial, tmp_path: Path) -> None:
+    """The recorder rotates by size: two consecutive files are one trial."""
+    mav = MavlinkSettings()
+    whole = tmp_path / "whole.tlog"
+    write_tlog(whole, trial, mav, surface_hpa=1013.0)
+    data = whole.read_bytes()
+    from protocol.recorder import read_tlog as split_records
+    records = split_records(whole)
+    half = sum(8 + len(frame) for _, frame in records[: len(records) // 2])
+    a, b = tmp_path / "f.000.tlog", tmp_path / "f.001.tlog"
+    a.write_bytes(data[:half])
+    b.write_bytes(data[half:])
+    from service.offline.logs import read_log
+    one = read_log(str(whole), mav, TlogOptions())
+    two = read_log([str(a), str(b)], mav, TlogOptions())
+    assert np.array_equal(one.t, two.t) and np.array_equal(one.depth, two.depth)
+    assert np.array_equal(one.cmd_pct, two.cmd_pct)
+    assert main(["identify", str(a), str(b)]) == 0

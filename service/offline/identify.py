@@ -31,7 +31,8 @@ UNITS = ("1/s", "1/m", "1/kg", "m/s²")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of `fathom identify`."""
-    parser.add_argument("log", nargs="?", help="trial log: .tlog or .csv (time_s,depth_m,rpm_pct)")
+    parser.add_argument("log", nargs="*", help="trial log: .tlog or .csv (time_s,depth_m,"
+                                               "rpm_pct); several = one flight's rotated files")
     parser.add_argument("--config", help="vehicle config (thruster curve, MAVLink mapping, "
                                          "the model to compare with); default: shipped Medusa")
     parser.add_argument("--json", metavar="FILE", help="write the result as JSON")
@@ -189,11 +190,11 @@ def write_model(path: str, model: HeaveModel) -> None:
 def run(args: argparse.Namespace) -> int:
     """Entry point of `fathom identify`."""
     settings = load(args.config)
-    log = args.log
+    log: list[str] = list(args.log)
     surface_hpa = args.surface_hpa
     if args.manoeuvre:
         from service.offline.manoeuvre import fly, surface_of
-        log = fly(args, settings)
+        log = [fly(args, settings)]
         surface_hpa = surface_of(args)  # read depth back as the manoeuvre saw it
     if not log:
         sys.stderr.write("fathom identify: error: give a LOG (or --manoeuvre URL)\n")
@@ -212,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
     configured = settings.vehicle.model
     print(report(ident, configured, trial.source))
     table = result_table(ident, configured.mass)
-    table["log"] = str(log)
+    table["log"] = log
     if args.json:
         Path(args.json).write_text(json.dumps(table, indent=2) + "\n", encoding="utf-8")
     if args.plot:

@@ -142,6 +142,14 @@ def pwm_to_pct(pwm: float, mav: MavlinkSettings) -> float:
 def read_tlog(path: str | os.PathLike[str], mav: MavlinkSettings, opts: TlogOptions,
               progress: bool = False) -> Trial:
     """A trial from a tlog: depth per `opts.depth_source`, thrust per `opts.thrust_source`."""
+    return read_tlogs([path], mav, opts, progress)
+
+
+def read_tlogs(paths: list[str | os.PathLike[str]], mav: MavlinkSettings, opts: TlogOptions,
+               progress: bool = False) -> Trial:
+    """One trial from consecutive tlogs (the recorder's rotated files), times from the start."""
+    name = Path(paths[0]).name + (f" (+{len(paths) - 1})" if len(paths) > 1 else "")
+    path = name
     pressures: list[tuple[float, float]] = []
     t_dep: list[float] = []
     dep: list[float] = []
@@ -178,13 +186,14 @@ def read_tlog(path: str | os.PathLike[str], mav: MavlinkSettings, opts: TlogOpti
     handlers["MANUAL_CONTROL"] = lambda m, t: add("manual_control", t, (500.0 - m.z) / 5.0)
     handlers["SERVO_OUTPUT_RAW"] = lambda m, t: add(
         "servo", t, pwm_to_pct(float(getattr(m, servo, mav.pwm_neutral)), mav))
-    for msg in iter_tlog(path, progress):
-        h = handlers.get(msg.get_type())
-        if h is None:
-            continue
-        if opts.system_id is not None and msg.get_srcSystem() != opts.system_id:
-            continue
-        h(msg, float(getattr(msg, "_timestamp", 0.0)))
+    for one in paths:
+        for msg in iter_tlog(one, progress):
+            h = handlers.get(msg.get_type())
+            if h is None:
+                continue
+            if opts.system_id is not None and msg.get_srcSystem() != opts.system_id:
+                continue
+            h(msg, float(getattr(msg, "_timestamp", 0.0)))
     if opts.depth_source == "pressure":
         if not pressures:
             raise LogError(f"{path}: no SCALED_PRESSURE2 messages (try --depth-source)")
@@ -200,18 +209,30 @@ def read_tlog(path: str | os.PathLike[str], mav: MavlinkSettings, opts: TlogOpti
                            "commands (try --thrust-source servo)")
         kind = present[0]
     t_cmd, cmd = cmds[kind]
-    trial = _trial(t_dep, dep, t_cmd, cmd, f"tlog {Path(path).name} ({opts.depth_source}, "
-                                           f"{kind})", collapse=True)
+    trial = _trial(t_dep, dep, t_cmd, cmd, f"tlog {name} ({opts.depth_source}, {kind})",
+                   collapse=True)
     t0 = min(float(trial.t[0]), float(trial.cmd_t[0]))  # times from the log's start
     return Trial(trial.t - t0, trial.depth, trial.cmd_t - t0, trial.cmd_pct, trial.source)
 
 
-def read_log(path: str | os.PathLike[str], mav: MavlinkSettings, opts: TlogOptions,
-             progress: bool = False) -> Trial:
-    """A trial from a `.tlog` or a `.csv` (by extension; anything else is tried as a tlog)."""
-    p = Path(path)
-    if not p.exists():
-        raise LogError(f"{p}: no such file")
-    if p.suffix.lower() == ".csv":
-        return read_csv(p)
-    return read_tlog(p, mav, opts, progress)
+def read_log(path: str | os.PathLike[str] | list[str], mav: MavlinkSettings,
+             opts: TlogOptions, progress: bool = False) -> Trial:
+    """A trial from one or more `.tlog`s or `.csv`s (by extension; anything else is tried as
+    a tlog); several files are one flight in order (rotated recordings)."""
+    paths = [Path(p) for p in (path if isinstance(path, list) else [path])]
+    for p in paths:
+        if not p.exists():
+            raise LogError(f"{p}: no such file")
+    csvs = [p.suffix.lower() == ".csv" for p in paths]
+    if all(csvs):
+        parts = [read_csv(p) for p in paths]
+        if len(parts) == 1:
+            return parts[0]
+        return Trial(np.concatenate([t.t for t in parts]),
+                     np.concatenate([t.depth for t in parts]),
+                     np.concatenate([t.cmd_t for t in parts]),
+                     np.concatenate([t.cmd_pct for t in parts]),
+                     f"csv {paths[0].name} (+{len(paths) - 1})")
+    if any(csvs):
+        raise LogError("give either tlogs or CSVs, not both")
+    return read_tlogs([str(p) for p in paths], mav, opts, progress)

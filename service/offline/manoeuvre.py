@@ -256,7 +256,10 @@ def surface_of(args: argparse.Namespace) -> float:
 def fly(args: argparse.Namespace, settings: Settings) -> str:
     """Fly the manoeuvre the options describe; returns the tlog written."""
     plan = plan_from(args)
-    path = Path(args.log or time.strftime("ident-%Y%m%d-%H%M%S.tlog", time.gmtime()))
+    if len(args.log) > 1:
+        raise ConfigError("--manoeuvre records one LOG; got several")
+    path = Path(args.log[0] if args.log else
+                time.strftime("ident-%Y%m%d-%H%M%S.tlog", time.gmtime()))
     if not math.isfinite(args.time_scale) or args.time_scale <= 0:
         raise ConfigError(f"--time-scale: got {args.time_scale!r}; expected > 0")
     surface = surface_of(args)
