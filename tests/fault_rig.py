@@ -29,7 +29,7 @@ os.environ["MAVLINK20"] = "1"  # before any pymavlink dialect import (LIBRARIES.
 from pymavlink import mavutil
 
 ROOT = Path(__file__).resolve().parent.parent
-FAULT_AT = 24.0  # SITL seconds: every rig is engaged and settled well before this
+FAULT_AT = 20.0  # SITL seconds: every rig is engaged and settled well before this
 RUN_FOR = FAULT_AT + 14.0  # SITL seconds each rig lives
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_CHANGE_ALTITUDE = 186

@@ -38,8 +38,8 @@ from service.core.tick import ControlCore, TickInputs
 from service.core.types import Measurement, Setpoint
 
 FRAMES_PER_LINK = 50_000
-FUZZ_S = 25.0  # wall seconds the fuzz is spread over (both links at once)
-SETTLE_S = 14.0  # SITL seconds before the fuzz starts
+FUZZ_S = 15.0  # wall seconds the fuzz is spread over (both links at once)
+SETTLE_S = 8.0  # SITL seconds before the fuzz starts
 TARGET_M = 4.0
 ABSURD = [math.nan, math.inf, -math.inf, 1e30, -1e30, 3.4e38, -3.4e38]  # no valid value
 BIG_INTS = [0, 1, 2**15 - 1, 2**16 - 1, 2**31 - 1, -(2**31)]

@@ -27,7 +27,7 @@ the vehicle or the operator's screen chatter:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from config.settings import SafetySettings
 from config.vehicle import HeaveModel, ThrusterCurve
@@ -134,13 +134,15 @@ class Envelope:
         if view.faults & Reason.GCS_LOST:
             return "ground station still lost", False
         resume = self._surf.active or self._gcs.action_latched
+        had = self.latched()
         self._surf = _Surfacing()
         self._gcs = _Gcs(lost=False)
         est = view.estimate
         if self._clear.active and est is not None and est.altitude is not None \
                 and est.altitude >= self.settings.min_altitude_m:
             self._clear = _Clearance()
-        self._notice("ack", "acknowledged: envelope latches cleared", 5)
+        if had:
+            self._notice("ack", "acknowledged: " + ", ".join(Reason.names(had)), 5)
         return None, resume
 
     def latched(self) -> int:
@@ -181,8 +183,7 @@ class Envelope:
 
     def _directive(self, d: Directive) -> Directive:
         notices, self._notices = tuple(self._notices), []
-        return Directive(d.reasons, d.target, d.thrust, d.thrust_lo, d.thrust_hi,
-                         d.restart_reference, notices)
+        return replace(d, notices=notices)
 
     def _surface(self, est: Estimate) -> float | None:
         """Max-depth rule: the climb thrust while surfacing, 0 (neutral) after it, or None."""
