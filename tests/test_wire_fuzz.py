@@ -15,6 +15,7 @@ true depth must stay where it was.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import itertools
 import math
@@ -187,6 +188,8 @@ class FuzzProxy:
                 service, _ = self.listener.accept()
             except TimeoutError:
                 continue
+            except OSError:  # closed by close()
+                return
             try:
                 sitl = socket.create_connection(("127.0.0.1", self.sitl_port), timeout=2)
             except OSError:
@@ -225,8 +228,11 @@ class FuzzProxy:
                 size = buf[1] + 12 + (13 if buf[2] & 1 else 0)
                 if len(buf) < size:
                     break
-                with self.lock:
-                    service.sendall(buf[:size])
+                try:
+                    with self.lock:
+                        service.sendall(buf[:size])
+                except OSError:  # the service went away (or close())
+                    return
                 self.forwarded += 1
                 buf = buf[size:]
             if buf and buf[0] != 0xFD:  # not a v2 start: resynchronise (never happens)
@@ -237,7 +243,7 @@ class FuzzProxy:
         """Send one fuzz chunk to the service between two whole frames."""
         s = self.to_service
         if s is not None:
-            with self.lock:
+            with self.lock, contextlib.suppress(OSError):  # a reconnecting service
                 s.sendall(chunk)
 
     def close(self) -> None:
