@@ -84,10 +84,33 @@ restart_or_start() {
     fi
 }
 
+# Refuse to switch to a release that rejects the config (it would crash-loop).
+check_config() {
+    if [ "$DRY" = 1 ]; then
+        show "check that $CONF loads with $(basename "$1")"
+        return 0
+    fi
+    "$1/bin/python" -I -c '
+import sys
+from config.load import load
+try:
+    load(sys.argv[1])
+except Exception as exc:
+    sys.exit(f"install.sh: {exc}")' "$CONF" \
+        || { echo "install.sh: $CONF does not load with $(basename "$1"); not switching" >&2
+             exit 1; }
+}
+
+if [ "$DRY" = 0 ] && [ -z "$ROOT" ] && [ "$(id -u)" != 0 ]; then
+    echo "install.sh: installing into / needs root (sudo), or use --root DIR / --dry-run" >&2
+    exit 1
+fi
+
 if [ "$ROLLBACK" = 1 ]; then
     [ -L "$OPT/previous" ] || { echo "install.sh: no previous release to roll back to" >&2; exit 1; }
     prev=$(readlink "$OPT/previous"); cur=$(readlink "$OPT/venv")
     say "rolling back: $(basename "$cur") -> $(basename "$prev")"
+    if [ -e "$CONF" ]; then check_config "$prev"; fi
     run ln -sfn "$prev" "$OPT/venv"
     run ln -sfn "$cur" "$OPT/previous"
     restart_or_start
@@ -100,11 +123,20 @@ fi
 WORK=$(mktemp -d)
 trap 'rm -rf "$WORK"' EXIT
 
+# pip runs from the interpreter when it has one, else from a scratch venv (ensurepip): stock
+# Debian and Raspberry Pi OS ship python3-venv without python3-pip.
+PIP_PY="$PY"
+if ! "$PY" -m pip --version >/dev/null 2>&1; then
+    say "$PY has no pip: using a scratch venv's"
+    run "$PY" -m venv "$WORK/pip"
+    PIP_PY="$WORK/pip/bin/python"
+fi
+
 # 1. The wheel: built from a clean copy of the source tree (keeps build/ out of the checkout).
 if [ -z "$WHEEL" ]; then
     say "building the wheel from $SRC"
     if [ "$DRY" = 1 ]; then
-        printf '+ %s\n' "$PY -m pip wheel . --no-deps -w $WORK/dist (in a copy of $SRC)"
+        printf '+ %s\n' "$PIP_PY -m pip wheel . --no-deps -w $WORK/dist (in a copy of $SRC)"
         WHEEL="$WORK/dist/fathom-<version>-py3-none-any.whl"
     else
         mkdir -p "$WORK/src" "$WORK/dist"
@@ -112,7 +144,7 @@ if [ -z "$WHEEL" ]; then
             --exclude='*.egg-info' --exclude=__pycache__ --exclude=.venv --exclude=.pytest_cache \
             --exclude=.mypy_cache --exclude=.ruff_cache --exclude=.hypothesis -cf - . \
             | tar -C "$WORK/src" -xf -
-        (cd "$WORK/src" && "$PY" -m pip wheel . --no-deps -q -w "$WORK/dist")
+        (cd "$WORK/src" && "$PIP_PY" -m pip wheel . --no-deps -q -w "$WORK/dist")
         WHEEL=$(ls "$WORK"/dist/fathom-*.whl)
     fi
 fi
@@ -145,7 +177,9 @@ if [ -f "$SYSUSERS" ] && cmp -s "$SRC/deploy/fathom.sysusers" "$SYSUSERS"; then
 else
     run install -D -m 0644 "$SRC/deploy/fathom.sysusers" "$SYSUSERS"
 fi
-if command -v systemd-sysusers >/dev/null; then
+if [ -n "$ROOT" ] && { [ "$(id -u)" != 0 ] || ! command -v systemd-sysusers >/dev/null; }; then
+    say "the fathom user is created when the staged system boots (systemd-sysusers.service)"
+elif command -v systemd-sysusers >/dev/null; then
     if [ -n "$ROOT" ]; then
         run systemd-sysusers --root="$ROOT" "$SYSUSERS"
     else
@@ -172,12 +206,12 @@ else
     if [ "$NODEPS" = 1 ]; then pip_opts+=(--no-deps); fi
     if [ -n "$WHEELS" ]; then pip_opts+=(--no-index --find-links "$WHEELS"); fi
     run rm -rf "$REL"  # a release without .complete is an interrupted install
-    if "$PY" -m pip --python "$PY" --version >/dev/null 2>&1; then
+    if "$PIP_PY" -m pip --python "$PY" --version >/dev/null 2>&1; then
         # pip >= 22.3 installs into another interpreter: the release needs no pip of its own
         # (releases are immutable; a change is a new release), and skipping ensurepip is
         # most of a venv's creation time on a slow board.
         run "$PY" -m venv --without-pip "${venv_opts[@]}" "$REL"
-        pip=("$PY" -m pip --python "$REL/bin/python")
+        pip=("$PIP_PY" -m pip --python "$REL/bin/python")
     else
         run "$PY" -m venv "${venv_opts[@]}" "$REL"
         pip=("$REL/bin/python" -m pip)
@@ -196,19 +230,7 @@ else
     run install -m 0640 "$SRC/deploy/fathom.toml.example" "$CONF"
     if [ -n "$OWNER" ]; then run chgrp "${OWNER#*:}" "$CONF"; fi
 fi
-# Refuse to switch to a release that rejects the running config (it would crash-loop).
-if [ "$DRY" = 0 ]; then
-    "$REL/bin/python" -I -c '
-import sys
-from config.load import load
-try:
-    load(sys.argv[1])
-except Exception as exc:
-    sys.exit(f"install.sh: {exc}")' "$CONF" \
-        || { echo "install.sh: $CONF does not load with $RELEASE; not switching" >&2; exit 1; }
-else
-    printf '+ %s\n' "check that $CONF loads with $RELEASE"
-fi
+check_config "$REL"
 
 # 6. Switch: venv -> this release, previous -> the one before (for --rollback); prune others.
 cur=""

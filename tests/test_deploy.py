@@ -86,40 +86,53 @@ INSTALL_OPTS = ("--system-site-packages", "--no-deps", "--python", sys.executabl
 
 
 @pytest.fixture(scope="module")
-def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The checkout's wheel, built as install.sh builds it (a clean copy, pip wheel)."""
-    base = tmp_path_factory.mktemp("wheel")
-    tar_path = base / "src.tar"
+def snapshot(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A frozen copy of the checkout: others edit the shared tree while these tests run, and
+    the idempotence check needs two builds of the very same source."""
+    dest = tmp_path_factory.mktemp("snapshot")
+    tar_path = dest.parent / f"{dest.name}.tar"
     with tarfile.open(tar_path, "w") as tar:
-        for name in ("pyproject.toml", "README.md", "config", "service", "protocol", "sim"):
+        for name in ("pyproject.toml", "README.md", "constraints.txt", "config", "service",
+                     "protocol", "sim", "deploy", "docs/deploy.md"):
             tar.add(REPO / name, arcname=name,
                     filter=lambda t: None if "__pycache__" in t.name else t)
     with tarfile.open(tar_path) as tar:
-        tar.extractall(base / "src", filter="tar")
-    _sh(sys.executable, "-m", "pip", "wheel", base / "src", "--no-deps", "-q", "-w", base)
-    return next(base.glob("fathom-*.whl"))
+        tar.extractall(dest, filter="tar")
+    return dest
 
 
 @pytest.fixture(scope="module")
-def installed(tmp_path_factory: pytest.TempPathFactory, wheel: Path) -> tuple[Path, str]:
+def wheel(tmp_path_factory: pytest.TempPathFactory, snapshot: Path) -> Path:
+    """The snapshot's wheel, built as install.sh builds it (pip wheel --no-deps)."""
+    out = tmp_path_factory.mktemp("wheel")
+    build = out / "src"
+    shutil.copytree(snapshot, build)  # pip may leave build/ and *.egg-info behind
+    _sh(sys.executable, "-m", "pip", "wheel", build, "--no-deps", "-q", "-w", out)
+    return next(out.glob("fathom-*.whl"))
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory: pytest.TempPathFactory, snapshot: Path,
+              wheel: Path) -> tuple[Path, str]:
     """One real install into a temporary root: a release venv, the wheel, the unit, the
     config; dependencies come from the host's site-packages to keep it within seconds."""
     root = tmp_path_factory.mktemp("root")
-    return root, _sh(DEPLOY / "install.sh", "--root", root, "--wheel", wheel,
+    return root, _sh(snapshot / "deploy/install.sh", "--root", root, "--wheel", wheel,
                      *INSTALL_OPTS).stdout
 
 
-def _pin_bump(dest: Path) -> Path:
+def _pin_bump(snapshot: Path, dest: Path) -> Path:
     """install.sh and friends with a changed constraints.txt: a dependency-pin upgrade."""
     (dest / "docs").mkdir(parents=True)
-    shutil.copytree(DEPLOY, dest / "deploy")
-    shutil.copy(REPO / "docs/deploy.md", dest / "docs/deploy.md")
-    pins = (REPO / "constraints.txt").read_text()
+    shutil.copytree(snapshot / "deploy", dest / "deploy")
+    shutil.copy(snapshot / "docs/deploy.md", dest / "docs/deploy.md")
+    pins = (snapshot / "constraints.txt").read_text()
     (dest / "constraints.txt").write_text(pins + "# upgrade test: pins revised\n")
     return dest / "deploy/install.sh"
 
 
-def test_real_install_into_a_temporary_root(installed: tuple[Path, str]) -> None:
+def test_real_install_into_a_temporary_root(installed: tuple[Path, str],
+                                            snapshot: Path) -> None:
     root, _out = installed
     venv = root / "opt/fathom/venv"
     assert venv.is_symlink()
@@ -131,14 +144,15 @@ def test_real_install_into_a_temporary_root(installed: tuple[Path, str]) -> None
     where = _sh(venv / "bin/python", "-c", "import service; print(service.__file__)").stdout
     assert Path(where.strip()).resolve().is_relative_to(release)  # the wheel's, not the checkout
     conf = root / "etc/fathom/fathom.toml"
-    assert conf.read_text() == (DEPLOY / "fathom.toml.example").read_text()
+    assert conf.read_text() == (snapshot / "deploy/fathom.toml.example").read_text()
     assert (conf.stat().st_mode & 0o777) == 0o640
-    assert (root / "etc/systemd/system/fathom.service").read_text() == UNIT.read_text()
+    assert (root / "etc/systemd/system/fathom.service").read_text() == \
+        (snapshot / "deploy/fathom.service").read_text()
     wants = root / "etc/systemd/system/multi-user.target.wants/fathom.service"
     assert os.readlink(wants) == "/etc/systemd/system/fathom.service"
     for d in ("var/lib/fathom", "var/log/fathom"):
         assert ((root / d).stat().st_mode & 0o777) == 0o750
-    if shutil.which("systemd-sysusers"):
+    if shutil.which("systemd-sysusers") and os.geteuid() == 0:
         assert re.search(r"^fathom:x:\d+:\d+:", (root / "etc/passwd").read_text(), re.M)
 
 
@@ -167,12 +181,12 @@ def test_security_exposure_is_at_most_2_5() -> None:
 
 
 def test_second_run_is_idempotent_and_keeps_the_operators_config(
-        installed: tuple[Path, str]) -> None:
+        installed: tuple[Path, str], snapshot: Path) -> None:
     root, _out = installed
     conf = root / "etc/fathom/fathom.toml"
     conf.write_text(conf.read_text().replace('name = "medusa"', 'name = "medusa-2"'))
     releases = sorted((root / "opt/fathom/releases").iterdir())
-    out = _sh(DEPLOY / "install.sh", "--root", root, *INSTALL_OPTS).stdout  # builds the wheel
+    out = _sh(snapshot / "deploy/install.sh", "--root", root, *INSTALL_OPTS).stdout  # builds
     assert "building the wheel" in out
     assert "already installed" in out and "already current" in out  # same content, same name
     assert "keeping existing" in out and "unit unchanged" in out
@@ -181,10 +195,10 @@ def test_second_run_is_idempotent_and_keeps_the_operators_config(
 
 
 def test_upgrade_keeps_the_previous_release_and_rollback_returns_to_it(
-        installed: tuple[Path, str], wheel: Path, tmp_path: Path) -> None:
+        installed: tuple[Path, str], snapshot: Path, wheel: Path, tmp_path: Path) -> None:
     root, _out = installed
     first = (root / "opt/fathom/venv").resolve()
-    _sh(_pin_bump(tmp_path / "src"), "--root", root, "--wheel", wheel, *INSTALL_OPTS)
+    _sh(_pin_bump(snapshot, tmp_path / "src"), "--root", root, "--wheel", wheel, *INSTALL_OPTS)
     second = (root / "opt/fathom/venv").resolve()
     assert second != first
     assert (second / "constraints.txt").read_text().endswith("pins revised\n")
@@ -195,14 +209,14 @@ def test_upgrade_keeps_the_previous_release_and_rollback_returns_to_it(
 
 
 def test_an_upgrade_that_rejects_the_config_does_not_switch(
-        installed: tuple[Path, str], wheel: Path, tmp_path: Path) -> None:
+        installed: tuple[Path, str], snapshot: Path, wheel: Path, tmp_path: Path) -> None:
     root, _out = installed
     current = (root / "opt/fathom/venv").resolve()
     conf = root / "etc/fathom/fathom.toml"
     good = conf.read_text()
     conf.write_text(good + "\n[observer]\nno_such_key = 1\n")
     try:
-        result = _sh(_pin_bump(tmp_path / "src"), "--root", root, "--wheel", wheel,
+        result = _sh(_pin_bump(snapshot, tmp_path / "src"), "--root", root, "--wheel", wheel,
                      *INSTALL_OPTS, check=False)
         assert result.returncode == 1
         assert "observer.no_such_key: unknown key" in result.stderr
