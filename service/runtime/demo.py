@@ -184,6 +184,7 @@ async def fly(args: argparse.Namespace, out: Path) -> tuple[Path, list[Segment],
         m = await _wait_text(out / "sitl.log", r"ready on tcpin:127\.0\.0\.1:(\d+)",
                              START_TIMEOUT_S)
         port = int(m.group(1))
+        (out / "sitl-start").write_text(f"{time.time():.3f}\n")  # SITL t = 0, ±0.1 s
         gcs_port = free_udp_port()
         g.gcs = await open_link(f"udpin:127.0.0.1:{gcs_port}", source_system=255,
                                 source_component=190, on_message=g.on_message)
@@ -293,14 +294,38 @@ def read_ticks(path: Path, wall_start: float) -> list[dict[str, float]]:
     return rows
 
 
-def summarize(rows: list[dict[str, float]], segments: list[Segment]) -> list[str]:
-    """Tracking metrics per profile point: reach time, overshoot, RMS to the filtered
-    reference, steady peak-to-peak, thrust use (from the service's own measurements)."""
+def add_truth(rows: list[dict[str, float]], out: Path, wall_start: float) -> bool:
+    """Give each tick row the SITL's true depth/altitude at that moment (`true_depth_m`,
+    `true_altitude_m`), from `sitl-truth.csv` (100 Hz) and the SITL's start time."""
+    import bisect
+
+    try:
+        t0 = float((out / "sitl-start").read_text()) - wall_start
+        with (out / "sitl-truth.csv").open() as fh:
+            truth = [(float(r["t_s"]) + t0, _num(r["depth_m"]), _num(r["altitude_m"]))
+                     for r in csv.DictReader(fh) if r.get("armed") is not None]
+    except (OSError, ValueError, KeyError):
+        return False
+    if not truth:
+        return False
+    times = [x[0] for x in truth]
+    for r in rows:
+        i = min(bisect.bisect_left(times, r["t"]), len(truth) - 1)
+        r["true_depth_m"], r["true_altitude_m"] = truth[i][1], truth[i][2]
+    return True
+
+
+def summarize(rows: list[dict[str, float]], segments: list[Segment],
+              truth: bool = True) -> list[str]:
+    """Tracking metrics per profile point, of the SITL's true depth/altitude (the service's
+    measurements when there is no truth): reach time, overshoot, RMS to the filtered
+    reference, steady peak-to-peak, thrust use."""
     lines = ["| step | target | reached (±10 cm) | overshoot | RMS to filtered ref | "
              "steady p-p (last 30 %) | mean |u| |",
              "|---|---|---|---|---|---|---|"]
     for seg in segments:
-        key = "altitude_m" if seg.frame == "altitude" else "depth_m"
+        key = ("true_" if truth else "") + ("altitude_m" if seg.frame == "altitude"
+                                             else "depth_m")
         rs = [r for r in rows if seg.t0 <= r["t"] < seg.t1 and r["engaged"] == 1.0
               and math.isfinite(r.get(key, math.nan))]
         if not rs:
@@ -400,8 +425,10 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.write("fathom demo: interrupted\n")
         return 130
     rows = read_ticks(ticks, wall_start)
+    truth = add_truth(rows, out, wall_start)
+    print(f"\ntracking of the {'true (SITL)' if truth else 'measured'} depth and altitude:")
     print()
-    print("\n".join(summarize(rows, segments)))
+    print("\n".join(summarize(rows, segments, truth)))
     png = plot(rows, segments, Path(args.plot) if args.plot else out / "demo.png")
     print(f"\nplot: {png}\nrecordings: {out / 'recordings'} (tlog + tick CSV)\n"
           f"logs: {out / 'service.log'}, {out / 'sitl.log'}")
