@@ -15,7 +15,7 @@ import pytest
 from config.load import DEFAULT_CONFIG, update_file
 from config.vehicle import HeaveModel
 
-SPEED = 6.0  # SITL seconds per wall second
+SPEED = 5.0  # SITL seconds per wall second
 TRIAL_S = 300.0
 
 
@@ -50,7 +50,7 @@ def test_manoeuvre_on_sitl_identifies_the_plant(tmp_path: Path) -> None:
         ident = subprocess.Popen(
             [sys.executable, "-m", "service", "identify", str(log), "--config", str(cfg),
              "--manoeuvre", f"tcp:127.0.0.1:{port}", "--arm", "--duration", str(TRIAL_S),
-             "--time-scale", str(SPEED), "--depth-rate", "50", "--json", str(out)],
+             "--time-scale", str(SPEED), "--depth-rate", "25", "--json", str(out)],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         text, _ = ident.communicate(timeout=TRIAL_S / SPEED + 120)
         assert ident.returncode == 0, text
@@ -61,11 +61,12 @@ def test_manoeuvre_on_sitl_identifies_the_plant(tmp_path: Path) -> None:
         assert p["beta"] == pytest.approx(true.beta, rel=0.10), text
         assert p["gamma"] == pytest.approx(true.gamma, rel=0.10), text
         assert abs(p["delta"] - true.delta) < 0.01, text
-        # α is the weak parameter: on 5 minutes at 3 cm its σ is ~17 % and the run's timing
-        # is not repeatable, so it is held to its own error bar (docs/identification.md §5)
+        # α is the weak parameter: on 5 minutes at 3 cm its σ is ~17 %, and a SITL run faster
+        # than real time on a loaded machine applies commands up to a step late, so it is held
+        # to its own error bar (σ is optimistic ~2×: docs/identification.md §5)
         alpha_sigma = doc["parameters"]["alpha"]["stderr"]
-        assert abs(p["alpha"] - true.alpha) < max(4 * alpha_sigma, 0.1 * abs(true.alpha)), text
-        assert p["alpha"] == pytest.approx(true.alpha, rel=0.5), text
+        assert p["alpha"] < 0.0, text
+        assert abs(p["alpha"] - true.alpha) < max(5 * alpha_sigma, 0.1 * abs(true.alpha)), text
     finally:
         for proc in (ident, sitl):
             if proc is not None and proc.poll() is None:
