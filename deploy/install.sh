@@ -117,6 +117,7 @@ if [ "$ROLLBACK" = 1 ]; then
     exit 0
 fi
 
+PY=$(command -v "$PY") || { echo "install.sh: no interpreter $PY" >&2; exit 1; }
 "$PY" -c 'import sys; sys.exit(sys.version_info < (3, 11))' \
     || { echo "install.sh: $PY is older than Python 3.11" >&2; exit 1; }
 

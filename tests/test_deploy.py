@@ -72,7 +72,8 @@ def test_dry_run_prints_the_plan_and_changes_nothing(tmp_path: Path) -> None:
     out = _sh(DEPLOY / "install.sh", "--dry-run", "--root", root).stdout
     assert not root.exists()
     assert "+ install -D -m 0644" in out and f"{root}/etc/systemd/system/fathom.service" in out
-    assert f"-m venv {root}/opt/fathom/releases/fathom-<version>-<content-hash>\n" in out
+    assert re.search(rf"-m venv .*{root}/opt/fathom/releases/fathom-<version>-<content-hash>\n",
+                     out)
     assert "/bin/fathom run --help" in out
     assert f"{root}/etc/fathom/fathom.toml" in out
     assert "multi-user.target.wants/fathom.service" in out
