@@ -41,7 +41,7 @@ def test_unit_is_notify_watchdog_restart_and_hardened() -> None:
     d = _unit_directives(UNIT.read_text(encoding="utf-8"))
     assert d["Type"] == ["notify"] and d["NotifyAccess"] == ["main"]
     assert float(d["WatchdogSec"][0]) > 0
-    assert d["Restart"] == ["on-failure"]
+    assert d["Restart"] == ["on-failure"] and d["RestartPreventExitStatus"] == ["2"]
     assert "StartLimitIntervalSec" in d and "StartLimitBurst" in d
     assert d["ExecReload"] == ["/bin/kill -HUP $MAINPID"]
     assert d["ExecStart"][0].startswith("/opt/fathom/venv/bin/fathom run --config "
