@@ -74,10 +74,18 @@ class Proc:
         return self.popen.returncode
 
 
-def start_sitl(tmp: Path, *extra: str, name: str = "sitl") -> tuple[Proc, int, Path]:
-    """`fathom sitl` on tcpin:127.0.0.1:<free port>; (process, port, truth CSV)."""
+def free_tcp_port() -> int:
+    """A TCP port free right now on 127.0.0.1 (for a server started after its client)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def start_sitl(tmp: Path, *extra: str, name: str = "sitl", port: int = 0
+               ) -> tuple[Proc, int, Path]:
+    """`fathom sitl` on tcpin:127.0.0.1:<port, or a free one>; (process, port, truth CSV)."""
     truth = tmp / f"{name}-truth.csv"
-    proc = Proc(["sitl", "--endpoint", "tcpin:127.0.0.1:0", "--truth-file", str(truth),
+    proc = Proc(["sitl", "--endpoint", f"tcpin:127.0.0.1:{port}", "--truth-file", str(truth),
                  *extra], tmp / f"{name}.log")
     try:
         m = wait_for(lambda: re.search(r"ready on tcpin:127\.0\.0\.1:(\d+)", proc.text()),

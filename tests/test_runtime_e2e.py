@@ -17,6 +17,7 @@ from runtime_harness import (
     MAV_FRAME_LOCAL_NED,
     Gcs,
     Proc,
+    free_tcp_port,
     sitl_command,
     start_service,
     start_sitl,
@@ -31,7 +32,7 @@ from protocol.recorder import read_tlog
 pytestmark = pytest.mark.e2e
 
 MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
-ARM_DISARM, SET_MODE, CHANGE_ALTITUDE, CALIBRATION, REBOOT = 400, 176, 186, 241, 246
+ARM_DISARM, SET_MODE, CHANGE_ALTITUDE, CALIBRATION = 400, 176, 186, 241
 ACCEPTED, TEMPORARILY_REJECTED = 0, 1
 HOLD_BAND_M = 0.05
 
@@ -127,15 +128,20 @@ def test_depth_steps_kill_restart_reacquire(tmp_path: Path) -> None:
 
 def test_autopilot_reboot_rates_requested_again(tmp_path: Path) -> None:
     state = tmp_path / "state"
-    sitl, port, _ = start_sitl(tmp_path)
     gcs = Gcs()
-    procs: list[Proc] = [sitl]
+    procs: list[Proc] = []
     try:
+        # The service first (its tcp: link retries), then the SITL with the reboot fault at
+        # 8 s of its own time — by then the service is connected and has asked for rates.
+        port = free_tcp_port()
         svc = start_service(tmp_path, port, gcs.port, state)
         procs.append(svc)
+        wait_for(gcs.heartbeat_191, 60, what="the service up")
+        sitl, _, _ = start_sitl(tmp_path, "--fault", "reboot@8+3", port=port)
+        procs.append(sitl)
         wait_for(lambda: any(t.startswith("ready") for t in gcs.texts()), 60,
                  what="the service ready")
-        assert sitl_command(port, REBOOT, 1) == ACCEPTED  # down 2 s, back with defaults
+        assert "rebooting" not in sitl.text(), "service too slow: ready after the fault"
         wait_for(lambda: "booted" in sitl.text(), 60, 0.1, "the SITL reboot")
         t_boot = time.time()
         wait_for(lambda: any("autopilot" in t and "rates" in t for t in gcs.texts()), 30,
