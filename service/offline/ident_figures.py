@@ -3,6 +3,7 @@ service.offline.ident_figures [OUTDIR]` (default docs/img). Deterministic (fixed
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
@@ -131,8 +132,9 @@ def main(argv: list[str] | None = None) -> int:
         f"{p}={fit.theta[i]:.5g}±{fit.stderr[i]:.2g} (true {theta_of(TRUE)[i]:.5g})"
         for i, p in enumerate(PARAMS)), f"; identify took {cost * 1000:.0f} ms")
     print("rls events:", rls_figure(outdir / "ident-rls.png"))
-    print("rls convergence (α within 35 %, β, γ within 10 %, δ within 0.01):",
-          convergence_time())
+    print("rls convergence (β, γ within 10 %, δ within 0.01):",
+          convergence_time(tol_alpha=math.inf))
+    print("rls convergence (and α within 35 %):", convergence_time())
     print("| trial | noise | α median / worst | β | γ | δ (m/s²) |")
     for dur, noise in ((300.0, 0.02), (600.0, 0.02), (600.0, 0.03)):
         print(accuracy_table(duration_s=dur, noise_m=noise))
