@@ -235,3 +235,34 @@ def test_sighup_reload_keeps_command_line_overrides(tmp_path: Path) -> None:
     assert rt.core.settings.controllers.precise.kp == 0.4  # the file's change applied
     assert rt.core.settings.safety.max_depth_m == 12.0  # --set still wins
     assert any(m.text.startswith("reloaded:") for m in rt.gcs.of("STATUSTEXT"))
+
+
+def test_commands_on_either_link_and_plugged_handlers(tmp_path: Path) -> None:
+    loop = Loop(tmp_path)
+    gcs_mav = new_mavlink(255, 190)
+
+    def from_gcs(msg: Any) -> Any:
+        msg.pack(gcs_mav)
+        return msg
+
+    # a ground station behind the autopilot's router: the ACK goes back on that link
+    loop.rt._on_autopilot(from_gcs(gcs_mav.command_long_encode(1, 191, 176, 0, 1, 1, 0, 0, 0,
+                                                               0, 0)))
+    [ack] = loop.ap.of("COMMAND_ACK")
+    assert ack.command == 176 and ack.result == 0 and int(loop.rt.core.mode) == 1
+    seen: list[str] = []
+
+    def param_set(msg: Any, now: float) -> bool:
+        seen.append(msg.get_type())
+        return True
+
+    def broken(msg: Any, now: float) -> bool:
+        raise ValueError("bug in a microservice")
+
+    loop.rt.on_message("PARAM_SET", param_set)
+    loop.rt.on_message("PARAM_REQUEST_LIST", broken)
+    loop.rt._on_gcs(from_gcs(gcs_mav.param_set_encode(1, 191, b"FTH_X", 1.0, 9)))
+    loop.rt._on_gcs(from_gcs(gcs_mav.param_request_list_encode(1, 191)))
+    assert seen == ["PARAM_SET"]
+    assert loop.rt.handler_errors == 1 and not loop.rt.faults  # counted, no failsafe
+    assert loop.rt.gcs_last_heard == loop.t
