@@ -233,3 +233,9 @@ def test_rotated_tlogs_read_as_one_flight(trial: Trial, tmp_path: Path) -> None:
     assert np.array_equal(one.t, two.t) and np.array_equal(one.depth, two.depth)
     assert np.array_equal(one.cmd_pct, two.cmd_pct)
     assert main(["identify", str(a), str(b)]) == 0
+
+
+def test_a_reversed_thrust_sign_is_called_unphysical(trial: Trial) -> None:
+    flipped = Trial(trial.t, trial.depth, trial.cmd_t, -trial.cmd_pct)
+    ident = identify_trial(flipped, CURVE, Options())
+    assert any("unphysical" in w for w in ident.warnings)

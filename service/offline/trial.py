@@ -247,9 +247,13 @@ def excitation_warnings(fit: Fit, h: npt.NDArray[np.float64]) -> list[str]:
             out.append(f"{SYMBOLS[i]} poorly determined: standard error {100 * rel:.0f} % "
                        "of its value")
     a, b, g, _ = fit.theta
-    if a > 0.0 or b > 0.0 or g <= 0.0:
+    sa, sb, sg, _ = 2.0 * fit.stderr
+    if a > sa or b > sb or g <= -sg:
         out.append("unphysical result (α, β must be ≤ 0, γ > 0): the log does not fit the "
                    "model (wrong thrust source or sign?)")
+    elif a > 0.0 or b > 0.0:
+        out.append("a drag term came out positive but within 2σ of zero: not determined by "
+                   "this trial (closed-loop holds rarely determine α)")
     return out
 
 
