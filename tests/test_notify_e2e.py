@@ -162,6 +162,8 @@ def test_ready_watchdog_stall_reload_and_stop_over_the_notify_socket(
         _until(lambda: "mavlink.system_id: 1 -> 7 refused" in log.read_text(),
                "the refused change in the log", proc, log)
         assert "reloaded: 1 applied, 1 refused" in log.read_text()
+        assert any(f["STATUS"] == "reloaded: 1 applied, 1 refused"
+                   for _, f in notes.having("STATUS", t_hup))  # what `systemctl status` shows
         assert "event=reload_applied msg=\"reload: applied safety.max_depth_m: 15.0 -> 12.5\"" \
             in log.read_text()
 

@@ -199,6 +199,9 @@ class Runtime:
             self._statustext(self.gcs, text, severity)
         if self.telemetry is not None:
             self.telemetry.event(self.now(), code, text, severity)
+        notifier = getattr(self, "notifier", None)  # `systemctl status` shows the latest
+        if notifier is not None:
+            notifier.status(text)
 
     @staticmethod
     def _statustext(link: Link, text: str, severity: int) -> None:
