@@ -66,7 +66,8 @@ live_systemd() { [ -z "$ROOT" ] && [ -d /run/systemd/system ] && command -v syst
 owner() {
     if [ "$DRY" = 1 ]; then echo fathom:fathom
     elif [ "$(id -u)" != 0 ]; then echo ""
-    elif [ -z "$ROOT" ]; then getent passwd fathom >/dev/null 2>&1 && echo fathom:fathom || true
+    elif [ -z "$ROOT" ]; then
+        if getent passwd fathom >/dev/null 2>&1; then echo fathom:fathom; fi
     elif [ -f "$ROOT/etc/passwd" ]; then
         awk -F: '$1 == "fathom" { print $3 ":" $4 }' "$ROOT/etc/passwd"
     fi
