@@ -399,7 +399,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
                         help=f"profile length in seconds (default {DEFAULT_DURATION_S:g})")
     parser.add_argument("--out", default="fathom-demo", metavar="DIR",
-                        help="where logs, recordings and the plot go (default ./fathom-demo)")
+                        help="where logs, recordings and the plot go (default ./fathom-demo; "
+                        "its recordings/ are replaced by each run)")
     parser.add_argument("--plot", metavar="FILE.png",
                         help="plot path (default DIR/demo.png)")
     parser.add_argument("--telemetry", action="store_true",
