@@ -216,7 +216,7 @@ def setup(level: str = "info", *, identifier: str = LOGGER_NAME,
         console = logging.StreamHandler(out)
         console.setFormatter(LogfmtFormatter())
         handlers.append(console)
-    logger.handlers = handlers
+    logger.handlers = list(handlers)
     _Logs.handlers = handlers
     directory = env.get("LOGS_DIRECTORY", "").split(":")[0] if logs_dir is None else logs_dir
     if directory:
@@ -236,8 +236,9 @@ def setup(level: str = "info", *, identifier: str = LOGGER_NAME,
             if not _Logs.at_exit:
                 atexit.register(shutdown)
                 _Logs.at_exit = True
-            handlers.append(logging.handlers.QueueHandler(q))
-            logger.addHandler(handlers[-1])
+            to_file = logging.handlers.QueueHandler(q)
+            handlers.append(to_file)
+            logger.addHandler(to_file)
     return logger
 
 
