@@ -125,8 +125,9 @@ def test_heavy_bias_is_held_by_both_depth_controllers() -> None:
 def test_altitude_controller_holds_altitude_over_terrain_steps() -> None:
     tr = trace("terrain-steps", "altitude")
     assert tr.controller == "altitude" and int(Mode.ALTITUDE) == 3
-    assert num("terrain-steps", "altitude", "max_abs_error_m") < 0.35
-    assert num("terrain-steps", "altitude", "rms_error_m") < 0.15
+    # beyond the thesis: the fused observer's floor-rate state follows the ramps
+    assert num("terrain-steps", "altitude", "max_abs_error_m") < 0.25
+    assert num("terrain-steps", "altitude", "rms_error_m") < 0.10
     assert num("terrain-steps", "altitude", "steady_pp_m") < 0.25
     assert tr.floor_contacts == 0
     floor_moves = float(np.ptp(tr["floor"]))
