@@ -59,6 +59,7 @@ def test_scenario_file_and_altitude_plot(tmp_path: Path) -> None:
     ["sim"],
     ["sim", "step", "--duration", "-1"],
     ["sim", "step", "--montecarlo", "2", "--map", "alpha,zeta"],
+    ["sim", "step", "--montecarlo", "2", "--compare", "simple,precise"],
 ])
 def test_usage_errors_exit_2_with_one_line(argv: list[str],
                                           capsys: pytest.CaptureFixture[str]) -> None:

@@ -129,6 +129,8 @@ def _montecarlo(args: argparse.Namespace, sc: scenarios.Scenario) -> int:
         raise ConfigError(f"--montecarlo: got {args.montecarlo}; expected N ≥ 1")
     if not 0.0 <= args.spread < 1.0:
         raise ConfigError(f"--spread: got {args.spread}; expected a number in [0, 1)")
+    if args.compare:
+        raise ConfigError("--compare: not with --montecarlo; run one study per --controller")
     settings = load(args.config)
     controller = _controllers(args, sc)[0]
     mc = montecarlo.run(sc, controller, settings, args.montecarlo, seed=args.seed,
