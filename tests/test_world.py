@@ -164,3 +164,12 @@ def test_sensor_announces_its_next_sample_and_delivery() -> None:
     assert s.next_event_t() == 0.05
     assert s.sample(0.05, plant, rng) == 1.0
     assert math.isclose(s.next_event_t() or 0.0, 0.2)
+
+
+def test_flat_and_sloping_floors() -> None:
+    assert SeaFloor(depth=7.0).depth_at(100.0) == 7.0
+    slope = SeaFloor(kind="slope", depth=10.0, grade=-0.05, speed_mps=0.5)
+    assert math.isclose(slope.depth_at(40.0), 9.0)  # x = 20 m, 5 % shallower per metre
+    plant = Plant(MODEL, CURVE, z0=2.0, floor=slope)
+    plant.step(40.0, CURVE.command(MODEL.hold_thrust()))
+    assert math.isclose(plant.altitude() or 0.0, 7.0, abs_tol=1e-6)
