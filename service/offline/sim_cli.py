@@ -100,6 +100,13 @@ def table(docs: list[dict[str, object]]) -> str:
                      for r in rows)
 
 
+def _write_json(path: str, doc: object) -> None:
+    """Write a JSON document, creating its folder."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+
+
 def _list() -> int:
     """Print the catalog, one scenario a line."""
     for sc in scenarios.CATALOG.values():
@@ -147,7 +154,7 @@ def _montecarlo(args: argparse.Namespace, sc: scenarios.Scenario) -> int:
         doc = dict(summary)
         doc["spread"], doc["seed"] = args.spread, args.seed
         doc["samples"] = [r.as_dict() for r in mc.runs]
-        Path(args.json).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+        _write_json(args.json, doc)
     if args.plot:
         x, y = mc.factor(axes[0]), mc.factor(axes[1])
         plots.plot_stability_map(
@@ -183,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
     print(table(docs))
     if args.json:
         doc = docs[0] if len(docs) == 1 else {"scenario": sc.name, "compare": docs}
-        Path(args.json).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+        _write_json(args.json, doc)
     if args.plot:
         plots.plot_runs(traces, args.plot)
     if any(d["metrics"]["diverged"] for d in docs):  # type: ignore[index]
