@@ -95,3 +95,9 @@ def test_montecarlo_is_reproducible_and_pool_equals_serial() -> None:
     assert [r.metrics for r in a.runs] == [r.metrics for r in b.runs]
     drawn = montecarlo.perturbed(sc, a.runs[0].draw)
     assert drawn.plant.alpha_scale == a.runs[0].draw.alpha
+
+
+def test_an_unwritable_output_is_one_line_and_exit_1(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim", "step", "--duration", "5", "--json", "/proc/nope/run.json"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("fathom sim: ") and "\n" not in err

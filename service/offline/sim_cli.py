@@ -167,7 +167,16 @@ def _montecarlo(args: argparse.Namespace, sc: scenarios.Scenario) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Entry point of `fathom sim`."""
+    """Entry point of `fathom sim`; a file that cannot be written is one line, exit 1."""
+    try:
+        return _run(args)
+    except OSError as exc:
+        sys.stderr.write(f"fathom sim: {exc.filename or ''}: {exc.strerror or exc}\n")
+        return 1
+
+
+def _run(args: argparse.Namespace) -> int:
+    """`fathom sim` proper."""
     if args.list:
         return _list()
     sc = _scenario(args)
