@@ -10,7 +10,9 @@ from dataclasses import replace
 from functools import cache
 
 import numpy as np
+import pytest
 
+from service.core.tick import ControlCore, TickInputs, TickOutput
 from service.core.types import Mode
 from service.offline import closed_loop, metrics
 from service.offline.closed_loop import Trace
@@ -50,6 +52,21 @@ def test_the_core_is_engaged_through_its_api_and_sees_only_sensor_samples() -> N
     assert tr["engaged"][0] == 0.0 and np.all(tr["engaged"][1:] == 1.0)
     assert tr["estimate"][-1] != tr["value"][-1]  # the estimate is the observer's, not truth
     assert abs(tr["estimate"][-1] - tr["value"][-1]) < 0.01
+
+
+def test_every_thruster_command_is_the_real_core_ticks_output(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    commands: list[float] = []
+    real_tick = ControlCore.tick
+
+    def spy(self: ControlCore, inputs: TickInputs) -> TickOutput:
+        out = real_tick(self, inputs)
+        commands.append(out.command.rpm_pct if out.command.active else 0.0)
+        return out
+
+    monkeypatch.setattr(ControlCore, "tick", spy)
+    tr = closed_loop.run(replace(scenarios.get("step-noise"), duration_s=15.0), "precise")
+    assert commands == list(tr["rpm_pct"])
 
 
 def test_simple_controller_overshoots_a_1m_step_by_15_to_40_pct() -> None:
