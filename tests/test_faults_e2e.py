@@ -38,7 +38,9 @@ ROWS = [
     Row("depth_nan", [f"--fault=depth-nan@{F}+8"]),
     Row("depth_out_of_range", [f"--fault=depth-spike:-80@{F}+0.6"]),
     Row("depth_spike", [f"--fault=depth-spike:50@{F}+0.4"]),
-    Row("altimeter_lost", [f"--fault=altimeter-nan@{F}+10"], depth0=15.0,
+    Row("altimeter_invalid", [f"--fault=altimeter-nan@{F}+10"], depth0=15.0,
+        target=(MAV_FRAME_GLOBAL_TERRAIN_ALT, 5.0)),
+    Row("altimeter_lost", [f"--fault=altimeter-dropout@{F}+10"], depth0=15.0,
         target=(MAV_FRAME_GLOBAL_TERRAIN_ALT, 5.0)),
     Row("observer_divergence", [f"--fault=depth-bias:3@{F}"]),
     Row("autopilot_lost", [f"--fault=link-cut@{F}+6"], dict(ISOLATE,
@@ -125,8 +127,10 @@ def test_depth_spike_is_gated_without_a_kick(rigs: dict[str, Rig]) -> None:
 
 # -- altimeter, observer -----------------------------------------------------------------------
 
-def test_altimeter_lost_in_altitude_mode_falls_back_to_depth_hold(rigs: dict[str, Rig]) -> None:
-    rig = rigs["altimeter_lost"]
+@pytest.mark.parametrize("row", ["altimeter_invalid", "altimeter_lost"])
+def test_altimeter_lost_in_altitude_mode_falls_back_to_depth_hold(rigs: dict[str, Rig],
+                                                                   row: str) -> None:
+    rig = rigs[row]
     rig.settled_before_fault()
     with rig.lock:
         assert [m for (t, _, m) in rig.status if FAULT_AT - 3 < t < FAULT_AT][-1] == 3
