@@ -160,7 +160,9 @@ class SafetySettings:
                                                   "is lost", "s")
     gcs_lost_action: str = choice("continue", ("continue", "hold", "surface"),
                                   "what to do when the ground station is lost")
-    overrun_limit: int = integer(5, 1, 1000, "consecutive overrunning ticks that fail safe")
+    overrun_limit: int = integer(10, 1, 1000, "tick periods missed by consecutive late ticks "
+                                              "that fail safe (10 at 10 Hz: a 1 s stall, as "
+                                              "long as the depth timeout)")
     surface_speed_mps: float = num(0.3, 0.05, 5.0, "ascent speed of a max-depth surfacing "
                                                    "(never above max_vertical_speed_mps)",
                                    "m/s")
