@@ -1,5 +1,6 @@
 """`fathom demo`: the main job — the SITL vehicle and the service as real processes, engaged
-over MAVLink, flying the default profile with a live console line, then a summary and a plot.
+over MAVLink, flying the default profile with the shore console's view of it (over Zenoh) and
+a live line, then a summary and a plot.
 
 What runs: `fathom sitl --scenario terrain-steps --depth 0 --arm` (the thesis's smoothed-step
 sea floor, noisy 5 Hz depth cell, 10 cm echo sounder, waves) on a free loopback TCP port, and
@@ -8,7 +9,9 @@ The profile (times scale with `--duration`, 90 s by default): zero depth at the 
 (MAV_CMD_PREFLIGHT_CALIBRATION), mode depth-precise, engage, depth 2 m, 4 m, 3 m, then
 altitude 3 m above the terrain-steps floor until the end; then disengage and stop both.
 The live line comes from the service's NAMED_VALUE_FLOAT (FTH_*) and the SITL's truth
-(SIM_*); the summary and the PNG come from the recorder's tick CSV (`ticklog.COLUMNS`).
+(SIM_*); every 15 s (and at the end) the demo prints the panel `fathom console` draws, from a
+console subscriber joined to the service's Zenoh endpoint on a free loopback port; the
+summary and the PNG come from the recorder's tick CSV (`ticklog.COLUMNS`).
 """
 
 from __future__ import annotations
@@ -30,9 +33,13 @@ from typing import Any
 
 os.environ["MAVLINK20"] = "1"  # before any pymavlink dialect import (LIBRARIES.md)
 
+from config.load import load
 from config.schema import ConfigError
 from protocol.mavlink.link import Link, open_link
 from protocol.recorder import TICKS, session_files
+from service.console.model import FleetView
+from service.console.render import plain, snapshot_lines
+from service.console.subscriber import ConsoleSubscriber, console_config
 
 DEFAULT_DURATION_S = 90.0
 MAV_FRAME_LOCAL_NED = 1
@@ -44,6 +51,8 @@ RESULTS = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupporte
 PROFILE: tuple[tuple[float, str, float], ...] = (
     (0.0, "depth", 2.0), (0.2, "depth", 4.0), (0.4, "depth", 3.0), (0.58, "altitude", 3.0))
 START_TIMEOUT_S = 60.0
+CONSOLE_PERIOD_S = 15.0  # how often the console's panel is printed during the flight
+CONSOLE_WINDOW_S = 120.0  # the console plot's time window
 
 
 @dataclass
@@ -60,6 +69,13 @@ class Segment:
 def free_udp_port() -> int:
     """A UDP port free on 127.0.0.1 right now."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def free_tcp_port() -> int:
+    """A TCP port free on 127.0.0.1 right now (for the service's Zenoh endpoint)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
 
@@ -195,8 +211,14 @@ async def fly(args: argparse.Namespace, out: Path) -> tuple[Path, list[Segment],
                 f"service.state_dir={out / 'state'}",
                 f"recorder.directory={out / 'recordings'}",
                 "mavlink.telemetry_hz=5.0"]
-        if not args.telemetry:
+        console = None
+        if args.no_telemetry:
             sets.append("telemetry.enabled=false")
+        else:  # the service publishes on a private loopback endpoint the console joins
+            zport = free_tcp_port()
+            sets += [f'telemetry.listen=["tcp/127.0.0.1:{zport}"]', "telemetry.connect=[]",
+                     "telemetry.scouting=false"]
+            console = ConsoleView(args.config, f"tcp/127.0.0.1:{zport}")
         svc = await _start(["run", *config, *[x for s in sets for x in ("--set", s)]],
                            out / "service.log")
         loop = asyncio.get_running_loop()
@@ -207,6 +229,8 @@ async def fly(args: argparse.Namespace, out: Path) -> tuple[Path, list[Segment],
                                    f"{out / 'service.log'}")
             await asyncio.sleep(0.1)
         print(f"fathom demo: SITL on tcp:127.0.0.1:{port}, service up; flying {duration:g} s")
+        if console is not None:
+            console.open()
         us = (1, 191)
         ok = await g.until_accepted(g.gcs, us, CMD_CAL, 0, 0, 1)
         print(f"  zero depth at the surface: {RESULTS.get(ok, ok)}")
@@ -221,6 +245,7 @@ async def fly(args: argparse.Namespace, out: Path) -> tuple[Path, list[Segment],
         segments: list[Segment] = []
         plan = list(PROFILE)
         next_line = 0.0
+        next_view = CONSOLE_PERIOD_S / 2
         while (t := loop.time() - t_start) < duration:
             if plan and t >= plan[0][0] * duration:
                 _, frame, value = plan.pop(0)
@@ -241,11 +266,19 @@ async def fly(args: argparse.Namespace, out: Path) -> tuple[Path, list[Segment],
                 else:
                     print(line, flush=True)
                 next_line = t + (0.5 if tty else 10.0)
+                if console is not None and t >= next_view:
+                    view = console.render(shutil_columns())
+                    print(("\r\x1b[K" if tty else "") + view, flush=True)
+                    next_view = t + CONSOLE_PERIOD_S
             await asyncio.sleep(0.1)
         if tty:
             print()
         await g.command(g.gcs, us, CMD_ARM, 0)
         print("  disengaged")
+        if console is not None:
+            await asyncio.sleep(1.0)
+            print("\nthe shore console's view (fathom console, over Zenoh):")
+            print(console.render(shutil_columns()))
         return _ticks_file(out), segments, wall_start
     finally:
         code = await _stop(svc)
@@ -253,8 +286,43 @@ async def fly(args: argparse.Namespace, out: Path) -> tuple[Path, list[Segment],
         for link in (g.gcs, g.sitl):
             if link is not None:
                 await link.close()
+        if console is not None:
+            console.close()
         if code not in (None, 0):
             print(f"fathom demo: the service exited with {code}; see {out / 'service.log'}")
+
+
+class ConsoleView:
+    """The shore console's model and rendering, subscribed to the demo's service over Zenoh."""
+
+    def __init__(self, config: str | None, endpoint: str) -> None:
+        settings = load(config)
+        self.view = FleetView(window_s=CONSOLE_WINDOW_S, stale_s=2.0)
+        self.sub = ConsoleSubscriber(self.view, console_config(settings.telemetry, "peer", [],
+                                                               [endpoint]))
+        self.opened = False
+
+    def open(self) -> None:
+        """Join the service's session (a failure only loses the view, never the demo)."""
+        try:
+            self.sub.open()
+            self.opened = True
+        except Exception as exc:
+            print(f"  console view unavailable: {exc}")
+
+    def render(self, width: int) -> str:
+        """The console's panels as plain text, as `fathom console --once` prints them."""
+        if not self.opened:
+            return ""
+        self.sub.query_status()
+        snap = self.view.snapshot(time.monotonic())
+        hist = {n: self.view.history(n) for n in self.view.names()}
+        return plain(snapshot_lines(snap, hist, min(width, 110), 4, CONSOLE_WINDOW_S))
+
+    def close(self) -> None:
+        """Leave the session."""
+        if self.opened:
+            self.sub.close()
 
 
 def shutil_columns() -> int:
@@ -403,8 +471,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "its recordings/ are replaced by each run)")
     parser.add_argument("--plot", metavar="FILE.png",
                         help="plot path (default DIR/demo.png)")
-    parser.add_argument("--telemetry", action="store_true",
-                        help="keep Zenoh telemetry on (for `fathom console`)")
+    parser.add_argument("--no-telemetry", action="store_true",
+                        help="no Zenoh telemetry, so no console view (MAVLink live line only)")
     parser.add_argument("--quiet", action="store_true", help="no live line")
 
 
