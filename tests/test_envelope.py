@@ -375,3 +375,14 @@ def test_an_altitude_target_beyond_any_altimeter_is_refused() -> None:
     assert refusal is not None and "altimeter" in refusal
     assert core.set_setpoint(0.0, Setpoint("altitude", 1000.5)) is not None
     assert core.set_setpoint(0.0, Setpoint("altitude", 50.0)) is None
+
+
+def test_engaging_deeper_than_max_depth_surfaces_at_once() -> None:
+    p = Plant({"safety.max_depth_m": 5.0, "safety.surface_margin_m": 1.0}, z0=6.0)
+    p.engage()
+    out = p.run(0.5)
+    assert reasons(out) & Reason.MAX_DEPTH_BREACH and out.command.thrust_n < 0.0
+    p.core.disengage(p.t)
+    assert not reasons(p.run(0.2)) & Reason.MAX_DEPTH_BREACH  # disengaging clears the envelope
+    assert p.core.engage(p.t) is None  # a fresh engage evaluates it afresh
+    assert reasons(p.run(0.2)) & Reason.MAX_DEPTH_BREACH
