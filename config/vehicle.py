@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 from config.schema import num
 
@@ -103,14 +104,14 @@ class ThrusterCurve:
             return min(self.up_a * u * u + self.up_b * u, 0.0)
         return max(self.down_a * u * u + self.down_b * u, 0.0)
 
-    @property
+    @cached_property
     def t_min(self) -> float:
-        """Most upward thrust (N, negative)."""
+        """Most upward thrust (N, negative); cached, the governor asks every tick."""
         return self.thrust(self.u_min)
 
-    @property
+    @cached_property
     def t_max(self) -> float:
-        """Most downward thrust (N, positive)."""
+        """Most downward thrust (N, positive); cached, the governor asks every tick."""
         return self.thrust(self.u_max)
 
     def saturate(self, thrust: float) -> float:
