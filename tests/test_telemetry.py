@@ -334,3 +334,43 @@ def test_publisher_refuses_an_unreadable_password_file_at_construction(tmp_path:
                                            "telemetry.password_file": str(tmp_path / "no")})
     with pytest.raises(ConfigError, match="password_file"):
         TelemetryPublisher(settings, dict)
+
+
+def test_history_replay_returns_every_missing_event_not_only_the_last() -> None:
+    """The console fills an event gap from the vehicle's history queryable; every reply has
+    the same key, so a default-consolidated query would return only the end marker."""
+    from service.console.subscriber import ConsoleSubscriber, console_config
+
+    port = free_port()
+    settings = with_overrides(Settings(), {
+        "telemetry.listen": [f"tcp/127.0.0.1:{port}"], "telemetry.connect": [],
+        "telemetry.scouting": False})
+    pub = TelemetryPublisher(settings, dict)
+    pub.start()
+    sub = None
+    try:
+        for i in range(5):
+            pub.event(float(i), "test", f"event {i}", 6)
+        deadline = time.monotonic() + 30.0
+        while len(pub._sent) < 5 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert len(pub._sent) == 5
+        sub = ConsoleSubscriber(FleetView(), console_config(
+            settings.telemetry, "peer", [], [f"tcp/127.0.0.1:{port}"]), "*")
+        sub.open()
+        time.sleep(1.0)
+        # a console that heard only the last event: seq 0..3 missing
+        sub.view = gap = FleetView()
+        last = decode_event(pub._sent[-1][1])
+        gap.on_event(settings.vehicle.name, last)
+        assert gap.gaps() == [(settings.vehicle.name, last.run, 0)]
+        deadline = time.monotonic() + 30.0
+        while gap.gaps() and time.monotonic() < deadline:
+            sub._replay(settings.vehicle.name, last.run, 0)
+        snap = gap.snapshot(time.monotonic())["vehicles"][settings.vehicle.name]  # type: ignore[index]
+        assert [e["text"] for e in snap["events"]] == [f"event {i}" for i in range(5)]
+        assert snap["events_skipped"] == 0
+    finally:
+        if sub is not None:
+            sub.close()
+        pub.close(linger_s=0.0)

@@ -185,8 +185,11 @@ class ConsoleSubscriber:
         events: list[EventMessage] = []
         complete = False
         try:
+            # Every reply carries the same key: zenoh's default (AUTO → LATEST) consolidation
+            # would keep only the last one, the end marker, and the gap would be "lost".
             for reply in self._session.get(f"{key(name, 'events/history')}?since={since}",
-                                           timeout=GAP_QUERY_TIMEOUT_S):
+                                           timeout=GAP_QUERY_TIMEOUT_S,
+                                           consolidation=zenoh.ConsolidationMode.NONE):
                 if reply.ok is None:
                     continue
                 payload = reply.ok.payload.to_bytes()
