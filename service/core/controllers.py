@@ -103,7 +103,15 @@ class SimpleDepthController(Controller):
 
 
 class _PreciseBase(Controller):
-    """Shared by B and C: gains on the error dynamics, optional δ̂ with an integral leak."""
+    """B and C: feedback linearisation of the same heave model, written once.
+
+    In the controlled frame y (z, or h = f − z with ḣ = −ż) the law asks for the
+    acceleration a = r̈ + kp (r − y) + kd (ṙ − ẏ) + I − α ẏ − β ẏ|ẏ| + s·δ̂ and gives
+    T = −s·a/γ, with s = −1 in depth (z̈ = … + γT + δ) and s = +1 in altitude (ḧ = … − γT − δ).
+    The integral is kept in acceleration units, I = ki ∫(r − y).
+    """
+
+    sign: float  # s: −1 depth, +1 altitude
 
     def __init__(self, model: HeaveModel, gains: PreciseGains, transfer_s: float = 2.0) -> None:
         super().__init__(model, transfer_s)
@@ -115,60 +123,40 @@ class _PreciseBase(Controller):
         g = self.gains
         return g.integral_leak * self.integral if g.use_delta_estimate else 0.0
 
-
-class PreciseDepthController(_PreciseBase):
-    """Controller B (thesis eq. 14), feedback linearisation:
-
-    T = (1/γ)(r̈ + kp (r − z) + kd (ṙ − ż) + ki ∫(r − z) − α ż − β ż|ż| − δ̂)
-    The integral is kept in acceleration units, I = ki ∫(r − z).
-    """
-
-    name = "precise"
-    frame = "depth"
-
     def _acceleration(self, fb: Feedback, integral: float) -> float:
         g, m = self.gains, self.model
         d = fb.delta_hat if g.use_delta_estimate else 0.0
         return (fb.r_ddot + g.kp * (fb.r - fb.y) + g.kd * (fb.r_dot - fb.y_dot) + integral
-                - m.alpha * fb.y_dot - m.beta * fb.y_dot * abs(fb.y_dot) - d)
+                - m.alpha * fb.y_dot - m.beta * fb.y_dot * abs(fb.y_dot) + self.sign * d)
 
     def law(self, fb: Feedback, integral: float) -> float:
-        return self._acceleration(fb, integral) / self.model.gamma
+        return -self.sign * self._acceleration(fb, integral) / self.model.gamma
 
     def integral_rate(self, fb: Feedback, t_wanted: float, t_applied: float) -> float:
-        excess = self.model.gamma * (t_applied - t_wanted)
+        excess = self.sign * self.model.gamma * (t_wanted - t_applied)
         return self.gains.ki * (fb.r - fb.y) + self.gains.antiwindup * excess - self._leak()
 
     def integral_seed(self, fb: Feedback) -> float:
-        # hold: γT = −δ̂ = I − δ̂ (used) or I (not used)
-        return 0.0 if self.gains.use_delta_estimate else -fb.delta_hat
+        # hold (ÿ = 0 at rest): −s·γT = s·δ̂ = I + s·δ̂ (δ̂ used) or I (not used)
+        return 0.0 if self.gains.use_delta_estimate else self.sign * fb.delta_hat
+
+
+class PreciseDepthController(_PreciseBase):
+    """Controller B (thesis eq. 14):
+    T = (1/γ)(r̈ + kp (r − z) + kd (ṙ − ż) + ki ∫(r − z) − α ż − β ż|ż| − δ̂)."""
+
+    name = "precise"
+    frame = "depth"
+    sign = -1.0
 
 
 class PreciseAltitudeController(_PreciseBase):
     """Controller C (thesis eq. 21), in the altitude frame h = f − z (ḣ = −ż):
-
-    T = −(1/γ)(r̈ + kp (r − h) + kd (ṙ − ḣ) + ki ∫(r − h) − α ḣ − β ḣ|ḣ| + δ̂)
-    """
+    T = −(1/γ)(r̈ + kp (r − h) + kd (ṙ − ḣ) + ki ∫(r − h) − α ḣ − β ḣ|ḣ| + δ̂)."""
 
     name = "altitude"
     frame = "altitude"
-
-    def _acceleration(self, fb: Feedback, integral: float) -> float:
-        g, m = self.gains, self.model
-        d = fb.delta_hat if g.use_delta_estimate else 0.0
-        return (fb.r_ddot + g.kp * (fb.r - fb.y) + g.kd * (fb.r_dot - fb.y_dot) + integral
-                - m.alpha * fb.y_dot - m.beta * fb.y_dot * abs(fb.y_dot) + d)
-
-    def law(self, fb: Feedback, integral: float) -> float:
-        return -self._acceleration(fb, integral) / self.model.gamma
-
-    def integral_rate(self, fb: Feedback, t_wanted: float, t_applied: float) -> float:
-        excess = self.model.gamma * (t_wanted - t_applied)
-        return self.gains.ki * (fb.r - fb.y) + self.gains.antiwindup * excess - self._leak()
-
-    def integral_seed(self, fb: Feedback) -> float:
-        # hold: −γT = δ̂ = I + δ̂ (used) or I (not used)
-        return 0.0 if self.gains.use_delta_estimate else fb.delta_hat
+    sign = 1.0
 
 
 def make_controller(name: str, model: HeaveModel, gains: SimpleGains | PreciseGains,
