@@ -132,3 +132,19 @@ def test_only_our_component_and_registered_handlers() -> None:
     assert _serve(svc, _long(300, 2)) == MAV_RESULT_ACCEPTED and seen == [2.0]
     assert _serve(svc, _long(193, 1)) == MAV_RESULT_FAILED
     assert svc.counts == {"accepted": 1, "refused": 0, "unsupported": 0, "failed": 1}
+
+
+def test_a_polled_unknown_command_is_acked_each_time_but_said_once_a_minute() -> None:
+    c = Control()
+    now = [0.0]
+    svc = CommandService(c, clock=lambda: now[0])
+    for _ in range(5):  # MAVProxy polls MAV_CMD_GET_HOME_POSITION (410) every few seconds
+        assert _serve(svc, _long(410)) == MAV_RESULT_UNSUPPORTED
+        now[0] += 3.0
+    assert c.texts == ["command 410 unsupported"]
+    assert _serve(svc, _long(411)) == MAV_RESULT_UNSUPPORTED  # another command: said
+    now[0] += 60.0
+    assert _serve(svc, _long(410)) == MAV_RESULT_UNSUPPORTED
+    assert c.texts == ["command 410 unsupported", "command 411 unsupported",
+                       "command 410 unsupported"]
+    assert svc.counts["unsupported"] == 7

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -83,12 +84,18 @@ def target_frame(req: CommandRequest) -> tuple[str, float] | Refusal:
     return Refusal("denied", f"change altitude: frame {frame} unsupported (1, 3 or 10)")
 
 
+UNSUPPORTED_REPEAT_S = 60.0  # an unknown command is said once a minute, ACKed every time
+
+
 class CommandService:
     """Answers commands addressed to (system_id, component_id) with a COMMAND_ACK."""
 
     def __init__(self, control: VehicleControl, system_id: int = 1,
-                 component_id: int = 191) -> None:
+                 component_id: int = 191,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.control = control
+        self._clock = clock
+        self._unsupported_said: dict[int, float] = {}
         self.system_id, self.component_id = system_id, component_id
         self.handlers: dict[int, Handler] = {
             MAV_CMD_COMPONENT_ARM_DISARM: self._arm_disarm,
@@ -140,8 +147,13 @@ class CommandService:
         handler = self.handlers.get(req.command)
         if handler is None:
             self.counts["unsupported"] += 1
-            self.control.status_text(f"command {req.command} unsupported",
-                                     MAV_SEVERITY_WARNING)
+            # ground stations poll some commands (MAVProxy: 410 every few seconds); the ACK
+            # answers each, the operator is told once a minute per command
+            now, said = self._clock(), self._unsupported_said.get(req.command)
+            if said is None or now - said >= UNSUPPORTED_REPEAT_S:
+                self._unsupported_said[req.command] = now
+                self.control.status_text(f"command {req.command} unsupported",
+                                         MAV_SEVERITY_WARNING)
             return MAV_RESULT_UNSUPPORTED
         try:
             refusal = handler(req)
