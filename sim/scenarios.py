@@ -325,4 +325,8 @@ def load_file(path: str | Path) -> Scenario:
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    if table.get("faults"):
+        raise ConfigError(f"{p}: faults: [[faults]] act on the MAVLink wire and run in "
+                          "`fathom sitl --scenario-file`; the in-process simulator takes "
+                          "sensor faults from [depth_sensor] / [altimeter] (spikes, dropouts)")
     return parse(table, str(p))

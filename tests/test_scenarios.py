@@ -85,3 +85,10 @@ def test_bad_scenario_files_fail_with_one_line_naming_the_key(tmp_path: Path, te
     with pytest.raises(ConfigError, match=re.escape(needle)) as err:
         scenarios.load_file(p)
     assert "\n" not in str(err.value)
+
+
+def test_a_file_with_wire_faults_is_refused_with_the_reason(tmp_path: Path) -> None:
+    path = tmp_path / "faulty.toml"
+    path.write_text('base = "step"\n[[faults]]\nkind = "nan"\nstart_s = 10\n')
+    with pytest.raises(ConfigError, match=r"faults: .*fathom sitl"):
+        scenarios.load_file(path)
