@@ -11,6 +11,7 @@ import math
 import textwrap
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -25,6 +26,16 @@ COLOURS = {"simple": ("tab:green", "tab:red", "tab:blue"),
            "precise": ("tab:purple", "tab:orange", "tab:cyan"),
            "altitude": ("tab:green", "tab:red", "tab:blue")}
 
+
+
+def _save(fig: Any, path: str | Path) -> Path:
+    """Lay out, write the PNG (creating its folder) and free the figure."""
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=DPI)
+    plt.close(fig)
+    return out
 
 def _title(trace: Trace) -> str:
     """Scenario name, description and the thesis figure it reproduces."""
@@ -84,12 +95,7 @@ def plot_runs(traces: Sequence[Trace], path: str | Path, title: str | None = Non
         ax2.grid(True, alpha=0.3)
         ax2.legend(loc="best", fontsize=7)
     axes[-1][0].set_xlabel("time [s]")
-    fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=DPI)
-    plt.close(fig)
-    return out
+    return _save(fig, path)
 
 
 def plot_stability_map(x: Sequence[float], y: Sequence[float], stable: Sequence[bool],
@@ -115,9 +121,4 @@ def plot_stability_map(x: Sequence[float], y: Sequence[float], stable: Sequence[
     ax.set_title(title, fontsize=9)
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=DPI)
-    plt.close(fig)
-    return out
+    return _save(fig, path)
