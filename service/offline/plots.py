@@ -27,7 +27,6 @@ COLOURS = {"simple": ("tab:green", "tab:red", "tab:blue"),
            "altitude": ("tab:green", "tab:red", "tab:blue")}
 
 
-
 def _save(fig: Any, path: str | Path) -> Path:
     """Lay out, write the PNG (creating its folder) and free the figure."""
     fig.tight_layout()
