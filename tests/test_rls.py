@@ -8,28 +8,16 @@ import pytest
 from config.settings import IdentificationSettings
 from config.vehicle import HeaveModel, ThrusterCurve
 from service.core.excitation import ExcitationPlan
-from service.core.rls import OnlineIdentifier, OnlineUpdate, RecursiveLeastSquares, theta_of
+from service.core.rls import OnlineIdentifier, RecursiveLeastSquares, theta_of
 from service.core.tick import Event
 from service.offline.synthetic import TrialSetup, simulate_trial
-from service.offline.trial import Trial
+from service.offline.trial import Trial, feed_online
 from sim.world import Disturbance
 
 CURVE = ThrusterCurve()
 TRUE = HeaveModel().scaled(alpha=1.2, beta=0.8, gamma=0.9, delta=-1.5)
 CONVERGE_S = 60.0  # β, γ, δ settle within 10 % / 0.01 by then: docs/identification.md
 
-
-def feed(oi: OnlineIdentifier, trial: Trial) -> list[tuple[float, OnlineUpdate]]:
-    """Drive the identifier as the runtime does: samples as they come, thrust per tick."""
-    out = []
-    di = 0
-    for t, u in zip(trial.cmd_t, trial.cmd_pct, strict=True):
-        while di < trial.t.size and trial.t[di] <= t:
-            oi.add_depth(float(trial.t[di]), float(trial.depth[di]))
-            di += 1
-        oi.add_thrust(float(t), CURVE.thrust(float(u)))
-        out.append((float(t), oi.advance(float(t))))
-    return out
 
 
 def test_rls_recovers_a_linear_model_and_its_confidence() -> None:
@@ -63,7 +51,7 @@ def trial() -> Trial:
 
 def test_online_rls_converges_to_the_plant_within_documented_time(trial: Trial) -> None:
     oi = OnlineIdentifier(IdentificationSettings(), HeaveModel())  # believes the nominal
-    history = feed(oi, trial)
+    history = feed_online(oi, trial, CURVE)
     truth = theta_of(TRUE)
     late = [u.estimate for t, u in history if t >= CONVERGE_S and u.estimate is not None]
     assert late
@@ -82,7 +70,7 @@ def test_drift_event_once_when_buoyancy_changes_mid_run() -> None:
     tr = simulate_trial(TrialSetup(model=TRUE, plan=ExcitationPlan(duration_s=600.0),
                                    disturbance=shift, seed=2))
     oi = OnlineIdentifier(IdentificationSettings(), TRUE)  # the config is right until 300 s
-    events: list[Event] = [e for _, u in feed(oi, tr) for e in u.events]
+    events: list[Event] = [e for _, u in feed_online(oi, tr, CURVE) for e in u.events]
     drift = [e for e in events if e.code == "ident_drift"]
     assert len(drift) == 1, events
     assert 300.0 < drift[0].t < 300.0 + 200.0
@@ -93,7 +81,7 @@ def test_drift_event_once_when_buoyancy_changes_mid_run() -> None:
 def test_no_drift_and_no_adaptation_on_the_right_model(trial: Trial) -> None:
     s = IdentificationSettings(adapt_controller=True)
     oi = OnlineIdentifier(s, TRUE)
-    events = [e for _, u in feed(oi, trial) for e in u.events]
+    events = [e for _, u in feed_online(oi, trial, CURVE) for e in u.events]
     assert not [e for e in events if e.code == "ident_drift"]
 
 
@@ -102,7 +90,7 @@ def test_adaptation_stays_within_bounds_and_says_so(trial: Trial) -> None:
                                warmup_s=60.0)
     configured = HeaveModel()
     oi = OnlineIdentifier(s, configured)
-    updates = [u for _, u in feed(oi, trial)]
+    updates = [u for _, u in feed_online(oi, trial, CURVE)]
     adapted = [u.adapted for u in updates if u.adapted is not None]
     events = [e for u in updates for e in u.events if e.code == "ident_adapt"]
     assert adapted and len(events) == len(adapted)

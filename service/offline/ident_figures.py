@@ -16,7 +16,7 @@ from service.core.excitation import ExcitationPlan
 from service.core.rls import PARAMS, SYMBOLS, OnlineIdentifier, theta_of
 from service.offline.identify import plot as plot_fit
 from service.offline.synthetic import TrialSetup, simulate_trial
-from service.offline.trial import Options, identify_trial
+from service.offline.trial import Options, feed_online, identify_trial
 from sim.world import Disturbance
 
 TRUE = HeaveModel().scaled(alpha=1.2, beta=0.8, gamma=0.9, delta=-1.5)  # as the tests
@@ -50,13 +50,7 @@ def rls_figure(path: Path) -> str:
                                    seed=2))
     oi = OnlineIdentifier(IdentificationSettings(), TRUE)  # the config was identified
     ts, th, sd, events = [], [], [], []
-    di = 0
-    for t, u in zip(tr.cmd_t, tr.cmd_pct, strict=True):
-        while di < tr.t.size and tr.t[di] <= t:
-            oi.add_depth(float(tr.t[di]), float(tr.depth[di]))
-            di += 1
-        oi.add_thrust(float(t), CURVE.thrust(float(u)))
-        up = oi.advance(float(t))
+    for t, up in feed_online(oi, tr, CURVE):
         events += up.events
         if up.estimate is not None:
             ts.append(t)

@@ -20,6 +20,8 @@ from config.vehicle import HeaveModel, ThrusterCurve
 from service.core.rls import (
     SYMBOLS,
     Fit,
+    OnlineIdentifier,
+    OnlineUpdate,
     interval_means,
     kernels,
     least_squares,
@@ -277,4 +279,19 @@ def simulate(model: HeaveModel, grid: Vector, thrust: Vector, z0: float, w0: flo
             w += h * (k1 + 2 * k2 + 2 * k3 + k4) / 6
             if z < 0.0:
                 z, w = 0.0, max(w, 0.0)
+    return out
+
+
+def feed_online(oi: OnlineIdentifier, trial: Trial,
+                curve: ThrusterCurve) -> list[tuple[float, OnlineUpdate]]:
+    """Drive the online identifier over a trial as the runtime does: depth samples as they
+    come, thrust and an update per command tick; (time, update) of every tick."""
+    out = []
+    di = 0
+    for t, u in zip(trial.cmd_t, trial.cmd_pct, strict=True):
+        while di < trial.t.size and trial.t[di] <= t:
+            oi.add_depth(float(trial.t[di]), float(trial.depth[di]))
+            di += 1
+        oi.add_thrust(float(t), curve.thrust(float(u)))
+        out.append((float(t), oi.advance(float(t))))
     return out
