@@ -51,17 +51,10 @@ UNITDIR="$ROOT/etc/systemd/system"
 UNIT="$UNITDIR/fathom.service"
 SYSUSERS="$ROOT/etc/sysusers.d/fathom.conf"
 
-say() { printf 'install: %s\n' "$*"; }
-show() {
-    printf '+'
-    for a in "$@"; do
-        case "$a" in *[[:space:]]*|'') printf " '%s'" "$a" ;; *) printf ' %s' "$a" ;; esac
-    done
-    printf '\n'
-}
-run() { show "$@"; if [ "$DRY" = 0 ]; then "$@"; fi; }
+SCRIPT=install
+# shellcheck source=deploy/common.sh
+. "$SRC/deploy/common.sh"
 run_quiet() { show "$@"; if [ "$DRY" = 0 ]; then "$@" >/dev/null; fi; }
-live_systemd() { [ -z "$ROOT" ] && [ -d /run/systemd/system ] && command -v systemctl >/dev/null; }
 # "uid:gid" of the service user as this root knows it (empty: unknown, or we may not chown).
 owner() {
     if [ "$DRY" = 1 ]; then echo fathom:fathom

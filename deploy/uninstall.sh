@@ -28,17 +28,11 @@ done
 if [ -n "$ROOT" ]; then ROOT=$(realpath -m "$ROOT"); fi
 
 UNITDIR="$ROOT/etc/systemd/system"
-say() { printf 'uninstall: %s\n' "$*"; }
-show() {
-    printf '+'
-    for a in "$@"; do
-        case "$a" in *[[:space:]]*|'') printf " '%s'" "$a" ;; *) printf ' %s' "$a" ;; esac
-    done
-    printf '\n'
-}
-run() { show "$@"; if [ "$DRY" = 0 ]; then "$@"; fi; }
+SCRIPT=uninstall
+# shellcheck source=deploy/common.sh
+. "$(cd "$(dirname "$0")" && pwd)/common.sh"
 
-if [ -z "$ROOT" ] && [ -d /run/systemd/system ] && command -v systemctl >/dev/null; then
+if live_systemd; then
     if systemctl list-unit-files fathom.service >/dev/null 2>&1; then
         run systemctl disable --now fathom.service || true
     fi
