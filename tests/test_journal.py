@@ -10,6 +10,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from unix_socket import bound_datagram_socket
 
 from service.runtime import journal
 
@@ -36,14 +37,11 @@ def _parse_native(data: bytes) -> dict[str, str]:
 def journal_socket(tmp_path: Path) -> Iterator[tuple[socket.socket, str]]:
     """A datagram socket standing in for /run/systemd/journal/socket."""
     path = str(tmp_path / "journal.sock")
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    sock.bind(path)
-    sock.settimeout(5.0)
-    try:
-        yield sock, path
-    finally:
-        journal.shutdown()
-        sock.close()
+    with bound_datagram_socket(path) as sock:
+        try:
+            yield sock, path
+        finally:
+            journal.shutdown()
 
 
 def test_under_systemd_events_go_natively_with_fathom_fields(

@@ -11,6 +11,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from unix_socket import bound_datagram_socket
 
 from service.runtime.notify import SystemdNotifier, install_stall_hook
 
@@ -19,13 +20,8 @@ from service.runtime.notify import SystemdNotifier, install_stall_hook
 def listener(tmp_path: Path) -> Iterator[tuple[socket.socket, str]]:
     """A notification socket like systemd's, bound to a path in the test's directory."""
     path = str(tmp_path / "notify.sock")
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    sock.bind(path)
-    sock.settimeout(5.0)
-    try:
+    with bound_datagram_socket(path) as sock:
         yield sock, path
-    finally:
-        sock.close()
 
 
 def _fields(datagram: bytes) -> dict[str, str]:
