@@ -196,8 +196,8 @@ class MissionServer:
     def _fail(self, up: _Upload, result: int, text: str) -> None:
         self.upload = None
         self.failed_uploads += 1
-        self._ack(up.sysid, up.compid, result)
-        self._say(text)  # the previous profile stays in force
+        self._say(text)  # before the ACK, so a GCS holds the reason when the ACK lands
+        self._ack(up.sysid, up.compid, result)  # the previous profile stays in force
 
     # -- messages --------------------------------------------------------------------------
     def handle(self, msg: Any, now: float) -> bool:
@@ -227,13 +227,13 @@ class MissionServer:
             self._clear(msg, now)
             return
         if msg.count > MAX_ITEMS:
-            self._ack(src, comp, MAV_MISSION_ERROR)
             self._say(f"profile of {msg.count} items: at most {MAX_ITEMS}")
+            self._ack(src, comp, MAV_MISSION_ERROR)
             return
         busy = self.upload
         if busy is not None and (busy.sysid, busy.compid) != (src, comp):
-            self._ack(src, comp, MAV_MISSION_DENIED)  # one upload at a time; its owner may
             self._say(f"profile upload from {src}/{comp} refused: another in progress")
+            self._ack(src, comp, MAV_MISSION_DENIED)  # one upload at a time; its owner may
             return  # restart it by sending MISSION_COUNT again
         self.upload = _Upload(msg.count, src, comp, [], now)
         self._request(self.upload, now)
@@ -275,8 +275,8 @@ class MissionServer:
         self.upload = None
         items = profile_items(up.items)
         if not items:
-            self._ack(up.sysid, up.compid, MAV_MISSION_ERROR)
             self._say("upload refused: no items besides home")
+            self._ack(up.sysid, up.compid, MAV_MISSION_ERROR)
             self.failed_uploads += 1
             return
         self.items = up.items

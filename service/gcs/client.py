@@ -273,6 +273,9 @@ class PymavlinkClient:
 
             reply = await self.expect(is_reply, 5.0, send_item, tries=1)
         new = self.snapshot.texts[texts_before:]
+        if reply.type != 0 and not new:  # Fathom says why before the ACK; others may after
+            await asyncio.sleep(0.3)
+            new = self.snapshot.texts[texts_before:]
         return int(reply.type), (new[-1] if new else "")
 
     async def download(self) -> list[Any]:
