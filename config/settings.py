@@ -276,6 +276,11 @@ class IdentificationSettings:
     min_depth_m: float = num(0.3, 0.0, 100.0, "rows whose window reaches shallower than this "
                                               "are skipped (the surface is not in the model)",
                              "m")
+    method: str = choice("output-error", ("output-error", "least-squares"),
+                         "`fathom identify`: refine SPEC §4's least squares on the simulated "
+                         "depth (output-error), or stop at the least squares")
+    shoot_s: float = num(20.0, 2.0, 600.0, "`fathom identify` output-error: each shooting "
+                                           "window is simulated from its own start state", "s")
     warmup_s: float = num(60.0, 0.0, 3600.0, "no drift verdict before this much data", "s")
     drift_relative: float = num(0.3, 0.01, 10.0, "α, β or γ further than this fraction from "
                                                  "the configured model is drift")

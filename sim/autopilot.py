@@ -7,7 +7,9 @@ ArduSub's default rates (STREAM_DEFAULTS_HZ) changed by MAV_CMD_SET_MESSAGE_INTE
 input by RC_CHANNELS_OVERRIDE channel 3 (1500 ± 400 µs, lower descends) or MANUAL_CONTROL z
 (500 neutral, lower descends) accepted only from the GCS system id, and the pilot-input
 failsafe: the last input is held `input_hold_s`, then neutral; after `failsafe_s` without input
-the vehicle disarms with the STATUSTEXT "Lost manual control".
+the vehicle disarms with the STATUSTEXT "Lost manual control". On request it streams
+SERVO_OUTPUT_RAW, servo 3 being the vertical thrusters' output: what identification should
+read, because it says when a command acted, not when it was sent.
 
 The world is `sim.world.Plant` with a scenario's sea floor, disturbances and sensors
 (`sim.scenarios`), plus injected faults (`sim.faults`). Truth for tests, not sent by ArduSub:
@@ -61,10 +63,12 @@ BASE_MODE = (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG
 VERSION_TEXT = "ArduSub V4.5.7 (fathom-sitl)"
 
 # ArduSub's SRx defaults (Hz): EXTRA1 10 (ATTITUDE), EXTRA2 10 (VFR_HUD), POSITION 3,
-# EXTRA3 3 (DISTANCE_SENSOR), RAW_SENS 2 (SCALED_PRESSURE2); heartbeat 1 Hz.
+# EXTRA3 3 (DISTANCE_SENSOR), RAW_SENS 2 (SCALED_PRESSURE2); heartbeat 1 Hz. SERVO_OUTPUT_RAW
+# (ArduSub's RC_CHAN group) is off until asked for: servo 3 carries the vertical thrusters'
+# output, the rpm % acting on them, as PWM (neutral − u·span/100), stamped in boot µs.
 STREAM_DEFAULTS_HZ: dict[str, float] = {
     "HEARTBEAT": 1.0, "ATTITUDE": 10.0, "VFR_HUD": 10.0, "GLOBAL_POSITION_INT": 3.0,
-    "DISTANCE_SENSOR": 3.0, "SCALED_PRESSURE2": 2.0}
+    "DISTANCE_SENSOR": 3.0, "SCALED_PRESSURE2": 2.0, "SERVO_OUTPUT_RAW": 0.0}
 STREAM_IDS: dict[int, str] = {getattr(mavlink2, f"MAVLINK_MSG_ID_{name}"): name
                               for name in STREAM_DEFAULTS_HZ}
 DEPTH_STREAMS = ("SCALED_PRESSURE2", "VFR_HUD", "GLOBAL_POSITION_INT")
@@ -151,7 +155,7 @@ class SitlAutopilot:
         return int((self.t - self.boot_t) * 1000.0) & 0xFFFFFFFF
 
     def _reset_streams(self) -> None:
-        self._intervals = {name: 1.0 / hz for name, hz in STREAM_DEFAULTS_HZ.items()}
+        self._intervals = {name: _interval_of(hz) for name, hz in STREAM_DEFAULTS_HZ.items()}
         self._next = {name: self.t for name in self._intervals}
 
     def _status(self, text: str, severity: int) -> None:
@@ -263,7 +267,7 @@ class SitlAutopilot:
         if name is None or not math.isfinite(interval_us):
             return FAILED
         if interval_us == 0:
-            self._intervals[name] = 1.0 / STREAM_DEFAULTS_HZ[name]
+            self._intervals[name] = _interval_of(STREAM_DEFAULTS_HZ[name])
         elif interval_us < 0:
             self._intervals[name] = 0.0          # disabled
         else:
@@ -382,6 +386,11 @@ class SitlAutopilot:
                 vz = int(max(min(self.plant.w * 100.0, 32767), -32768))
                 self._out.append(mav.global_position_int_encode(ms, 0, 0, rel_mm, rel_mm,
                                                                 0, 0, vz, 0))
+        elif name == "SERVO_OUTPUT_RAW":
+            pwm = round(PWM_NEUTRAL - self.u * PWM_SPAN / 100.0)
+            us = int((self.t - self.boot_t) * 1e6) & 0xFFFFFFFF
+            self._out.append(mav.servo_output_raw_encode(us, 0, PWM_NEUTRAL, PWM_NEUTRAL,
+                                                         pwm, PWM_NEUTRAL, 0, 0, 0, 0))
         elif name == "ATTITUDE":
             if self.roll_pitch is None or f.silent("attitude", t):
                 return
@@ -426,7 +435,9 @@ TRUTH_HEADER = ["t_s", "depth_m", "velocity_mps", "thrust_n", "rpm_pct", "altitu
 async def serve(autopilot: SitlAutopilot, endpoint: str, *, speed: float = 1.0,
                 duration_s: float | None = None, truth: IO[str] | None = None,
                 stop: asyncio.Event | None = None) -> int:
-    """Run the autopilot behind `endpoint` in real time (× speed) until stopped."""
+    """Run the autopilot behind `endpoint` in real time (× speed) until stopped: the world
+    advances in fixed `STEP_S` steps paced by the wall clock; a machine too slow for `speed`
+    makes SITL time run slower, never coarser."""
     link = await open_link(endpoint, source_system=autopilot.opt.system_id,
                            source_component=mavlink2.MAV_COMP_ID_AUTOPILOT1,
                            on_message=autopilot.handle)
@@ -441,8 +452,7 @@ async def serve(autopilot: SitlAutopilot, endpoint: str, *, speed: float = 1.0,
         writer.writerow(TRUTH_HEADER)
     stop = stop or asyncio.Event()
     loop = asyncio.get_running_loop()
-    last = loop.time()
-    next_wake = last
+    next_wake = loop.time()
     try:
         while not stop.is_set():
             next_wake += STEP_S / speed
@@ -450,12 +460,13 @@ async def serve(autopilot: SitlAutopilot, endpoint: str, *, speed: float = 1.0,
             if delay > 0:
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(stop.wait(), delay)
-            elif delay < -1.0:          # far behind (suspended?): do not try to catch up
-                next_wake = loop.time()
-            now = loop.time()
-            dt = min((now - last) * speed, 0.5)
-            last = now
-            autopilot.advance(dt)
+            else:                       # behind: catch up step by step, serving the link
+                await asyncio.sleep(0)
+                if delay < -1.0:        # far behind (suspended, overloaded): SITL time slips
+                    next_wake = loop.time()
+            # the world keeps its own clock: fixed steps, whatever the wall clock did, so
+            # sensor sampling and command timing in SITL time do not depend on the load
+            autopilot.advance(STEP_S)
             for msg in autopilot.outgoing():
                 link.send(msg)
             if writer is not None:
@@ -510,6 +521,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--truth-hz", type=float, default=5.0,
                         help="rate of the NAMED_VALUE_FLOAT SIM_* truth (0: off)")
     parser.add_argument("--truth-file", metavar="CSV", help="write the true state every step")
+
+
+def _interval_of(hz: float) -> float:
+    """A stream rate as a period (s); 0 Hz is off."""
+    return 1.0 / hz if hz > 0.0 else 0.0
 
 
 def _default_world() -> Scenario:

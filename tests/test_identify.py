@@ -172,8 +172,9 @@ def test_tlog_reader_gives_the_same_identification(trial: Trial, tmp_path: Path)
     log = tmp_path / "trial.tlog"
     write_tlog(log, trial, mav, surface_hpa=1013.0)
     back = read_tlog(log, mav, TlogOptions())
-    # a repeated reading is a held one, not a sample (1 mm quantisation repeats a few)
-    assert trial.t.size - 10 <= back.t.size <= trial.t.size
+    # a repeated reading is a held one, not a sample (1 mm quantisation repeats a few,
+    # mostly in the slow drifts of the low PRBS levels): under 1 % are lost
+    assert 0.99 * trial.t.size <= back.t.size <= trial.t.size
     idx = np.searchsorted(trial.t, back.t - 1e-4)
     assert np.allclose(trial.t[idx], back.t, atol=1e-3)
     # the lowest pressure is taken as the surface: depths come back shifted by the minimum

@@ -1,5 +1,7 @@
 """End to end: `fathom identify --manoeuvre` flies the PRBS on the `fathom sitl` vehicle over
-MAVLink, records the tlog and identifies the SITL plant from it."""
+MAVLink, records the tlog and identifies the SITL plant from it: α, β, γ within 10 %, δ within
+0.01 m/s² (the issue's bar), from 5 Hz depth with 3 cm noise and the thrusters' output as the
+autopilot reports it (SERVO_OUTPUT_RAW)."""
 
 from __future__ import annotations
 
@@ -15,8 +17,8 @@ import pytest
 from config.load import DEFAULT_CONFIG, update_file
 from config.vehicle import HeaveModel
 
-SPEED = 5.0  # SITL seconds per wall second
-TRIAL_S = 300.0
+SPEED = 10.0  # SITL seconds per wall second (the SITL keeps its own fixed-step clock)
+TRIAL_S = 600.0
 
 
 def free_port() -> int:
@@ -29,7 +31,7 @@ def free_port() -> int:
 def test_manoeuvre_on_sitl_identifies_the_plant(tmp_path: Path) -> None:
     cfg = tmp_path / "vehicle.toml"
     cfg.write_text(DEFAULT_CONFIG.read_text())
-    # at 6× the wall jitter of a loaded CI machine is 6× longer in vehicle time
+    # at 10× the wall jitter of a loaded CI machine is 10× longer in vehicle time
     update_file(cfg, {"safety.depth_timeout_s": 20.0, "safety.autopilot_timeout_s": 30.0})
     port = free_port()
     sitl = subprocess.Popen(
@@ -50,25 +52,22 @@ def test_manoeuvre_on_sitl_identifies_the_plant(tmp_path: Path) -> None:
         ident = subprocess.Popen(
             [sys.executable, "-m", "service", "identify", str(log), "--config", str(cfg),
              "--manoeuvre", f"tcp:127.0.0.1:{port}", "--arm", "--duration", str(TRIAL_S),
-             "--time-scale", str(SPEED), "--depth-rate", "25", "--json", str(out)],
+             "--time-scale", str(SPEED), "--depth-rate", "50", "--thrust-source", "servo",
+             "--json", str(out)],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         text, _ = ident.communicate(timeout=TRIAL_S / SPEED + 120)
         assert ident.returncode == 0, text
         assert "manoeuvre: completed" in text, text
         doc = json.loads(out.read_text())
+        assert doc["method"] == "output-error", text
         p = {k: v["value"] for k, v in doc["parameters"].items()}
         true = HeaveModel()  # step-noise: the shipped Medusa plant, 3 cm noise at 5 Hz
-        # β trades against α when the loaded SITL applies commands late (−10 % seen at load
-        # 20); the in-process trial of tests/test_identify.py holds it to 10 %
-        assert p["beta"] == pytest.approx(true.beta, rel=0.15), text
+        assert p["alpha"] == pytest.approx(true.alpha, rel=0.10), text
+        assert p["beta"] == pytest.approx(true.beta, rel=0.10), text
         assert p["gamma"] == pytest.approx(true.gamma, rel=0.10), text
         assert abs(p["delta"] - true.delta) < 0.01, text
-        # α is the weak parameter: on 5 minutes at 3 cm its σ is ~17 %, and a SITL run faster
-        # than real time on a loaded machine applies commands up to a step late, so it is held
-        # to its own error bar (σ is optimistic ~2×: docs/identification.md §5)
-        alpha_sigma = doc["parameters"]["alpha"]["stderr"]
-        assert p["alpha"] < 0.0, text
-        assert abs(p["alpha"] - true.alpha) < max(5 * alpha_sigma, 0.1 * abs(true.alpha)), text
+        # the thrust-to-depth timing is fitted, not assumed: the SITL's is within a step
+        assert abs(doc["output_error"]["timing_s"]) < 0.03, text
     finally:
         for proc in (ident, sitl):
             if proc is not None and proc.poll() is None:

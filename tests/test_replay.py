@@ -86,12 +86,18 @@ def test_replay_refuses_a_file_that_is_not_a_tick_log(tmp_path: Path) -> None:
 
 
 def test_identify_reads_the_tick_log_of_a_flight(flight: Path) -> None:
-    """The tick log is a CSV trial too; a hold flight is poorly excited and says so."""
+    """The tick log is a CSV trial too. Two closed-loop steps are too little for the least
+    squares alone (it says so), while the output error pins the plant within its own 3σ."""
     from config.vehicle import ThrusterCurve
+    from service.core.rls import theta_of
     from service.offline.logs import read_csv
     from service.offline.trial import Options, identify_trial
     trial = read_csv(flight)
     assert trial.t.size < 700  # held depth values collapsed to the 5 Hz samples
     assert np.isnan(trial.cmd_pct[:20]).all()  # released before the engage: unknown thrust
+    ls = identify_trial(trial, ThrusterCurve(), Options(method="least-squares"))
+    assert any("poorly determined" in w for w in ls.warnings), ls.warnings
     ident = identify_trial(trial, ThrusterCurve(), Options())
-    assert ident.warnings
+    assert ident.output_error is not None
+    truth = theta_of(Settings().vehicle.model)
+    assert np.all(np.abs(ident.fit.theta - truth) < 3.0 * ident.fit.stderr), ident.fit

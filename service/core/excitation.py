@@ -19,6 +19,9 @@ import numpy as np
 ExcitationKind = Literal["prbs", "chirp"]
 
 
+GUARD_MIN_PCT = 25.0  # the band guard turns the vehicle with at least this command (rpm %)
+
+
 @dataclass(frozen=True)
 class ExcitationPlan:
     """What the manoeuvre does (rpm %, seconds, metres)."""
@@ -28,10 +31,10 @@ class ExcitationPlan:
     band_top_m: float = 2.0  # shallowest depth the guard allows
     band_bottom_m: float = 8.0  # deepest depth the guard allows
     bias_pct: float = 0.0  # command added to every level (e.g. the hold command)
-    level_min_pct: float = 25.0  # smallest PRBS step magnitude
+    level_min_pct: float = 10.0  # smallest PRBS step magnitude (slow drifts are where α shows)
     level_max_pct: float = 90.0  # largest PRBS step magnitude (and chirp amplitude)
-    hold_min_s: float = 2.0
-    hold_max_s: float = 8.0
+    hold_min_s: float = 3.0
+    hold_max_s: float = 10.0
     chirp_f0_hz: float = 0.02
     chirp_f1_hz: float = 0.3
     seed: int = 1
@@ -110,7 +113,7 @@ class Excitation:
             elif self.guarding and p.band_top_m + margin < depth < p.band_bottom_m - margin:
                 self.guarding = 0  # back well inside: the sequence resumes
         if self.guarding:
-            u = self.guarding * max(abs(u), p.level_min_pct)
+            u = self.guarding * max(abs(u), p.level_min_pct, GUARD_MIN_PCT)
             if p.kind == "prbs":
                 self._sign = float(self.guarding)  # the next step reverses from here
         return float(min(max(u + p.bias_pct, -100.0), 100.0))

@@ -1,4 +1,4 @@
-"""`fathom identify LOG`: least-squares heave-model identification from a trial log (SPEC §4).
+"""`fathom identify LOG`: heave-model identification from a trial log (SPEC §4, then output error).
 
 Reads a `.tlog` or CSV (`service.offline.logs`), fits θ = [α, β, γ, δ] (`service.offline.trial`
 on the math of `service.core.rls`), prints the parameters with standard errors, the derived
@@ -22,7 +22,7 @@ from config.load import load, update_file
 from config.schema import ConfigError
 from config.settings import Settings
 from config.vehicle import HeaveModel
-from service.core.rls import PARAMS, SYMBOLS, model_of
+from service.core.rls import PARAMS, SYMBOLS, Fit, model_of
 from service.offline.logs import THRUST_SOURCES, LogError, TlogOptions, read_log
 from service.offline.trial import Identification, Options, identify_trial, simulate
 
@@ -42,6 +42,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--window", type=float, metavar="S",
                         help="Savitzky–Golay window (s); default [identification].window_s")
     parser.add_argument("--polyorder", type=int, help="Savitzky–Golay order (default 2)")
+    parser.add_argument("--method", choices=("output-error", "least-squares"),
+                        help="refine the least squares on the simulated depth (output-error) "
+                             "or stop there; default [identification].method")
+    parser.add_argument("--fixed-timing", action="store_true",
+                        help="output-error: take the logged thrust timing (with --thrust-delay) "
+                             "as exact instead of fitting it")
+    parser.add_argument("--shoot", type=float, metavar="S",
+                        help="output-error shooting window (s); default "
+                             "[identification].shoot_s")
     parser.add_argument("--rate", type=float, metavar="HZ",
                         help="resampling rate; default: the depth's own median rate")
     parser.add_argument("--min-depth", type=float, metavar="M",
@@ -75,9 +84,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     man.add_argument("--duration", type=float, default=600.0, metavar="S")
     man.add_argument("--band", type=float, nargs=2, default=(2.0, 8.0),
                      metavar=("TOP_M", "BOTTOM_M"), help="depth band of the manoeuvre")
-    man.add_argument("--level", type=float, nargs=2, default=(25.0, 90.0),
+    man.add_argument("--level", type=float, nargs=2, default=(10.0, 90.0),
                      metavar=("MIN_PCT", "MAX_PCT"), help="PRBS step magnitudes (rpm %%)")
-    man.add_argument("--hold", type=float, nargs=2, default=(2.0, 8.0),
+    man.add_argument("--hold", type=float, nargs=2, default=(3.0, 10.0),
                      metavar=("MIN_S", "MAX_S"), help="PRBS hold times")
     man.add_argument("--seed", type=int, default=1)
     man.add_argument("--arm", action="store_true", help="arm the autopilot if it is not")
@@ -97,16 +106,32 @@ def options_from(args: argparse.Namespace, settings: Settings) -> Options:
                    min_depth_m=(args.min_depth if args.min_depth is not None
                                 else ident.min_depth_m),
                    thrust_delay_s=args.thrust_delay, thrust_lag_s=args.thrust_lag,
-                   dead_zone_pct=args.dead_zone, depth_latency_s=args.depth_latency)
+                   dead_zone_pct=args.dead_zone, depth_latency_s=args.depth_latency,
+                   method=args.method or ident.method,
+                   shoot_s=args.shoot if args.shoot else ident.shoot_s,
+                   estimate_timing=not args.fixed_timing)
+
+
+def _parameters(fit: Fit) -> dict[str, dict[str, Any]]:
+    """θ with standard errors and units, by name."""
+    return {name: {"value": float(fit.theta[i]), "stderr": float(fit.stderr[i]),
+                   "unit": UNITS[i]} for i, name in enumerate(PARAMS)}
 
 
 def result_table(ident: Identification, mass: float) -> dict[str, Any]:
     """The result as plain data (the `--json` document)."""
     fit = ident.fit
     model = fit.model(mass)
+    oe = ident.output_error
     return {
-        "parameters": {name: {"value": float(fit.theta[i]), "stderr": float(fit.stderr[i]),
-                              "unit": UNITS[i]} for i, name in enumerate(PARAMS)},
+        "method": "output-error" if oe is not None else "least-squares",
+        "parameters": _parameters(fit),
+        "least_squares": _parameters(ident.least_squares or fit),
+        "output_error": None if oe is None else {
+            "depth_rms_m": oe.depth_rms_m, "noise_m": oe.noise_m, "windows": oe.windows,
+            "samples": oe.samples, "evaluations": oe.iterations,
+            "timing_s": oe.timing_s, "timing_stderr_s": oe.timing_stderr_s,
+            "timing_estimated": oe.timing_estimated},
         "derived": {"total_mass_kg": model.total_mass, "added_mass_kg": model.added_mass,
                     "z_w": model.z_w, "z_ww": model.z_ww, "net_buoyancy_n": model.net_buoyancy,
                     "hold_thrust_n": model.hold_thrust(), "mass_kg": mass},
@@ -123,12 +148,25 @@ def report(ident: Identification, configured: HeaveModel, source: str) -> str:
     fit = ident.fit
     model = fit.model(configured.mass)
     cfg = (configured.alpha, configured.beta, configured.gamma, configured.delta)
+    ls = ident.least_squares or fit
+    oe = ident.output_error
     lines = [f"identified from {source}: {fit.samples} rows at {1.0 / ident.step:.3g} Hz, "
-             f"window {ident.window} samples", "",
-             f"  {'':2} {'value':>11} {'± 1σ':>10} {'configured':>11}  unit"]
+             f"window {ident.window} samples"]
+    if oe is not None:
+        lines.append(f"method: output-error from the least squares ({oe.windows} shooting "
+                     f"windows, depth RMS {oe.depth_rms_m:.4f} m against noise "
+                     f"{oe.noise_m:.4f} m)")
+        if oe.timing_estimated:
+            lines.append(f"timing: the thrust acts {1e3 * oe.timing_s:+.0f} ± "
+                         f"{1e3 * oe.timing_stderr_s:.0f} ms from its logged time, relative to "
+                         "depth (fitted; --fixed-timing to assume 0)")
+    else:
+        lines.append("method: least squares (SPEC §4)")
+    lines += ["", f"  {'':2} {'value':>11} {'± 1σ':>10} {'eq.4 LS':>11} {'configured':>11}  "
+                  "unit"]
     for i, sym in enumerate(SYMBOLS):
-        lines.append(f"  {sym:2} {fit.theta[i]:11.5g} {fit.stderr[i]:10.2g} {cfg[i]:11.5g}  "
-                     f"{UNITS[i]}")
+        lines.append(f"  {sym:2} {fit.theta[i]:11.5g} {fit.stderr[i]:10.2g} "
+                     f"{ls.theta[i]:11.5g} {cfg[i]:11.5g}  {UNITS[i]}")
     lines += ["", "derived (SPEC §2):",
               f"  m + Ma  = {model.total_mass:9.3f} kg     Ma = {model.added_mass:8.3f} kg "
               f"(m = {model.mass:g} kg)",

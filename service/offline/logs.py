@@ -107,6 +107,26 @@ def _trial(t_dep: list[float], dep: list[float], t_cmd: list[float], cmd: list[f
     return Trial(td[keep], d[keep], tc, c, source)
 
 
+def sampled_changes(t: list[float], u: list[float]) -> tuple[list[float], list[float]]:
+    """A sampled output (SERVO_OUTPUT_RAW) as the commands it shows: each change placed
+    midway between the sample that shows it and the one before, where it is expected to
+    have happened (a 25 Hz stream otherwise stamps every change ~20 ms late, and α moves by
+    per cents per 10 ms of thrust timing)."""
+    order = sorted(range(len(t)), key=lambda i: t[i])
+    out_t: list[float] = []
+    out_u: list[float] = []
+    prev: int | None = None
+    for i in order:
+        if prev is None:
+            out_t.append(t[i])
+            out_u.append(u[i])
+        elif u[i] != u[prev] and not (math.isnan(u[i]) and math.isnan(u[prev])):
+            out_t.append(0.5 * (t[prev] + t[i]))
+            out_u.append(u[i])
+        prev = i
+    return out_t, out_u
+
+
 def iter_tlog(path: str | os.PathLike[str], progress: bool = False) -> Iterator[Any]:
     """Every message of a tlog, with `msg._timestamp` (s), optionally with a progress bar."""
     os.environ.setdefault("MAVLINK20", "1")
@@ -209,6 +229,8 @@ def read_tlogs(paths: list[str | os.PathLike[str]], mav: MavlinkSettings, opts: 
                            "commands (try --thrust-source servo)")
         kind = present[0]
     t_cmd, cmd = cmds[kind]
+    if kind == "servo":
+        t_cmd, cmd = sampled_changes(t_cmd, cmd)
     trial = _trial(t_dep, dep, t_cmd, cmd, f"tlog {name} ({opts.depth_source}, {kind})",
                    collapse=True)
     t0 = min(float(trial.t[0]), float(trial.cmd_t[0]))  # times from the log's start

@@ -72,6 +72,14 @@ class AutopilotClock:
         return self._boot + (wall - self._wall) * self.scale
 
 
+def unwrap_usec(usec: int, near_s: float) -> float:
+    """A uint32 µs-since-boot stamp (it wraps every 71.6 min) as the seconds nearest
+    `near_s`, the autopilot time the clock expects."""
+    period = 2.0 ** 32 / 1e6
+    t = usec / 1e6
+    return t + period * round((near_s - t) / period)
+
+
 @dataclass
 class ManoeuvreState:
     """What the manoeuvre knows of the vehicle."""
@@ -112,12 +120,15 @@ class Manoeuvre:
     def _stamp(self, msg: Any | None = None) -> float:
         """Autopilot time of a message (its own stamp) or of now."""
         wall = time.monotonic()
-        if msg is not None:
+        if msg is not None and msg.get_srcComponent() == \
+                self.settings.mavlink.autopilot_component_id:
             boot = getattr(msg, "time_boot_ms", None)
-            if isinstance(boot, int) and msg.get_srcComponent() == \
-                    self.settings.mavlink.autopilot_component_id:
+            if isinstance(boot, int):
                 self.state.clock.observe(boot, wall)
                 return boot / 1000.0
+            usec = getattr(msg, "time_usec", None)
+            if msg.get_type() == "SERVO_OUTPUT_RAW" and isinstance(usec, int):
+                return unwrap_usec(usec, self.state.clock.now(wall))
         return self.state.clock.now(wall)
 
     def on_message(self, msg: Any) -> None:
@@ -141,10 +152,11 @@ class Manoeuvre:
 
     # -- the run -------------------------------------------------------------------------
     def _request_rates(self, link: Link) -> None:
-        """Ask the autopilot for the depth message at `depth_rate_hz`."""
+        """Ask the autopilot for the depth message and the thruster outputs
+        (SERVO_OUTPUT_RAW, for `--thrust-source servo`) at `depth_rate_hz`."""
         mav = self.settings.mavlink
         interval_us = int(1e6 / self.depth_rate_hz)
-        for name in (DEPTH_MESSAGES[mav.depth_source],):
+        for name in (DEPTH_MESSAGES[mav.depth_source], "SERVO_OUTPUT_RAW"):
             link.send(link.mav.command_long_encode(
                 mav.system_id, mav.autopilot_component_id,
                 mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0, MSG_ID[name], interval_us,

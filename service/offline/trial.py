@@ -3,14 +3,15 @@
 `Trial` holds what every reader produces: depth samples (s, m) and the thruster command
 history (s, rpm %, held until the next command). `identify_trial` resamples depth onto a uniform
 grid (split at gaps), removes spikes, builds the consistent Savitzky–Golay regression rows of
-`service.core.rls`, solves the least squares and says how well the trial excited the model.
+`service.core.rls`, solves the least squares, refines it on the simulated depth (output error,
+far less sensitive to noise and smoothing) and says how well the trial excited the model.
 `simulate` free-runs an identified model on the trial's thrust for the comparison plot.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -28,6 +29,7 @@ from service.core.rls import (
     regression_rows,
     window_samples,
 )
+from service.offline.output_error import SUBSTEPS, TIMING_LIMIT_S, OutputErrorFit, refine
 
 Vector = npt.NDArray[np.float64]
 
@@ -69,6 +71,9 @@ class Options:
     dead_zone_pct: float = 0.0  # |command| below this gives no thrust
     depth_latency_s: float = 0.0  # depth samples were logged this much after the fact
     spike_sigma: float = 6.0  # robust outlier rejection on depth (0: off)
+    method: str = "output-error"  # or "least-squares": SPEC §4's equation error alone
+    shoot_s: float = 20.0  # output-error shooting window (s)
+    estimate_timing: bool = True  # output error also fits the thrust-to-depth timing τ
 
 
 @dataclass(frozen=True)
@@ -86,6 +91,8 @@ class Identification:
     segments: tuple[tuple[int, int], ...] = field(default=())  # [start, end) grid indices
     step: float = 0.2
     window: int = 11
+    least_squares: Fit | None = None  # SPEC §4's equation-error fit (`fit` when not refined)
+    output_error: OutputErrorFit | None = None  # the refinement `fit` came from, if any
 
     def modelled_accel(self, model: HeaveModel | None = None) -> Vector:
         """Acceleration the (identified) model predicts on each row."""
@@ -154,7 +161,14 @@ def despike(z: Vector, sigma: float, passes: int = 6) -> Vector:
 def resample(trial: Trial, step: float) -> tuple[Vector, Vector, list[tuple[int, int]]]:
     """Depth on a uniform grid by linear interpolation, NaN where the samples have gaps."""
     t = trial.t
-    grid = np.arange(math.ceil(t[0] / step) * step, t[-1] + 1e-9, step)
+    # the grid has the samples' own phase (circular mean of t mod step): a uniform log's
+    # samples are then its grid points, not averaged pairwise by the interpolation, which
+    # would hide part of the noise and smooth the curvature at thrust steps
+    angle = 2.0 * math.pi * np.mod(t, step) / step
+    phase = step * (math.atan2(float(np.sin(angle).mean()), float(np.cos(angle).mean()))
+                    / (2.0 * math.pi)) % step
+    first = phase + step * math.ceil((t[0] - phase) / step - 1e-9)
+    grid = first + step * np.arange(max(math.floor((t[-1] - first) / step + 1e-9) + 1, 0))
     z = np.interp(grid, t, trial.depth)
     idx = np.clip(np.searchsorted(t, grid), 1, t.size - 1)
     gap = (t[idx] - t[idx - 1]) > GAP_STEPS * step + 1e-9
@@ -172,9 +186,32 @@ def resample(trial: Trial, step: float) -> tuple[Vector, Vector, list[tuple[int,
     return grid, z, segments
 
 
+def thrust_means(trial: Trial, curve: ThrusterCurve, opts: Options, grid: Vector, step: float,
+                 sub: int = 1) -> npt.NDArray[np.float64]:
+    """Mean thrust (N) over each of `sub` equal parts of every grid interval [g, g + step),
+    shape (grid.size, sub), after the configured delay, lag and dead zone; NaN where the
+    thrust is unknown (a released channel)."""
+    if trial.cmd_t.size == 0:
+        raise ValueError("the log holds no thruster commands")
+    unknown = ~np.isfinite(trial.cmd_pct)
+    thrust_cmd = np.array([0.0 if bad or abs(u) < opts.dead_zone_pct
+                           else curve.thrust(float(u))
+                           for u, bad in zip(trial.cmd_pct, unknown, strict=True)])
+    t_cmd = trial.cmd_t + opts.thrust_delay_s
+    h = step / sub
+    fine = (grid[:, None] + h * np.arange(sub)[None, :]).ravel()
+    means = (lagged_means(t_cmd, thrust_cmd, fine, h, opts.thrust_lag_s)
+             if opts.thrust_lag_s > 0.0 else interval_means(t_cmd, thrust_cmd, fine, h))
+    if unknown.any():  # intervals touched by unknown thrust (released channel) are left out
+        means[interval_means(t_cmd, unknown.astype(float), fine, h) > 1e-9] = np.nan
+    out: npt.NDArray[np.float64] = means.reshape(grid.size, sub)
+    return out
+
+
 def identify_trial(trial: Trial, curve: ThrusterCurve, opts: Options,
                    mass: float = 30.0) -> Identification:
-    """Least squares of SPEC §4 on a trial; raises ValueError when there is nothing to fit."""
+    """Least squares of SPEC §4 on a trial, then (method "output-error") its refinement on the
+    simulated depth (`service.offline.output_error`); ValueError when there is nothing to fit."""
     keep = np.isfinite(trial.depth)
     if int(keep.sum()) < 2:
         raise ValueError("the log holds fewer than two valid depth samples")
@@ -183,17 +220,7 @@ def identify_trial(trial: Trial, curve: ThrusterCurve, opts: Options,
                     trial.cmd_pct, trial.source)
     step = 1.0 / opts.rate_hz if opts.rate_hz else median_step(t_dep)
     grid, z, segments = resample(cleaned, step)
-    if trial.cmd_t.size == 0:
-        raise ValueError("the log holds no thruster commands")
-    unknown = ~np.isfinite(trial.cmd_pct)
-    thrust_cmd = np.array([0.0 if bad or abs(u) < opts.dead_zone_pct
-                           else curve.thrust(float(u))
-                           for u, bad in zip(trial.cmd_pct, unknown, strict=True)])
-    t_cmd = trial.cmd_t + opts.thrust_delay_s
-    thrust = (lagged_means(t_cmd, thrust_cmd, grid, step, opts.thrust_lag_s)
-              if opts.thrust_lag_s > 0.0 else interval_means(t_cmd, thrust_cmd, grid, step))
-    if unknown.any():  # intervals touched by unknown thrust (released channel) are left out
-        thrust[interval_means(t_cmd, unknown.astype(float), grid, step) > 1e-9] = np.nan
+    thrust = thrust_means(trial, curve, opts, grid, step)[:, 0]
     kern = kernels(window_samples(opts.window_s, step), opts.polyorder, step)
     hs, ys, ts = [], [], []
     half = kern.span // 2
@@ -220,9 +247,37 @@ def identify_trial(trial: Trial, curve: ThrusterCurve, opts: Options,
             break
         h, y, row_t = h[ok], y[ok], row_t[ok]
         fit = least_squares(h, y)
-    return Identification(fit=fit, warnings=tuple(excitation_warnings(fit, h)), grid=grid,
-                          depth=z, thrust=thrust, row_t=row_t, accel=y, regressors=h,
-                          segments=tuple(segments), step=step, window=kern.window)
+    ls_fit, refined, notes = fit, None, []
+    if opts.method == "output-error" and fit.theta[2] > 0.0:  # γ ≤ 0: nothing to refine
+        def thrust_of(tau: float) -> npt.NDArray[np.float64]:
+            shifted = replace(opts, thrust_delay_s=opts.thrust_delay_s + tau)
+            return thrust_means(trial, curve, shifted, grid, step, SUBSTEPS)
+
+        try:
+            # thrust must be known wherever the fitted timing may move it
+            lim = TIMING_LIMIT_S if opts.estimate_timing else 0.0
+            known = np.all(np.isfinite(thrust_of(-lim)) & np.isfinite(thrust_of(lim)), axis=1)
+            usable = (np.isfinite(z) & known
+                      & (np.nan_to_num(z, nan=-1.0) >= opts.min_depth_m))
+            refined = refine(fit.theta, z, thrust_of, usable, step, opts.shoot_s,
+                             opts.estimate_timing)
+        except ValueError as exc:
+            notes.append(f"output-error refinement not possible ({exc}): the least-squares "
+                         "estimate is reported")
+        if refined is not None and not refined.converged:
+            notes.append(f"output-error refinement did not converge ({refined.message}): "
+                         "the least-squares estimate is reported")
+            refined = None
+    if refined is not None:
+        resid = y - h @ refined.theta
+        fit = Fit(theta=refined.theta, stderr=refined.stderr, covariance=refined.covariance,
+                  residual_rms=float(np.sqrt(np.mean(resid ** 2))), condition=fit.condition,
+                  samples=fit.samples)
+    warnings = tuple(excitation_warnings(fit, h) + notes)
+    return Identification(fit=fit, warnings=warnings, grid=grid, depth=z, thrust=thrust,
+                          row_t=row_t, accel=y, regressors=h, segments=tuple(segments),
+                          step=step, window=kern.window, least_squares=ls_fit,
+                          output_error=refined)
 
 
 def excitation_warnings(fit: Fit, h: npt.NDArray[np.float64]) -> list[str]:
