@@ -9,6 +9,7 @@ from protocol.mavlink.commands import (
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_CHANGE_ALTITUDE,
     MAV_CMD_DO_SET_MODE,
+    MAV_CMD_USER_1,
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
     MAV_RESULT_FAILED,
@@ -16,7 +17,7 @@ from protocol.mavlink.commands import (
     MAV_RESULT_UNSUPPORTED,
     CommandService,
 )
-from protocol.mavlink.control_port import Refusal
+from protocol.mavlink.control_port import ManoeuvreRequest, Refusal
 from protocol.mavlink.link import new_mavlink
 
 
@@ -44,6 +45,14 @@ class Control:
                    acceleration: float | None = None) -> Refusal | None:
         self.calls.append(("target", frame, value))
         return self.refuse
+
+    def start_manoeuvre(self, request: ManoeuvreRequest) -> Refusal | None:
+        self.calls.append(("manoeuvre", request))
+        return self.refuse
+
+    def stop_manoeuvre(self) -> Refusal | None:
+        self.calls.append(("manoeuvre stop",))
+        return None
 
     def settings(self) -> Settings:
         return Settings()
@@ -148,3 +157,28 @@ def test_a_polled_unknown_command_is_acked_each_time_but_said_once_a_minute() ->
     assert c.texts == ["command 410 unsupported", "command 411 unsupported",
                        "command 410 unsupported"]
     assert svc.counts["unsupported"] == 7
+
+
+def test_the_identification_manoeuvre_command() -> None:
+    """MAV_CMD_USER_1: zeros take the documented defaults, each parameter outside its range
+    is DENIED naming it, and the vehicle's own refusal passes through with its reason."""
+    c = Control()
+    svc = CommandService(c)
+    assert _serve(svc, _long(MAV_CMD_USER_1, 1)) == MAV_RESULT_ACCEPTED
+    assert _serve(svc, _long(MAV_CMD_USER_1, 2, 120, 3, 6, 20, 60, 7)) == MAV_RESULT_ACCEPTED
+    assert _serve(svc, _long(MAV_CMD_USER_1, 0)) == MAV_RESULT_ACCEPTED
+    assert c.calls == [("manoeuvre", ManoeuvreRequest("prbs", 600.0, 2.0, 8.0, 10.0, 90.0, 1)),
+                       ("manoeuvre", ManoeuvreRequest("chirp", 120.0, 3.0, 6.0, 20.0, 60.0, 7)),
+                       ("manoeuvre stop",)]
+    assert _serve(svc, _long(MAV_CMD_USER_1, 3)) == MAV_RESULT_DENIED
+    assert _serve(svc, _long(MAV_CMD_USER_1, 1, 99999)) == MAV_RESULT_DENIED
+    assert _serve(svc, _long(MAV_CMD_USER_1, 1, 60, 5, 4)) == MAV_RESULT_DENIED
+    assert _serve(svc, _long(MAV_CMD_USER_1, 1, 60, 2, 8, 50, float("nan"))) == \
+        MAV_RESULT_DENIED
+    assert c.texts == ["manoeuvre: param1 3: 0 stop,1 prbs,2 chirp",
+                       "manoeuvre: duration 99999 not in 1..7200",
+                       "manoeuvre: need band top<bottom, level min<=max",
+                       "manoeuvre: level max nan not in 1..100"]
+    c.refuse = Refusal("temporarily_rejected", "engage first: the manoeuvre flies engaged")
+    assert _serve(svc, _long(MAV_CMD_USER_1, 1)) == MAV_RESULT_TEMPORARILY_REJECTED
+    assert c.texts[-1] == "engage first: the manoeuvre flies engaged"

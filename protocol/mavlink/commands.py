@@ -4,7 +4,8 @@ Built in (INTERFACES §2): `MAV_CMD_COMPONENT_ARM_DISARM` (param1 1 engage / 0 d
 vertical controller), `MAV_CMD_DO_SET_MODE` (param2 = custom mode 0 off, 1 depth-simple,
 2 depth-precise, 3 altitude), `MAV_CMD_DO_CHANGE_ALTITUDE` (param1 value, param2 frame:
 GLOBAL_RELATIVE_ALT = −depth, GLOBAL_TERRAIN_ALT = altitude above the floor, LOCAL_NED =
-depth; in COMMAND_INT the message's own frame field counts when param2 is 0). Anyone may add
+depth; in COMMAND_INT the message's own frame field counts when param2 is 0),
+`MAV_CMD_USER_1` (the identification manoeuvre: `manoeuvre_request`). Anyone may add
 a command with `register(command_id, handler)` — the mission service registers
 `MAV_CMD_MISSION_START` and `MAV_CMD_DO_PAUSE_CONTINUE` this way, the runtime the surface
 calibration. A handler gets a `CommandRequest` and returns None (ACCEPTED) or a `Refusal`
@@ -21,7 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from protocol.mavlink.control_port import Refusal, VehicleControl
+from protocol.mavlink.control_port import ManoeuvreRequest, Refusal, VehicleControl
 
 log = logging.getLogger("fathom.commands")
 
@@ -31,6 +32,7 @@ MAV_CMD_DO_CHANGE_ALTITUDE = 186
 MAV_CMD_PREFLIGHT_CALIBRATION = 241
 MAV_CMD_MISSION_START = 300
 MAV_CMD_DO_PAUSE_CONTINUE = 193
+MAV_CMD_USER_1 = 31010  # Fathom: the identification manoeuvre (docs/ground-station.md)
 
 MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_TEMPORARILY_REJECTED = 1
@@ -101,6 +103,7 @@ class CommandService:
             MAV_CMD_COMPONENT_ARM_DISARM: self._arm_disarm,
             MAV_CMD_DO_SET_MODE: self._set_mode,
             MAV_CMD_DO_CHANGE_ALTITUDE: self._change_altitude,
+            MAV_CMD_USER_1: self._manoeuvre,
         }
         self.counts: dict[str, int] = {"accepted": 0, "refused": 0, "unsupported": 0,
                                        "failed": 0}
@@ -188,3 +191,40 @@ class CommandService:
             return target
         frame, value = target
         return self.control.set_target("altitude" if frame == "altitude" else "depth", value)
+
+    def _manoeuvre(self, req: CommandRequest) -> Refusal | None:
+        action = req.params[0]
+        if action == 0:
+            return self.control.stop_manoeuvre()
+        request = manoeuvre_request(req)
+        if isinstance(request, Refusal):
+            return request
+        return self.control.start_manoeuvre(request)
+
+
+# MAV_CMD_USER_1 parameters 2..7 when the sender leaves them 0 (docs/ground-station.md)
+MANOEUVRE_DEFAULTS = (600.0, 2.0, 8.0, 10.0, 90.0, 1.0)
+MANOEUVRE_LIMITS = ((1.0, 7200.0), (0.0, 6000.0), (0.1, 6000.0), (1.0, 100.0), (1.0, 100.0),
+                    (0.0, 1e6))
+MANOEUVRE_NAMES = ("duration", "band top", "band bottom", "level min", "level max", "seed")
+
+
+def manoeuvre_request(req: CommandRequest) -> ManoeuvreRequest | Refusal:
+    """MAV_CMD_USER_1: param1 1 PRBS / 2 chirp (0 stops, handled by the caller), param2
+    duration s, param3/4 band top/bottom m, param5/6 level min/max rpm %, param7 seed; a 0
+    takes the default, anything else outside its range is DENIED, naming the parameter."""
+    kind = {1.0: "prbs", 2.0: "chirp"}.get(req.params[0])
+    if kind is None:
+        return Refusal("denied", f"manoeuvre: param1 {req.params[0]:g}: 0 stop,1 prbs,2 chirp")
+    values = []
+    for raw, default, (lo, hi), name in zip(req.params[1:], MANOEUVRE_DEFAULTS,
+                                             MANOEUVRE_LIMITS, MANOEUVRE_NAMES, strict=True):
+        v = default if raw == 0 else raw
+        if not (math.isfinite(v) and lo <= v <= hi):
+            return Refusal("denied", f"manoeuvre: {name} {raw:g} not in {lo:g}..{hi:g}"[:50])
+        values.append(v)
+    duration, top, bottom, level_lo, level_hi, seed = values
+    if not top < bottom or not level_lo <= level_hi:
+        return Refusal("denied", "manoeuvre: need band top<bottom, level min<=max")
+    return ManoeuvreRequest("prbs" if kind == "prbs" else "chirp", duration, top, bottom,
+                            level_lo, level_hi, int(seed))

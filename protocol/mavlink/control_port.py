@@ -22,6 +22,19 @@ class Refusal:
     text: str  # the STATUSTEXT reason (≤ 50 characters fit one message)
 
 
+@dataclass(frozen=True)
+class ManoeuvreRequest:
+    """An identification manoeuvre as the ground station asked for it (MAV_CMD_USER_1)."""
+
+    kind: Literal["prbs", "chirp"]
+    duration_s: float
+    band_top_m: float
+    band_bottom_m: float
+    level_min_pct: float
+    level_max_pct: float
+    seed: int
+
+
 class VehicleControl(Protocol):
     """What a ground station may ask of the vehicle; each call answers at once."""
 
@@ -38,6 +51,12 @@ class VehicleControl(Protocol):
                    velocity: float | None = None,
                    acceleration: float | None = None) -> Refusal | None:
         """A depth (m, down) or altitude (m above the floor) target, optional feed-forward."""
+
+    def start_manoeuvre(self, request: ManoeuvreRequest) -> Refusal | None:
+        """Fly the identification manoeuvre (open-loop thrust inside the envelope)."""
+
+    def stop_manoeuvre(self) -> Refusal | None:
+        """End it and hold the current depth."""
 
     def settings(self) -> Settings:
         """The settings in force."""

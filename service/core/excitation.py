@@ -52,6 +52,16 @@ class ExcitationPlan:
             raise ValueError("duration must be positive")
 
 
+def band_refusal(plan: ExcitationPlan, max_depth_m: float, surface_margin_m: float) -> str | None:
+    """Why the plan's band is outside the safety envelope (None: it fits): the band must end
+    `surface_margin_m` above max depth, or the guard would turn the vehicle in the breach."""
+    limit = max_depth_m - surface_margin_m
+    if plan.band_bottom_m > limit:
+        return (f"band bottom {plan.band_bottom_m:g} m beyond max depth - margin "
+                f"({limit:g} m)")
+    return None
+
+
 @dataclass
 class Excitation:
     """The command generator: `command(t, depth)` → rpm % (positive down), `done(t)`."""

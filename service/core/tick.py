@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from config.settings import Settings
 from service.core.controllers import Controller, Feedback, make_controller
 from service.core.envelope import Directive, Envelope, View
+from service.core.excitation import Excitation, ExcitationPlan, band_refusal
 from service.core.observer import Observer
 from service.core.reference import ReferenceGenerator
 from service.core.safety import (
@@ -109,6 +110,8 @@ class ControlCore:
     _last_altitude: float | None = None
     _pending: list[Event] = field(default_factory=list)
     _now: float = 0.0
+    _manoeuvre: Excitation | None = None  # the onboard identification manoeuvre, if flying
+    _manoeuvre_t0: float = 0.0
 
     def __post_init__(self) -> None:
         s = self.settings
@@ -199,7 +202,69 @@ class ControlCore:
         self._now = now
         if self.engaged:
             self.engaged = False
+            self._end_manoeuvre("ended: disengaged")
             self._emit("disengaged", f"disengaged: {why}", 5)
+
+    # -- the identification manoeuvre (open-loop thrust inside the envelope) --------------
+    def start_manoeuvre(self, now: float, plan: ExcitationPlan) -> str | None:
+        """Fly the excitation instead of the controller until it is done; the envelope
+        (max depth, floor, speed, failsafes) stays above it. Refusal reason or None."""
+        self._now = now
+        s = self.settings.safety
+        if not self.engaged:
+            return "engage first: the manoeuvre flies engaged"
+        if self.frame != "depth":
+            return "manoeuvre needs a depth mode"
+        if self._manoeuvre is not None:
+            return "a manoeuvre is flying: stop it first"
+        refusal = band_refusal(plan, s.max_depth_m, s.surface_margin_m)
+        if refusal is not None:
+            return refusal
+        if self.observer.estimate() is None:
+            return "no depth estimate"
+        self._manoeuvre, self._manoeuvre_t0 = Excitation(plan), now
+        self._emit("manoeuvre", f"manoeuvre {plan.kind} {plan.duration_s:g} s in "
+                                f"{plan.band_top_m:g}-{plan.band_bottom_m:g} m", 5)
+        return None
+
+    def stop_manoeuvre(self, now: float, why: str = "stopped by the operator") -> bool:
+        """End the manoeuvre and hold the current depth; False when none was flying."""
+        self._now = now
+        return self._end_manoeuvre(why)
+
+    @property
+    def manoeuvre_active(self) -> bool:
+        """Whether the identification manoeuvre drives the thrusters."""
+        return self._manoeuvre is not None
+
+    def _end_manoeuvre(self, why: str, severity: int = 5) -> bool:
+        if self._manoeuvre is None:
+            return False
+        elapsed = self._now - self._manoeuvre_t0
+        self._manoeuvre = None
+        est = self.observer.estimate()
+        if self.engaged and est is not None and self.frame == "depth":
+            self._targets.depth = clamp_target(self.settings.safety, "depth", est.z)[0]
+            self._targets.velocity_ff = self._targets.accel_ff = 0.0
+            self._bumpless(self.applied_thrust)
+        self._emit("manoeuvre", f"manoeuvre {why} after {elapsed:.0f} s"[:50], severity)
+        return True
+
+    def _manoeuvre_command(self, fb: Feedback, est: Estimate, bits: int,
+                           env: Directive) -> tuple[Command, ReferenceState]:
+        """The excitation's thrust, saturated and speed-braked like the controller's; the
+        reference and controller track the vehicle so the hold after it is bumpless."""
+        assert self._manoeuvre is not None and self.controller is not None
+        thr = self.settings.vehicle.thrusters
+        u = self._manoeuvre.command(self._now - self._manoeuvre_t0, est.z)
+        applied, sat_bits = saturate_thrust(thr, thr.thrust(u))
+        if not env.thrust_lo <= applied <= env.thrust_hi:  # overspeed: brake to the limit
+            applied = thr.saturate(min(max(applied, env.thrust_lo), env.thrust_hi))
+        self.reference.reset(fb.y, fb.y_dot)
+        self.controller.align(fb, applied)
+        return (Command(thr.command(applied), applied, True,
+                        bits | sat_bits | Reason.MANOEUVRE),
+                ReferenceState(self.frame, fb.y, fb.y, fb.y_dot, 0.0))
 
     def set_mode(self, now: float, mode: Mode) -> str | None:
         """Select a controller; bumpless when engaged. Returns a refusal reason or None."""
@@ -214,6 +279,7 @@ class ControlCore:
             if self.engaged and (est is None or not est.altitude_healthy):
                 return "no altimeter fix for altitude mode"
         if mode is not self.mode:
+            self._end_manoeuvre("ended: mode changed")
             self._switch(mode)
         return None
 
@@ -232,6 +298,7 @@ class ControlCore:
         refusal = target_allowed(self.settings.safety, sp.frame, sp.value)
         if refusal is not None:
             return refusal
+        self._end_manoeuvre("ended: new setpoint")
         if sp.frame == "altitude":
             if self.mode is not Mode.ALTITUDE:
                 refusal = self.set_mode(now, Mode.ALTITUDE)
@@ -345,6 +412,7 @@ class ControlCore:
         if self.engaged and health & FAILSAFE:
             self.latched = health & FAILSAFE
             self.engaged = False
+            self._end_manoeuvre("aborted: failsafe", 4)
             self._emit("failsafe", "failsafe: " + ", ".join(Reason.names(self.latched)), 2)
         bits |= health
 
@@ -405,11 +473,19 @@ class ControlCore:
                 self.reference.r, self.reference.r_dot, self.reference.r_ddot)
             return Command(0.0, 0.0, False, bits | Reason.NOT_ENGAGED), ref
         if env.thrust is not None:  # the envelope owns the thrusters (surfacing)
+            self._end_manoeuvre("aborted: envelope breach", 4)
             self.reference.reset(fb.y, fb.y_dot)
             applied, sat_bits = saturate_thrust(s.vehicle.thrusters, env.thrust)
             return (Command(s.vehicle.thrusters.command(applied), applied, True,
                             bits | sat_bits),
                     ReferenceState(self.frame, fb.y, fb.y, fb.y_dot, 0.0))
+        if self._manoeuvre is not None:
+            if env.target is not None:  # e.g. bottom clearance: the envelope takes over
+                self._end_manoeuvre("aborted: envelope holds clearance", 4)
+            elif self._manoeuvre.done(self._now - self._manoeuvre_t0):
+                self._end_manoeuvre("complete")
+            elif est is not None:
+                return self._manoeuvre_command(fb, est, bits, env)
         target = env.target[1] if env.target is not None else self.target()
         if target is None:
             target = fb.y

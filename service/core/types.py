@@ -86,6 +86,7 @@ class Reason(IntEnum):
     GCS_LOST = 1 << 17  # ground-station link lost
     DEPTH_FROZEN = 1 << 18  # depth unchanged for too long while thrust acts
     AUTOPILOT_MODE = 1 << 19  # autopilot changed mode under us
+    MANOEUVRE = 1 << 20  # the identification manoeuvre drives the thrusters (open loop)
 
     @staticmethod
     def names(bits: int) -> list[str]:

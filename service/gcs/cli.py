@@ -14,6 +14,7 @@ import asyncio
 import sys
 from typing import Any
 
+from protocol.mavlink.commands import MANOEUVRE_DEFAULTS, MAV_CMD_USER_1
 from service.gcs.client import (
     MISSION_RESULT_NAMES,
     MISSION_STATES,
@@ -85,6 +86,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     prsub.add_parser("pause")
     prsub.add_parser("resume")
     prsub.add_parser("show", help="download the profile the vehicle holds")
+    ma = sub.add_parser("manoeuvre", help="identification manoeuvre flown onboard: "
+                                          "start [options] | stop")
+    masub = ma.add_subparsers(dest="manoeuvre_action", metavar="start|stop", required=True)
+    mst = masub.add_parser("start", help="fly a PRBS/chirp of thrust in a depth band, "
+                                         "engaged, under the envelope; then hold")
+    duration, top, bottom, lo, hi, seed = MANOEUVRE_DEFAULTS
+    mst.add_argument("--kind", choices=("prbs", "chirp"), default="prbs")
+    mst.add_argument("--duration", type=float, default=duration, metavar="S")
+    mst.add_argument("--band", type=float, nargs=2, default=(top, bottom),
+                     metavar=("TOP_M", "BOTTOM_M"))
+    mst.add_argument("--level", type=float, nargs=2, default=(lo, hi),
+                     metavar=("MIN_PCT", "MAX_PCT"), help="PRBS step magnitudes (rpm %%)")
+    mst.add_argument("--seed", type=int, default=int(seed))
+    masub.add_parser("stop", help="end it and hold the current depth")
 
 
 def _command_of(args: argparse.Namespace) -> tuple[str, int, list[float]] | None:
@@ -105,6 +120,12 @@ def _command_of(args: argparse.Namespace) -> tuple[str, int, list[float]] | None
                 [MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_NUMBERS[args.mode]])
     if act == "command":
         return f"command {args.id}", args.id, list(args.params)[:7]
+    if act == "manoeuvre" and args.manoeuvre_action == "start":
+        return (f"manoeuvre {args.kind} {args.duration:g} s", MAV_CMD_USER_1,
+                [1.0 if args.kind == "prbs" else 2.0, args.duration, *args.band, *args.level,
+                 float(args.seed)])
+    if act == "manoeuvre":
+        return "manoeuvre stop", MAV_CMD_USER_1, [0.0]
     if act == "profile" and args.profile_action == "start":
         return "profile start", MAV_CMD_MISSION_START, [0.0, 0.0]
     if act == "profile" and args.profile_action in ("pause", "resume"):
@@ -239,6 +260,11 @@ def run(args: argparse.Namespace) -> int:
     if key is not None and args.backend == "mavsdk":
         sys.stderr.write("fathom gcs: --backend mavsdk cannot sign (MAVSDK's Python API has "
                          "no signing); use auto or pymavlink\n")
+        return 2
+    if args.action == "manoeuvre" and args.manoeuvre_action == "start" \
+            and not 0.0 < args.band[0] < args.band[1]:
+        sys.stderr.write(f"fathom gcs: --band {args.band[0]:g} {args.band[1]:g}: need "
+                         "0 < top < bottom (the surface is not in the model)\n")
         return 2
     if args.backend == "mavsdk" and args.action == "profile":
         sys.stderr.write("fathom gcs: profiles need the pymavlink client (MAVSDK's MissionRaw "

@@ -22,11 +22,15 @@ from config.load import load, update_file
 from config.schema import ConfigError
 from config.settings import Settings
 from config.vehicle import HeaveModel
+from protocol.mavlink.commands import MANOEUVRE_DEFAULTS
 from service.core.rls import PARAMS, SYMBOLS, Fit, model_of
 from service.offline.logs import THRUST_SOURCES, LogError, TlogOptions, read_log
 from service.offline.trial import Identification, Options, identify_trial, simulate
 
 UNITS = ("1/s", "1/m", "1/kg", "m/s²")
+# the manoeuvre's defaults are the wire's (MAV_CMD_USER_1 with zeros flies the same run)
+DEFAULT_DURATION, _TOP, _BOTTOM, _LO, _HI, DEFAULT_SEED = MANOEUVRE_DEFAULTS
+DEFAULT_BAND, DEFAULT_LEVELS = (_TOP, _BOTTOM), (_LO, _HI)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -81,14 +85,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                           "tcp:127.0.0.1:5760), record it to LOG (default "
                           "ident-<time>.tlog), then identify")
     man.add_argument("--kind", choices=("prbs", "chirp"), default="prbs")
-    man.add_argument("--duration", type=float, default=600.0, metavar="S")
-    man.add_argument("--band", type=float, nargs=2, default=(2.0, 8.0),
+    man.add_argument("--duration", type=float, default=DEFAULT_DURATION, metavar="S")
+    man.add_argument("--band", type=float, nargs=2, default=DEFAULT_BAND,
                      metavar=("TOP_M", "BOTTOM_M"), help="depth band of the manoeuvre")
-    man.add_argument("--level", type=float, nargs=2, default=(10.0, 90.0),
+    man.add_argument("--level", type=float, nargs=2, default=DEFAULT_LEVELS,
                      metavar=("MIN_PCT", "MAX_PCT"), help="PRBS step magnitudes (rpm %%)")
     man.add_argument("--hold", type=float, nargs=2, default=(3.0, 10.0),
                      metavar=("MIN_S", "MAX_S"), help="PRBS hold times")
-    man.add_argument("--seed", type=int, default=1)
+    man.add_argument("--seed", type=int, default=int(DEFAULT_SEED))
     man.add_argument("--arm", action="store_true", help="arm the autopilot if it is not")
     man.add_argument("--time-scale", type=float, default=1.0, metavar="N",
                      help="vehicle seconds per wall second (a SITL run with --speed N)")

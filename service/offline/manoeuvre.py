@@ -44,7 +44,7 @@ from protocol.mavlink.messages import (
 )
 from protocol.mavlink.sinks import make_sink
 from protocol.recorder import tlog_record
-from service.core.excitation import Excitation, ExcitationPlan
+from service.core.excitation import Excitation, ExcitationPlan, band_refusal
 
 EPOCH0 = 1.7e9  # tlog timestamps: this Unix time is the autopilot's boot
 HEARTBEAT_WAIT_S = 30.0
@@ -98,10 +98,9 @@ class Manoeuvre:
                  surface_hpa: float, scale: float = 1.0, depth_rate_hz: float = 20.0) -> None:
         """Check the band against the envelope; nothing is sent yet."""
         s = settings.safety
-        if plan.band_bottom_m > s.max_depth_m - s.surface_margin_m:
-            raise ConfigError(f"--band: bottom {plan.band_bottom_m} m is beyond "
-                              f"safety.max_depth_m − surface_margin_m = "
-                              f"{s.max_depth_m - s.surface_margin_m} m")
+        refusal = band_refusal(plan, s.max_depth_m, s.surface_margin_m)
+        if refusal is not None:
+            raise ConfigError(f"--band: {refusal} (safety.max_depth_m, surface_margin_m)")
         self.settings = settings
         self.plan = plan
         self.excitation = Excitation(plan)

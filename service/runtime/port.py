@@ -12,7 +12,8 @@ from __future__ import annotations
 from typing import Literal, Protocol
 
 from config.settings import Settings
-from protocol.mavlink.control_port import Refusal
+from protocol.mavlink.control_port import ManoeuvreRequest, Refusal
+from service.core.excitation import ExcitationPlan, band_refusal
 from service.core.safety import AutopilotView, target_allowed
 from service.core.tick import ControlCore
 from service.core.types import Mode, Reason, Setpoint
@@ -89,6 +90,26 @@ class CorePort:
             return Refusal("denied", outside[:50])
         return _temporarily(self.core.set_setpoint(
             self.host.now(), Setpoint(frame, value, velocity, acceleration)))
+
+    def start_manoeuvre(self, request: ManoeuvreRequest) -> Refusal | None:
+        """The identification manoeuvre: a band outside the envelope is DENIED, anything
+        impossible now (not engaged, altitude mode, one flying) TEMPORARILY_REJECTED."""
+        plan = ExcitationPlan(kind=request.kind, duration_s=request.duration_s,
+                              band_top_m=request.band_top_m,
+                              band_bottom_m=request.band_bottom_m,
+                              level_min_pct=request.level_min_pct,
+                              level_max_pct=request.level_max_pct, seed=request.seed)
+        s = self.core.settings.safety
+        outside = band_refusal(plan, s.max_depth_m, s.surface_margin_m)
+        if outside is not None:
+            return Refusal("denied", outside[:50])
+        return _temporarily(self.core.start_manoeuvre(self.host.now(), plan))
+
+    def stop_manoeuvre(self) -> Refusal | None:
+        """End the manoeuvre (holding the current depth); refused when none is flying."""
+        if not self.core.stop_manoeuvre(self.host.now()):
+            return Refusal("temporarily_rejected", "no manoeuvre is flying")
+        return None
 
     def settings(self) -> Settings:
         """The settings in force."""
