@@ -23,18 +23,19 @@ TRUE = HeaveModel().scaled(alpha=1.2, beta=0.8, gamma=0.9, delta=-1.5)  # as the
 CURVE = ThrusterCurve()
 
 
-def accuracy_table(seeds: int = 8, duration_s: float = 600.0, noise_m: float = 0.02) -> str:
-    """Markdown: identification error over seeds for a trial length and noise."""
+def accuracy_table(seeds: int = 8, duration_s: float = 600.0, noise_m: float = 0.02,
+                   method: str = "output-error") -> str:
+    """Markdown: identification error over seeds for a trial length, noise and method."""
     errs = []
     for seed in range(seeds):
         tr = simulate_trial(TrialSetup(model=TRUE, plan=ExcitationPlan(duration_s=duration_s,
                                                                        seed=seed + 1),
                                        noise_m=noise_m, seed=seed))
-        fit = identify_trial(tr, CURVE, Options()).fit
+        fit = identify_trial(tr, CURVE, Options(method=method)).fit
         th = theta_of(TRUE)
         errs.append([*(100 * (fit.theta[:3] / th[:3] - 1)), fit.theta[3] - th[3]])
     e = np.abs(np.array(errs))
-    return (f"| {duration_s:.0f} s | {100 * noise_m:.0f} cm | "
+    return (f"| {method} | {duration_s:.0f} s | {100 * noise_m:.0f} cm | "
             + " | ".join(f"{np.median(e[:, i]):.1f} / {e[:, i].max():.1f} %" for i in range(3))
             + f" | {np.median(e[:, 3]):.4f} / {e[:, 3].max():.4f} |")
 
@@ -129,9 +130,10 @@ def main(argv: list[str] | None = None) -> int:
     print("rls convergence (β, γ within 10 %, δ within 0.01):",
           convergence_time(tol_alpha=math.inf))
     print("rls convergence (and α within 35 %):", convergence_time())
-    print("| trial | noise | α median / worst | β | γ | δ (m/s²) |")
-    for dur, noise in ((300.0, 0.02), (600.0, 0.02), (600.0, 0.03)):
-        print(accuracy_table(duration_s=dur, noise_m=noise))
+    print("| method | trial | noise | α median / worst | β | γ | δ (m/s²) |")
+    for method in ("least-squares", "output-error"):
+        for dur, noise in ((300.0, 0.02), (600.0, 0.02), (600.0, 0.03)):
+            print(accuracy_table(duration_s=dur, noise_m=noise, method=method), flush=True)
     return 0
 
 
