@@ -19,11 +19,12 @@ def main() -> str:
     """Offline fit time and the online identifier's per-tick cost, as Markdown."""
     curve = ThrusterCurve()
     trial = simulate_trial(TrialSetup(plan=ExcitationPlan(duration_s=600.0)))
-    fits = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        identify_trial(trial, curve, Options())
-        fits.append(time.perf_counter() - t0)
+    fits: dict[str, list[float]] = {"least-squares": [], "output-error": []}
+    for method, times in fits.items():
+        for _ in range(3):
+            t0 = time.perf_counter()
+            identify_trial(trial, curve, Options(method=method))
+            times.append(time.perf_counter() - t0)
     oi = OnlineIdentifier(IdentificationSettings(), HeaveModel())
     costs = []
     di = 0
@@ -38,8 +39,10 @@ def main() -> str:
     c = np.sort(np.array(costs[50:]))
     rows = ["## Identification", "",
             "| what | median | p99 |", "|---|---|---|",
-            f"| `identify_trial`, 10 min at 5 Hz (2,984 rows) | "
-            f"{statistics.median(fits) * 1e3:.0f} ms | — |",
+            f"| `identify_trial` least squares, 10 min at 5 Hz (2,984 rows) | "
+            f"{statistics.median(fits['least-squares']) * 1e3:.0f} ms | — |",
+            f"| `identify_trial` output error (the default), same trial | "
+            f"{statistics.median(fits['output-error']) * 1e3:.0f} ms | — |",
             f"| online identifier per 10 Hz tick (a row every other tick) | "
             f"{np.median(c) * 1e6:.0f} µs | {c[int(c.size * 0.99)] * 1e6:.0f} µs |"]
     return "\n".join(rows) + "\n"
