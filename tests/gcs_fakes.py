@@ -37,6 +37,12 @@ class FakeControl:
         self.modes.append(mode)
         return None
 
+    def mode(self) -> int:
+        """The last mode asked for, else the configured default's number."""
+        if self.modes:
+            return self.modes[-1]
+        return ("simple", "precise", "altitude").index(self.current.controllers.default) + 1
+
     def set_target(self, frame: str, value: float, velocity: float | None = None,
                    acceleration: float | None = None) -> Refusal | None:
         if frame == "depth" and not 0.0 <= value <= self.current.safety.max_depth_m:

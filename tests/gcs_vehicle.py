@@ -31,7 +31,7 @@ class StandIn(FakeControl):
     """FakeControl that speaks: status texts go out as STATUSTEXT; engage is tracked."""
 
     engaged = False
-    mode = 2
+    live_mode = 2
     link = None
 
     def status_text(self, text: str, severity: int) -> None:
@@ -48,8 +48,11 @@ class StandIn(FakeControl):
         return None
 
     def set_mode(self, mode: int) -> Refusal | None:
-        self.mode = mode
+        self.live_mode = mode
         return super().set_mode(mode)
+
+    def mode(self) -> int:
+        return self.live_mode
 
 
 async def main() -> None:
@@ -103,7 +106,7 @@ async def main() -> None:
         if now - last_hb >= 1.0:
             last_hb = now
             status = 4 if control.engaged else 3
-            link.send(link.mav.heartbeat_encode(18, 8, 0, control.mode, status))
+            link.send(link.mav.heartbeat_encode(18, 8, 0, control.live_mode, status))
         services.poll(now, None)
         await asyncio.sleep(0.05)
 

@@ -41,6 +41,9 @@ class Control:
         self.calls.append(("mode", mode))
         return None
 
+    def mode(self) -> int:
+        return 2
+
     def set_target(self, frame: str, value: float, velocity: float | None = None,
                    acceleration: float | None = None) -> Refusal | None:
         self.calls.append(("target", frame, value))

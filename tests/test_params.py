@@ -171,3 +171,14 @@ def test_a_failed_write_is_said_on_the_next_set(tmp_path: Path) -> None:
     _set(wire, svc, "FTH_P_KP", 0.6)
     assert any(t.startswith("params not saved:") for t, _ in control.texts)
     assert control.current.controllers.precise.kp == 0.6
+
+
+def test_fth_mode_reads_the_mode_in_force_not_only_the_default(tmp_path: Path) -> None:
+    """DO_SET_MODE (or a setpoint, or the altimeter fallback) changes the mode: FTH_MODE
+    says so; the configured default stays what the operator last set."""
+    svc, control, wire = _service(tmp_path)
+    control.set_mode(3)  # e.g. MAV_CMD_DO_SET_MODE altitude
+    svc.handle(wire.to_vehicle(wire.gcs.param_request_read_encode(1, 191, b"FTH_MODE", -1)))
+    [value] = wire.of_type("PARAM_VALUE")
+    assert (value.param_id, value.param_value) == ("FTH_MODE", 3.0)
+    assert control.current.controllers.default == "precise"

@@ -47,6 +47,9 @@ class VehicleControl(Protocol):
     def set_mode(self, mode: int) -> Refusal | None:
         """Select the Fathom mode (0 off, 1 depth-simple, 2 depth-precise, 3 altitude)."""
 
+    def mode(self) -> int:
+        """The Fathom mode in force now (what DO_SET_MODE, a setpoint or a fallback left)."""
+
     def set_target(self, frame: Literal["depth", "altitude"], value: float,
                    velocity: float | None = None,
                    acceleration: float | None = None) -> Refusal | None:

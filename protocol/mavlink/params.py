@@ -91,7 +91,8 @@ def _gains(letter: str, controller: str) -> list[ParamDef]:
 
 PARAMS: tuple[ParamDef, ...] = (
     ParamDef("FTH_MODE", "controllers.default", MODE_CHOICES, 1,
-             "controller: 1 depth-simple, 2 depth-precise, 3 altitude (also switches now)"),
+             "controller: 1 depth-simple, 2 depth-precise, 3 altitude; reads the one in "
+             "force, a set switches now and persists as the start-up default"),
     ParamDef("FTH_BUMPLESS_S", "controllers.bumpless_s"),
     *_gains("S", "simple"),
     *_gains("P", "precise"),
@@ -345,6 +346,10 @@ class ParamService:
     def _send_value(self, index: int) -> None:
         p = PARAMS[index]
         value = param_value(self.control.settings(), p)
+        if p.name == "FTH_MODE":  # the controller in force, not only the start-up default:
+            live = self.control.mode()  # DO_SET_MODE, a setpoint or a fallback changes it
+            if 1 <= live <= len(MODE_CHOICES):
+                value = float(live)
         self.send(self.mav.param_value_encode(p.name.encode("ascii"), value,
                                               MAV_PARAM_TYPE_REAL32, len(PARAMS), index))
 

@@ -81,6 +81,10 @@ class CorePort:
             return Refusal("denied", f"mode {mode} unknown (0 off, 1, 2, 3)")
         return _temporarily(self.core.set_mode(self.host.now(), m))
 
+    def mode(self) -> int:
+        """The mode the core is in now."""
+        return int(self.core.mode)
+
     def set_target(self, frame: Literal["depth", "altitude"], value: float,
                    velocity: float | None = None,
                    acceleration: float | None = None) -> Refusal | None:
