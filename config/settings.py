@@ -221,6 +221,9 @@ class TelemetrySettings:
     scouting: bool = flag(False, "multicast scouting (off on radio links)")
     rate_hz: float = num(5.0, 0.1, 100.0, "telemetry record rate (decimated from the tick)",
                          "Hz")
+    identification_hz: float = num(1.0, 0.01, 10.0, "rate of the online identifier's "
+                                   "estimates on `fathom/<vehicle>/identification` (sent "
+                                   "only with [identification].enabled)", "Hz")
     lease_s: float = num(4.0, 1.0, 3600.0, "zenoh transport lease: shorter than the radio's "
                                           "cuts (docs/telemetry.md)", "s")
     history: int = integer(1000, 1, 100000, "events kept for late joiners and recovery")

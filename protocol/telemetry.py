@@ -8,6 +8,9 @@ full, seconds for a BLOCK put on a stuck link) runs on two worker threads of its
 - events: reliable, congestion BLOCK on the higher priority DATA_HIGH (so a blocked event never
   stalls the DROP telemetry queue), through zenoh's advanced publisher with a history cache and
   heartbeat miss detection: a console that joins late or was cut off recovers what it missed.
+- identification (only with `[identification].enabled`): the online identifier's estimates,
+  latest-value like the records (best effort, DROP), decimated to
+  `[telemetry].identification_hz`, drained by the telemetry worker.
 Opening the session never raises into the caller: failures are logged and retried.
 """
 
@@ -23,7 +26,7 @@ import time
 import uuid
 from collections import deque
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from importlib import metadata
 from typing import Any
 
@@ -35,8 +38,10 @@ from config.settings import Settings
 from protocol.telemetry_schema import (
     SCHEMA_VERSION,
     EventMessage,
+    IdentificationMessage,
     TelemetrySample,
     encode_event,
+    encode_identification,
     encode_record,
     key,
 )
@@ -45,11 +50,22 @@ from protocol.zenoh_session import session_config
 log = logging.getLogger("fathom.telemetry")
 
 EVENT_QUEUE_MAX = 100_000  # events are rare; this only bounds memory if zenoh never opens
+IDENTIFICATION_QUEUE = 8  # estimates waiting for the worker: each supersedes the one before
 DECIMATION_SLACK = 0.1  # a record up to 10 % of a period early still counts as due
 OPEN_RETRY_S = (0.5, 5.0)  # first and longest wait between failed session opens
 # The workers poll their queues: waking a thread from the tick (a futex syscall, ~25 µs in
 # this VM) would cost more than the whole offer(); 10 ms adds at most that much latency.
 POLL_S = 0.01
+
+
+def next_due(t: float, due: float, period: float) -> float | None:
+    """The next due time when a sample at `t` is due (10 % early slack), else None (skip).
+
+    The same rule `offer()` inlines (a call there costs ~50 ns of its ~0.3 µs, every tick).
+    """
+    if t < due - DECIMATION_SLACK * period:
+        return None
+    return due + period if t - due < period else t + period
 
 
 def software_version() -> str:
@@ -75,6 +91,9 @@ class TelemetryStats:
     events_dropped: int = 0  # only if zenoh never took any for EVENT_QUEUE_MAX events
     sessions: int = 0  # sessions opened (more than one: reopened after a failure)
     open_failures: int = 0
+    identification_queued: int = 0  # estimates accepted into their queue (after decimation)
+    identification_published: int = 0  # estimates put on the wire
+    identification_dropped: int = 0  # estimates dropped oldest-first (queue full)
 
 
 class TelemetryPublisher:
@@ -93,6 +112,11 @@ class TelemetryPublisher:
         self._seq = itertools.count()
         self._event_seq = itertools.count()
         self._records: deque[tuple[int, TelemetrySample]] = deque(maxlen=self._cfg.queue)
+        self._ident_on = settings.identification.enabled
+        self._ident_period = 1.0 / self._cfg.identification_hz
+        self._ident_due = -math.inf
+        self._ident_seq = itertools.count()
+        self._ident: deque[IdentificationMessage] = deque(maxlen=IDENTIFICATION_QUEUE)
         self._events: deque[EventMessage] = deque()
         self._run = uuid.uuid4().hex[:8]
         self._sent: deque[tuple[int, bytes]] = deque(maxlen=self._cfg.history)
@@ -102,6 +126,7 @@ class TelemetryPublisher:
         self._entities: list[Any] = []
         self._token: zenoh.LivelinessToken | None = None
         self._telemetry_pub: zenoh.Publisher | None = None
+        self._ident_pub: zenoh.Publisher | None = None
         self._event_pub: zext.AdvancedPublisher | None = None
         self._started_mono = time.monotonic()
         self._last_event_put = -math.inf
@@ -141,6 +166,24 @@ class TelemetryPublisher:
             st.dropped += 1
         self._records.append((next(self._seq), sample))
         st.queued += 1
+
+    def identification_due(self, t: float) -> bool:
+        """An estimate at `t` would be queued: lets the tick skip building one that is not."""
+        return self._ident_on and t >= self._ident_due - DECIMATION_SLACK * self._ident_period
+
+    def offer_identification(self, m: IdentificationMessage) -> None:
+        """Queue an estimate if one is due at `identification_hz` (numbered, run-stamped);
+        O(µs), never blocks, drops oldest; ignored unless identification is enabled."""
+        if not self._ident_on:
+            return
+        due = next_due(m.t, self._ident_due, self._ident_period)
+        if due is None:
+            return
+        self._ident_due = due
+        if len(self._ident) == self._ident.maxlen:
+            self.stats.identification_dropped += 1
+        self._ident.append(replace(m, seq=next(self._ident_seq), run=self._run))
+        self.stats.identification_queued += 1
 
     def event(self, t: float, code: str, text: str, severity: int) -> None:
         """Queue an event for reliable, ordered delivery with history; O(µs), never blocks."""
@@ -197,6 +240,19 @@ class TelemetryPublisher:
                 except Exception as exc:  # zenoh raises ZError; never let the worker die
                     self.stats.put_errors += 1
                     log.warning("telemetry put failed: %s", exc)
+            self._drain_identification()
+
+    def _drain_identification(self) -> None:
+        """Put the queued estimates (latest-value, DROP); on the telemetry worker's thread."""
+        pub = self._ident_pub
+        while pub is not None and self._ident and not self._stop.is_set():
+            m = self._ident.popleft()
+            try:
+                pub.put(encode_identification(m))
+                self.stats.identification_published += 1
+            except Exception as exc:  # zenoh raises ZError; never let the worker die
+                self.stats.put_errors += 1
+                log.warning("identification put failed: %s", exc)
 
     def _run_events(self) -> None:
         """Drain events in order; an event leaves the queue only once zenoh took it."""
@@ -232,6 +288,7 @@ class TelemetryPublisher:
                 key(self._vehicle, "telemetry"), encoding=zenoh.Encoding.APPLICATION_OCTET_STREAM,
                 congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA,
                 reliability=zenoh.Reliability.BEST_EFFORT, express=True)
+            ident_pub = self._declare_identification(session)
             event_pub = zext.declare_advanced_publisher(
                 session, key(self._vehicle, "events"), encoding=zenoh.Encoding.APPLICATION_JSON,
                 congestion_control=zenoh.CongestionControl.BLOCK,
@@ -255,6 +312,7 @@ class TelemetryPublisher:
         with self._lock:
             self._session = session
             self._telemetry_pub = telemetry_pub
+            self._ident_pub = ident_pub
             self._event_pub = event_pub
             self._token = token
             self._entities = [queryable, history]
@@ -263,12 +321,22 @@ class TelemetryPublisher:
                  self._vehicle, c.mode, list(c.listen), list(c.connect))
         return True
 
+    def _declare_identification(self, session: zenoh.Session) -> zenoh.Publisher | None:
+        """The estimates' publisher (latest value, like the records), or None when the
+        online identifier is off: then nothing is ever declared or sent on that key."""
+        if not self._ident_on:
+            return None
+        return session.declare_publisher(
+            key(self._vehicle, "identification"), encoding=zenoh.Encoding.APPLICATION_JSON,
+            congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA,
+            reliability=zenoh.Reliability.BEST_EFFORT, express=True)
+
     def _teardown(self) -> None:
         """Undeclare the liveliness token first (the console sees the vehicle leave), then all."""
         with self._lock:
             token, self._token = self._token, None
-            entities = [self._telemetry_pub, self._event_pub, *self._entities]
-            self._telemetry_pub = self._event_pub = None
+            entities = [self._telemetry_pub, self._ident_pub, self._event_pub, *self._entities]
+            self._telemetry_pub = self._ident_pub = self._event_pub = None
             self._entities = []
             session, self._session = self._session, None
         for obj in (token, *entities):
@@ -291,7 +359,8 @@ class TelemetryPublisher:
                                                              - self._started_mono, 3),
             "health": extra.pop("health", None) or ("fault" if extra.get("faults") else "ok"),
             "counters": asdict(self.stats) | {"queue": len(self._records),
-                                             "events_queued": len(self._events)},
+                                             "events_queued": len(self._events),
+                                             "identification_queue": len(self._ident)},
         }
         out.update(extra)
         return out

@@ -1,9 +1,12 @@
-"""The Zenoh telemetry wire schema (INTERFACES §3): keys, the packed state record, JSON events.
+"""The Zenoh telemetry wire schema (INTERFACES §3): keys, the packed state record, JSON events
+and the online identifier's estimates.
 
 The state record is a fixed 84-byte little-endian struct so a 5 Hz stream costs about
-6 kbit/s on the float-antenna radio including zenoh/TCP/IP headers; events and status are
-small JSON objects with short keys. Every payload carries `SCHEMA_VERSION`; a decoder refuses a
-version it does not know instead of misreading it. `docs/telemetry.md` documents each field.
+6 kbit/s on the float-antenna radio including zenoh/TCP/IP headers; events, status and the
+identification estimates are small JSON objects with short keys. Every payload carries its
+version (`SCHEMA_VERSION`; the identification payload its own `IDENTIFICATION_VERSION`); a
+decoder refuses a version it does not know instead of misreading it. `docs/telemetry.md`
+documents each field.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import struct
 from dataclasses import dataclass, field
 
 SCHEMA_VERSION = 1
+IDENTIFICATION_VERSION = 1  # fathom/<vehicle>/identification: versioned on its own
 KEY_PREFIX = "fathom"
 
 # version, flags, mode, links, seq, t, 13 floats, reasons, depth_rejected, altitude_rejected,
@@ -42,7 +46,7 @@ class SchemaError(ValueError):
 
 
 def key(vehicle: str, what: str) -> str:
-    """The Zenoh key of one vehicle's `telemetry`, `events`, `status` or `alive`."""
+    """The Zenoh key of one vehicle's `telemetry`, `events`, `status`, `alive`, …"""
     return f"{KEY_PREFIX}/{vehicle}/{what}"
 
 
@@ -200,3 +204,86 @@ def event_dict(e: EventMessage) -> dict[str, object]:
     """A JSON-ready view of an event with readable keys."""
     return {"seq": e.seq, "run": e.run, "t": e.t, "wall": e.wall, "code": e.code,
             "text": e.text, "severity": e.severity}
+
+
+IDENTIFIED = ("alpha", "beta", "gamma", "delta")  # the heave-model parameters, wire order
+
+
+@dataclass(frozen=True, slots=True)
+class IdentificationMessage:
+    """The online identifier's latest estimate of α, β, γ, δ and its confidence, on the wire.
+
+    Numbered by the publisher (per run) like the records, so a console sees lost ones.
+    Non-finite values travel as JSON null and come back as NaN.
+    """
+
+    seq: int
+    t: float  # service monotonic time of the estimate (s)
+    theta: tuple[float, float, float, float]  # α, β, γ, δ
+    stderr: tuple[float, float, float, float]  # their 1σ
+    confident: tuple[bool, bool, bool, bool]  # 2σ inside the parameter's drift threshold
+    drift: float  # largest deviation of a confident parameter, in thresholds (1 = threshold)
+    drifting: bool  # a drift event is standing (raised, not yet cleared)
+    rows: int  # regression rows taken
+    data_s: float  # seconds of accepted rows
+    run: str = ""  # the publisher's run id: seq restarts at 0 with each new run
+
+
+def _sig(v: float) -> float | None:
+    """A float rounded to 6 significant digits for JSON; NaN/inf become null."""
+    return float(f"{v:.6g}") if math.isfinite(v) else None
+
+
+def _mask(flags: tuple[bool, ...]) -> int:
+    """Bit i set where flags[i]."""
+    return sum(1 << i for i, f in enumerate(flags) if f)
+
+
+def encode_identification(m: IdentificationMessage) -> bytes:
+    """Compact JSON: {"v", "r", "n", "t", "p", "e", "c", "d", "f", "k", "s"} (~150 bytes)."""
+    return json.dumps({"v": IDENTIFICATION_VERSION, "r": m.run, "n": m.seq, "t": round(m.t, 3),
+                       "p": [_sig(x) for x in m.theta], "e": [_sig(x) for x in m.stderr],
+                       "c": _mask(m.confident), "d": _sig(m.drift), "f": m.drifting,
+                       "k": m.rows, "s": round(m.data_s, 1)},
+                      separators=(",", ":")).encode()
+
+
+def _four(d: dict[str, object], name: str) -> tuple[float, float, float, float]:
+    """The 4-element float list `name` (null → NaN); SchemaError for any other shape."""
+    v = d[name]
+    if not isinstance(v, list) or len(v) != len(IDENTIFIED):
+        raise SchemaError(f"identification field {name!r} must list {len(IDENTIFIED)} values")
+    a, b, c, e = (math.nan if x is None else float(x) for x in v)
+    return a, b, c, e
+
+
+def decode_identification(payload: bytes) -> IdentificationMessage:
+    """An estimate from its JSON; refuses unknown versions, missing fields and wrong shapes."""
+    try:
+        d = json.loads(payload)
+        if not isinstance(d, dict) or d.get("v") != IDENTIFICATION_VERSION:
+            got = d.get("v") if isinstance(d, dict) else None
+            raise SchemaError(f"identification schema version {got!r}; "
+                              f"this build reads {IDENTIFICATION_VERSION}")
+        mask = int(d["c"])
+        c0, c1, c2, c3 = (bool(mask >> i & 1) for i in range(len(IDENTIFIED)))
+        drift = math.nan if d["d"] is None else float(d["d"])
+        return IdentificationMessage(int(d["n"]), float(d["t"]), _four(d, "p"), _four(d, "e"),
+                                     (c0, c1, c2, c3), drift, bool(d["f"]), int(d["k"]),
+                                     float(d["s"]), str(d.get("r", "")))
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        if isinstance(exc, SchemaError):
+            raise
+        raise SchemaError(f"not a fathom identification estimate: {exc}") from None
+
+
+def identification_dict(m: IdentificationMessage) -> dict[str, object]:
+    """A JSON-ready view with readable keys, shaped like the status queryable's
+    `identification` (per parameter: value, stderr, confident)."""
+    out: dict[str, object] = {"seq": m.seq, "run": m.run, "t": m.t}
+    for i, name in enumerate(IDENTIFIED):
+        out[name] = {"value": _sig(m.theta[i]), "stderr": _sig(m.stderr[i]),
+                     "confident": m.confident[i]}
+    out.update({"drift": _sig(m.drift), "drifting": m.drifting, "rows": m.rows,
+                "data_s": m.data_s})
+    return out

@@ -1,4 +1,5 @@
-"""What the shore console knows about each vehicle: liveliness, latest record, history, events.
+"""What the shore console knows about each vehicle: liveliness, latest record, history, events,
+and the online identifier's latest estimate.
 
 Zenoh calls back on its own threads; the dashboard reads from its own. `FleetView` is the one
 lock-protected place between them, and `snapshot()` is the plain-data view both the terminal
@@ -11,7 +12,14 @@ import threading
 from collections import deque
 from dataclasses import dataclass, field
 
-from protocol.telemetry_schema import EventMessage, TelemetrySample, event_dict, record_dict
+from protocol.telemetry_schema import (
+    EventMessage,
+    IdentificationMessage,
+    TelemetrySample,
+    event_dict,
+    identification_dict,
+    record_dict,
+)
 from service.core.types import Mode, Reason
 
 EVENTS_KEPT = 50
@@ -49,6 +57,9 @@ class VehicleState:
     next_event_seq: int | None = None
     pending: dict[int, EventMessage] = field(default_factory=dict)
     status: dict[str, object] | None = None
+    identification: IdentificationMessage | None = None
+    identification_rx: float | None = None
+    identification_count: int = 0
 
 
 class FleetView:
@@ -146,6 +157,16 @@ class FleetView:
                 out += self._flush(v)
             return out
 
+    def on_identification(self, name: str, m: IdentificationMessage, now: float) -> None:
+        """The online identifier's estimate arrived (latest value: an older one is ignored)."""
+        with self._lock:
+            v = self._get(name)
+            old = v.identification
+            if old is not None and old.run == m.run and m.seq <= old.seq:
+                return  # best effort may reorder; keep the newest of this run
+            v.identification, v.identification_rx = m, now
+            v.identification_count += 1
+
     def on_status(self, name: str, status: dict[str, object]) -> None:
         """A reply of the vehicle's status queryable."""
         with self._lock:
@@ -187,6 +208,7 @@ class FleetView:
             "events_skipped": v.events_skipped, "events_waiting": len(v.pending),
             "events": [event_dict(e) for e in list(v.events)[-10:]],
             "status": v.status,
+            "identification": self._identification_snapshot(v, now),
         }
         if last is not None:
             out["mode"] = mode_name(last.mode)
@@ -194,3 +216,12 @@ class FleetView:
             out["reasons"] = Reason.names(last.reasons)
             out["last"] = record_dict(last)
         return out
+
+    @staticmethod
+    def _identification_snapshot(v: VehicleState, now: float) -> dict[str, object] | None:
+        """The latest estimate with its age and how many arrived; None before the first."""
+        m = v.identification
+        if m is None or v.identification_rx is None:
+            return None
+        return identification_dict(m) | {"age_s": round(now - v.identification_rx, 3),
+                                         "received": v.identification_count}

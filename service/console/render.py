@@ -35,6 +35,44 @@ def _seq(v: object) -> list[object]:
     return list(v) if isinstance(v, list | tuple) else []
 
 
+def _clip(line: Line, width: int) -> Line:
+    """A multi-segment line cut to `width` characters."""
+    out: Line = []
+    left = width
+    for style, text in line:
+        if left <= 0:
+            break
+        out.append((style, text[:left]))
+        left -= len(text)
+    return out
+
+
+def _estimate(symbol: str, p: object) -> Segment:
+    """One identified parameter as `α -0.13±0.01` (1σ, one digit), dim with `?` when not
+    confident."""
+    if not isinstance(p, dict):
+        return ("dim", f"{symbol} — ")
+    value, std, confident = p.get("value"), p.get("stderr"), bool(p.get("confident"))
+    v = f"{value:+.3g}" if isinstance(value, int | float) else "—"
+    e = f"±{std:.1g}" if isinstance(std, int | float) else ""
+    return ("text" if confident else "dim", f"{symbol} {v}{e}{'' if confident else '?'} ")
+
+
+def identification_line(ident: dict[str, object], width: int) -> Line:
+    """The online identifier's estimate: α β γ δ ±1σ (`?` not confident), drift, data, age."""
+    line: Line = [("text", "  model ")]
+    line += [_estimate(sym, ident.get(name))
+             for sym, name in zip("αβγδ", ("alpha", "beta", "gamma", "delta"), strict=True)]
+    drift = ident.get("drift")
+    if ident.get("drifting"):
+        line.append(("bad", f" DRIFT {_fmt(drift, '×', 1)}"))
+    else:
+        line.append(("dim", f" drift {_fmt(drift, '×', 1)}"))
+    line.append(("dim", f"  {_fmt(ident.get('data_s'), ' s', 0)} data, "
+                        f"{_fmt(ident.get('age_s'), ' s', 1)} ago"))
+    return _clip(line, width)
+
+
 def braille_plot(points: Sequence[tuple[float, float | None, float | None]], width: int,
                  height: int, window_s: float,
                  invert: bool) -> tuple[list[str], list[list[bool]], float, float]:
@@ -147,6 +185,9 @@ def vehicle_lines(name: str, v: dict[str, object],
         lines.append([("dim", (f"  status: {status.get('health')}  v{status.get('version')}  "
                               f"config {status.get('config_digest')}  "
                               f"up {_fmt(status.get('uptime_s'), ' s', 0)}")[:width])])
+    ident = v.get("identification")
+    if isinstance(ident, dict):
+        lines.append(identification_line(ident, width))
     for e in _seq(v.get("events"))[-events:]:
         if not isinstance(e, dict):
             continue

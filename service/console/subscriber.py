@@ -1,9 +1,10 @@
-"""The console's Zenoh side: discovers vehicles by liveliness, receives telemetry and events.
+"""The console's Zenoh side: discovers vehicles by liveliness, receives telemetry, events and
+the online identifier's estimates.
 
-Telemetry is a plain subscriber (latest value); events use zenoh's advanced subscriber with
-history (late joiner) and heartbeat recovery, so a console that starts late or was cut off
-gets every event it missed from the vehicle's cache. Everything received can be appended to a
-JSON-lines recording.
+Telemetry and identification are plain subscribers (latest value); events use zenoh's
+advanced subscriber with history (late joiner) and heartbeat recovery, so a console that starts
+late or was cut off gets every event it missed from the vehicle's cache. Everything received
+can be appended to a JSON-lines recording.
 """
 
 from __future__ import annotations
@@ -24,8 +25,10 @@ from protocol.telemetry_schema import (
     EventMessage,
     SchemaError,
     decode_event,
+    decode_identification,
     decode_record,
     event_dict,
+    identification_dict,
     key,
     record_dict,
     vehicle_of,
@@ -87,6 +90,8 @@ class ConsoleSubscriber:
             s.liveliness().declare_subscriber(key(self._vehicle, "alive"), self._on_alive,
                                               history=True),
             s.declare_subscriber(key(self._vehicle, "telemetry"), self._on_telemetry),
+            s.declare_subscriber(key(self._vehicle, "identification"),
+                                 self._on_identification),
             zext.declare_advanced_subscriber(
                 s, key(self._vehicle, "events"), self._on_event,
                 history=zext.HistoryConfig(detect_late_publishers=True),
@@ -149,6 +154,18 @@ class ConsoleSubscriber:
         self.view.on_telemetry(name, record, time.monotonic())
         if self._rec:
             self._rec.write("telemetry", name, record_dict(record))
+
+    def _on_identification(self, sample: zenoh.Sample) -> None:
+        """An estimate of the online identifier: into the view and the recording."""
+        try:
+            name = vehicle_of(str(sample.key_expr))
+            m = decode_identification(sample.payload.to_bytes())
+        except SchemaError:
+            self.decode_errors += 1
+            return
+        self.view.on_identification(name, m, time.monotonic())
+        if self._rec:
+            self._rec.write("identification", name, identification_dict(m))
 
     def _on_event(self, sample: zenoh.Sample) -> None:
         try:

@@ -585,6 +585,23 @@ class Runtime:
                 self.port.apply_settings(adapted)
 
         self.add_tick_hook("identification", hook)
+        self._install_identification_telemetry(ident)
+
+    def _install_identification_telemetry(self, ident: TickIdentifier) -> None:
+        """The estimates on Zenoh `fathom/<vehicle>/identification`, through the publisher's
+        bounded queue at [telemetry].identification_hz; built only when one is due."""
+        adapter = _optional("service.runtime.telemetry_adapter")
+        pub = self.telemetry
+        if pub is None or adapter is None:
+            return
+
+        def offer(now: float, out: TickOutput) -> None:
+            est = ident.last
+            if est is not None and pub.identification_due(now):
+                pub.offer_identification(
+                    adapter.identification_from_estimate(est, ident.identifier.rows))
+
+        self.add_tick_hook("zenoh identification", offer)
 
     def _install_telemetry(self) -> None:
         """Zenoh publisher (telemetry engineer's): offer per tick, events via `say`."""

@@ -1,4 +1,5 @@
-"""Turns the core's per-tick `TelemetryRecord` into the Zenoh wire sample (protocol schema).
+"""Turns the core's per-tick `TelemetryRecord` into the Zenoh wire sample (protocol schema),
+and the online identifier's estimate into its wire message.
 
 The core knows nothing of the wire and the protocol layer may not import the service, so the
 translation lives here, on the service side, and is the only place that knows both.
@@ -6,7 +7,8 @@ translation lives here, on the service side, and is the only place that knows bo
 
 from __future__ import annotations
 
-from protocol.telemetry_schema import LinkHealth, TelemetrySample
+from protocol.telemetry_schema import IdentificationMessage, LinkHealth, TelemetrySample
+from service.core.rls import OnlineEstimate
 from service.core.types import TelemetryRecord
 
 
@@ -28,3 +30,10 @@ def sample_from_record(record: TelemetryRecord, link_health: LinkHealth) -> Tele
         altitude_healthy=bool(est and est.altitude_healthy),
         depth_rejected=record.depth_rejected, altitude_rejected=record.altitude_rejected,
         link=link_health)
+
+
+def identification_from_estimate(est: OnlineEstimate, rows: int) -> IdentificationMessage:
+    """The wire message of the online identifier's estimate (the publisher numbers it)."""
+    return IdentificationMessage(seq=0, t=est.t, theta=est.theta, stderr=est.stderr,
+                                 confident=est.confident, drift=est.drift,
+                                 drifting=est.drifting, rows=rows, data_s=est.data_s)
