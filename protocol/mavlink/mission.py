@@ -172,8 +172,8 @@ class MissionServer:
         return 1 if self.items and self.items[0].home else 0
 
     def _for_us(self, msg: Any) -> bool:
-        return (msg.target_system == self.system_id
-                and msg.target_component == self.component_id)
+        return bool(msg.target_system == self.system_id
+                    and msg.target_component == self.component_id)
 
     def _type_ok(self, msg: Any) -> bool:
         mission_type = getattr(msg, "mission_type", 0)
