@@ -208,16 +208,14 @@ class PymavlinkClient:
                 return False
             got[m.param_index] = (m.param_id, m.param_value)
             count[:] = [m.param_count]
-            return len(got) >= m.param_count
+            return bool(len(got) >= m.param_count)
 
         await self.expect(collect, 3.0, lambda: self.send(
             self.mav.param_request_list_encode(self.system_id, VEHICLE_COMPONENT_ID)), tries=2)
         missing = [i for i in range(count[0]) if i not in got] if count else []
         for index in missing:  # lost on the way: read them one by one
-            m = await self.expect(
-                lambda m, i=index: m.get_type() == "PARAM_VALUE" and m.param_index == i, 1.0,
-                lambda i=index: self.send(self.mav.param_request_read_encode(
-                    self.system_id, VEHICLE_COMPONENT_ID, b"", i)), tries=3)
+            m = await self.expect(self._param_index_is(index), 1.0,
+                                  self._read_index(index), tries=3)
             got[index] = (m.param_id, m.param_value)
         return dict(got[i] for i in sorted(got))
 
@@ -278,6 +276,26 @@ class PymavlinkClient:
             new = self.snapshot.texts[texts_before:]
         return int(reply.type), (new[-1] if new else "")
 
+    @staticmethod
+    def _param_index_is(index: int) -> Callable[[Any], bool]:
+        """Matches the PARAM_VALUE of one index."""
+        return lambda m: bool(m.get_type() == "PARAM_VALUE" and m.param_index == index)
+
+    def _read_index(self, index: int) -> Callable[[], None]:
+        """Sends PARAM_REQUEST_READ for one index."""
+        return lambda: self.send(self.mav.param_request_read_encode(
+            self.system_id, VEHICLE_COMPONENT_ID, b"", index))
+
+    @staticmethod
+    def _mission_item_is(seq: int) -> Callable[[Any], bool]:
+        """Matches the MISSION_ITEM_INT of one seq."""
+        return lambda m: bool(m.get_type() == "MISSION_ITEM_INT" and m.seq == seq)
+
+    def _request_item(self, seq: int) -> Callable[[], None]:
+        """Sends MISSION_REQUEST_INT for one seq."""
+        return lambda: self.send(self.mav.mission_request_int_encode(
+            self.system_id, VEHICLE_COMPONENT_ID, seq, 0))
+
     async def download(self) -> list[Any]:
         """The mission items 191 holds."""
         count = await self.expect(
@@ -286,10 +304,8 @@ class PymavlinkClient:
                 self.system_id, VEHICLE_COMPONENT_ID, 0)), tries=3)
         items = []
         for seq in range(count.count):
-            items.append(await self.expect(
-                lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == s, 1.5,
-                lambda s=seq: self.send(self.mav.mission_request_int_encode(
-                    self.system_id, VEHICLE_COMPONENT_ID, s, 0)), tries=3))
+            items.append(await self.expect(self._mission_item_is(seq), 1.5,
+                                           self._request_item(seq), tries=3))
         self.send(self.mav.mission_ack_encode(self.system_id, VEHICLE_COMPONENT_ID, 0, 0))
         return items
 

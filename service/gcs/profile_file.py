@@ -68,7 +68,7 @@ def parse_waypoints(text: str, path: str = "<waypoints>") -> list[WireItem]:
     lines = text.splitlines()
     if not lines or not lines[0].startswith("QGC WPL"):
         raise ConfigError(f"{path}:1: not a QGC WPL file (first line must be 'QGC WPL 110')")
-    items = []
+    items: list[WireItem] = []
     for n, line in enumerate(lines[1:], start=2):
         if not line.strip():
             continue

@@ -7,6 +7,7 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -50,7 +51,10 @@ def rls_figure(path: Path) -> str:
                                    disturbance=Disturbance(bias_n=shift_n, bias_t=shift_t),
                                    seed=2))
     oi = OnlineIdentifier(IdentificationSettings(), TRUE)  # the config was identified
-    ts, th, sd, events = [], [], [], []
+    ts: list[float] = []
+    th: list[Any] = []
+    sd: list[Any] = []
+    events: list[Any] = []
     for t, up in feed_online(oi, tr, CURVE):
         events += up.events
         if up.estimate is not None:

@@ -61,7 +61,10 @@ def read_csv(path: str | os.PathLike[str]) -> Trial:
                            f"{', '.join(names) or 'nothing'})")
         ct, cd, cu = pick(TIME_NAMES), pick(DEPTH_NAMES), pick(RPM_NAMES)
         ticklog = "active" in names  # the recorder's per-tick CSV
-        t_dep, dep, t_cmd, cmd = [], [], [], []
+        t_dep: list[float] = []
+        dep: list[float] = []
+        t_cmd: list[float] = []
+        cmd: list[float] = []
         for lineno, row in enumerate(reader, start=2):
             try:
                 t = float(row[ct])
@@ -183,14 +186,19 @@ def read_tlogs(paths: list[str | os.PathLike[str]], mav: MavlinkSettings, opts: 
         cmds[kind][0].append(t)
         cmds[kind][1].append(u if math.isnan(u) else max(-100.0, min(100.0, u)))
 
+    def depth_sample(t: float, z: float) -> None:
+        """Record one depth sample (m)."""
+        t_dep.append(t)
+        dep.append(z)
+
     handlers: dict[str, Callable[[Any, float], None]] = {}
     if opts.depth_source == "pressure":
         handlers["SCALED_PRESSURE2"] = lambda m, t: pressures.append((t, float(m.press_abs)))
     elif opts.depth_source == "vfr_hud":
-        handlers["VFR_HUD"] = lambda m, t: (t_dep.append(t), dep.append(-float(m.alt)))
+        handlers["VFR_HUD"] = lambda m, t: depth_sample(t, -float(m.alt))
     elif opts.depth_source == "global_position":
-        handlers["GLOBAL_POSITION_INT"] = lambda m, t: (
-            t_dep.append(t), dep.append(-float(m.relative_alt) / 1000.0))
+        handlers["GLOBAL_POSITION_INT"] = lambda m, t: depth_sample(
+            t, -float(m.relative_alt) / 1000.0)
     else:
         raise LogError(f"depth source {opts.depth_source!r}: expected pressure, vfr_hud or "
                        "global_position")
