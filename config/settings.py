@@ -233,7 +233,8 @@ class TelemetrySettings:
     tls_key: str = text("", "TLS private key file")
     user: str = text("", "zenoh user name (user/password authentication)")
     password_file: str = text("", "file holding the zenoh password")
-    tls_mtls: bool = flag(False, "TLS listeners require a client certificate (mutual TLS)")
+    tls_mtls: bool = flag(False, "mutual TLS, set on both ends: a listener requires a client "
+                                 "certificate from the CA, a connector presents tls_cert")
     auth_dictionary_file: str = text("", "file of user:password lines accepted from peers "
                                          "(the listening side of user/password auth)")
     heartbeat_s: float = num(1.0, 0.1, 60.0, "events publisher heartbeat: how soon a "
