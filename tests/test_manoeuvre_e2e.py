@@ -25,7 +25,10 @@ DURATION_S = 60.0
 
 def test_gcs_starts_the_onboard_manoeuvre_and_its_log_identifies_the_plant(
         tmp_path: Path) -> None:
-    rig = _rig(tmp_path, "safety.max_vertical_speed_mps=2.0")
+    # a behaviour test, not a failsafe test: a loaded machine that starves the SITL of a
+    # second must not end the run through depth_stale (tests/test_faults_e2e.py does that)
+    rig = _rig(tmp_path, "safety.max_vertical_speed_mps=2.0", "safety.depth_timeout_s=3.0",
+               "observer.max_coast_s=3.0")
     try:
         r = rig.gcs("manoeuvre", "start", "--duration", "30")
         assert r.returncode == 1
