@@ -308,3 +308,38 @@ def test_a_client_that_never_reads_makes_sends_drop_not_block() -> None:
             sock.close()
             await server.close()
     run(body())
+
+
+def test_a_flood_in_one_read_is_parsed_in_slices_that_let_the_loop_run() -> None:
+    """A burst of thousands of frames must not hold the event loop (the control tick) for
+    the whole parse: the loop gets turns between slices, and no frame is lost or reordered."""
+    async def body() -> None:
+        turns: list[int] = []  # messages delivered when each loop turn of the ticker ran
+        got: list[int] = []
+        server = await open_link("tcpin:127.0.0.1:0", source_system=1, source_component=1,
+                                 on_message=lambda m: got.append(int(m.time_boot_ms)))
+        assert server.local_address is not None
+        mav = new_mavlink(1, 1)
+        count = 4000
+        burst = b"".join(mav.attitude_encode(i, 0, 0, 0, 0, 0, 0).pack(mav)
+                         for i in range(count))
+        _, writer = await asyncio.open_connection("127.0.0.1", server.local_address[1])
+
+        async def ticker() -> None:
+            while len(got) < count:
+                turns.append(len(got))
+                await asyncio.sleep(0)
+
+        try:
+            task = asyncio.ensure_future(ticker())
+            writer.write(burst)
+            await writer.drain()
+            await until(lambda: len(got) >= count)
+            await task
+            assert got == list(range(count))
+            during = {n for n in turns if 0 < n < count}
+            assert len(during) >= 10, "the loop never ran while the burst was parsed"
+        finally:
+            writer.close()
+            await server.close()
+    run(body())

@@ -41,6 +41,7 @@ log = logging.getLogger("fathom.link")
 URL_FORMS = "udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, " \
             "/dev/ttyX:BAUD or serial:/dev/ttyX:BAUD"
 MAX_PEERS = 8                 # udpin: replies go to this many most recently heard peers
+SLICE_BYTES = 4096  # parsed per event-loop turn from a stream (~100 frames, ~1 ms)
 WRITE_BUFFER_LIMIT = 256_000  # bytes queued in a transport before we drop instead
 BACKOFF_MIN_S = 0.1
 BACKOFF_MAX_S = 2.0
@@ -429,8 +430,27 @@ class Link:
 
     def _stream_data(self, transport: asyncio.Transport, data: bytes) -> None:
         splitter = self._streams.get(transport)
-        if splitter is not None:
+        if splitter is None:
+            return
+        if len(data) <= SLICE_BYTES:
             self._deliver(splitter, data)
+            return
+        # a flood arrives as one big read (asyncio reads up to 256 KiB): parsing it in one
+        # callback would hold the loop, and the control tick, for tens of ms. Parse a slice,
+        # let the loop run, parse the next; reading stays paused so the order is kept.
+        transport.pause_reading()
+        self._deliver_slices(transport, splitter, memoryview(data), 0)
+
+    def _deliver_slices(self, transport: asyncio.Transport, splitter: FrameSplitter,
+                        data: memoryview, pos: int) -> None:
+        if self._streams.get(transport) is not splitter:  # the connection went away
+            return
+        end = min(pos + SLICE_BYTES, len(data))
+        self._deliver(splitter, bytes(data[pos:end]))
+        if end < len(data):
+            self._loop.call_soon(self._deliver_slices, transport, splitter, data, end)
+        elif not transport.is_closing():
+            transport.resume_reading()
 
     def _stream_lost(self, transport: asyncio.Transport) -> None:
         if self._streams.pop(transport, None) is not None:
