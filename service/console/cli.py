@@ -13,6 +13,7 @@ import argparse
 import contextlib
 import curses
 import json
+import os
 import sys
 import threading
 import time
@@ -23,6 +24,7 @@ from service.console.render import Line, plain, snapshot_lines
 from service.console.subscriber import ConsoleSubscriber, Recording, console_config
 
 STATUS_PERIOD_S = 5.0
+CLOSE_TIMEOUT_S = 5.0  # the longest Ctrl-C waits for zenoh to close the session
 FRAME_S = 0.25
 
 
@@ -69,9 +71,11 @@ def run(args: argparse.Namespace) -> int:
     except Exception as exc:
         sys.stderr.write(f"fathom console: cannot open zenoh session: {exc}\n")
         return 1
+    rc = 0
     try:
         if args.once:
-            return _once(sub, view, args)
+            rc = _once(sub, view, args)
+            return rc
         stop = threading.Event()
         poller = threading.Thread(target=_poll_status, args=(sub, stop), daemon=True)
         poller.start()
@@ -88,9 +92,25 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         return 0
     finally:
-        sub.close()
-        if rec:
-            rec.close()
+        if not _shutdown(sub, rec):
+            # the recording is closed and flushed; do not let the native runtime keep the
+            # operator's Ctrl-C waiting (or a script's SIGINT) at interpreter teardown either
+            sys.stderr.write(f"fathom console: zenoh did not close its session within "
+                             f"{CLOSE_TIMEOUT_S:g} s (a reconnect in progress?); exiting\n")
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(rc)
+
+
+def _shutdown(sub: ConsoleSubscriber, rec: Recording | None) -> bool:
+    """Close the session within CLOSE_TIMEOUT_S, then the recording; False when zenoh's close
+    hung (seen when the vehicle had just gone and a reconnect was under way)."""
+    closer = threading.Thread(target=sub.close, name="console-close", daemon=True)
+    closer.start()
+    closer.join(CLOSE_TIMEOUT_S)
+    if rec:
+        rec.close()
+    return not closer.is_alive()
 
 
 def _once(sub: ConsoleSubscriber, view: FleetView, args: argparse.Namespace) -> int:

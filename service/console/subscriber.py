@@ -56,7 +56,8 @@ class Recording:
                            "kind": kind, "vehicle": vehicle, "data": data},
                           separators=(",", ":"))
         with self._lock:
-            self._file.write(line + "\n")
+            if not self._file.closed:  # a late callback after close writes nothing
+                self._file.write(line + "\n")
 
     def close(self) -> None:
         """Flush and close the file."""
