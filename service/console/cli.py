@@ -14,6 +14,7 @@ import contextlib
 import curses
 import json
 import os
+import signal
 import sys
 import threading
 import time
@@ -71,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
     except Exception as exc:
         sys.stderr.write(f"fathom console: cannot open zenoh session: {exc}\n")
         return 1
+    _stop_on_signals()
     rc = 0
     try:
         if args.once:
@@ -100,6 +102,19 @@ def run(args: argparse.Namespace) -> int:
             sys.stdout.flush()
             sys.stderr.flush()
             os._exit(rc)
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    """SIGTERM ends the console like Ctrl-C."""
+    raise KeyboardInterrupt
+
+
+def _stop_on_signals() -> None:
+    """Ctrl-C (SIGINT) and SIGTERM end the console cleanly, also when it was started as a
+    background job, whose shell hands it SIGINT ignored (Python then never raises
+    KeyboardInterrupt, and a script's `kill -INT` would be lost)."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _interrupt)
 
 
 def _shutdown(sub: ConsoleSubscriber, rec: Recording | None) -> bool:

@@ -146,7 +146,7 @@ def _initial_speed(z: Matrix, mask: npt.NDArray[np.bool_], step: float) -> Vecto
 
 def refine(theta0: Vector, grid_z: Vector, thrust_of: Callable[[float], Matrix],
            usable: npt.NDArray[np.bool_], step: float, shoot_s: float = 20.0,
-           estimate_timing: bool = True, max_iterations: int = 60,
+           estimate_timing: bool = True, max_iterations: int = 200,
            loss: str = "huber") -> OutputErrorFit:
     """Minimise the simulated-depth error from `theta0` (ValueError when the trial has nothing
     to simulate). `thrust_of(τ)` gives the (grid, SUBSTEPS) mean thrusts with the commands
