@@ -1,5 +1,5 @@
-"""`fathom console` always ends on Ctrl-C: a zenoh close that hangs (seen in CI when the
-vehicle had just gone and a reconnect was under way) is bounded, the recording still closed."""
+"""`fathom console` always ends on Ctrl-C: a zenoh close that does not return is bounded and
+the recording still closed; SIGINT works even when inherited ignored (a background job)."""
 
 from __future__ import annotations
 
@@ -49,3 +49,17 @@ def test_a_normal_close_reports_clean(tmp_path: Path) -> None:
     sub = ClosingSession()
     assert cli._shutdown(sub, rec) is True  # type: ignore[arg-type]
     assert sub.closed
+
+
+def test_sigint_and_sigterm_interrupt_even_when_sigint_was_inherited_ignored() -> None:
+    import signal
+    before = (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM))
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # what a background job's shell does
+        cli._stop_on_signals()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with pytest.raises(KeyboardInterrupt):
+                signal.raise_signal(sig)
+    finally:
+        signal.signal(signal.SIGINT, before[0])
+        signal.signal(signal.SIGTERM, before[1])

@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
             # the recording is closed and flushed; do not let the native runtime keep the
             # operator's Ctrl-C waiting (or a script's SIGINT) at interpreter teardown either
             sys.stderr.write(f"fathom console: zenoh did not close its session within "
-                             f"{CLOSE_TIMEOUT_S:g} s (a reconnect in progress?); exiting\n")
+                             f"{CLOSE_TIMEOUT_S:g} s; exiting\n")
             sys.stdout.flush()
             sys.stderr.flush()
             os._exit(rc)
@@ -119,7 +119,7 @@ def _stop_on_signals() -> None:
 
 def _shutdown(sub: ConsoleSubscriber, rec: Recording | None) -> bool:
     """Close the session within CLOSE_TIMEOUT_S, then the recording; False when zenoh's close
-    hung (seen when the vehicle had just gone and a reconnect was under way)."""
+    did not return in time (a native call the operator's Ctrl-C must not wait on)."""
     closer = threading.Thread(target=sub.close, name="console-close", daemon=True)
     closer.start()
     closer.join(CLOSE_TIMEOUT_S)
