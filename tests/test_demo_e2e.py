@@ -8,15 +8,20 @@ from pathlib import Path
 
 import pytest
 
+from config.load import DEFAULT_CONFIG, update_file
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.e2e
 def test_demo_flies_the_profile_and_writes_summary_and_plot(tmp_path: Path) -> None:
     out = tmp_path / "demo"
+    cfg = tmp_path / "vehicle.toml"  # a short GCS timeout: the demo must keep its heartbeat
+    cfg.write_text(DEFAULT_CONFIG.read_text())
+    update_file(cfg, {"safety.gcs_timeout_s": 3.0})
     proc = subprocess.run([sys.executable, "-m", "service", "demo", "--duration", "20",
-                           "--out", str(out), "--quiet"], cwd=ROOT, capture_output=True,
-                          text=True, timeout=240)
+                           "--config", str(cfg), "--out", str(out), "--quiet"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     text = proc.stdout
     assert "engage: accepted" in text
@@ -28,7 +33,9 @@ def test_demo_flies_the_profile_and_writes_summary_and_plot(tmp_path: Path) -> N
     png = out / "demo.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert list((out / "recordings").glob("*.tlog"))
-    assert "thrusters released" in (out / "service.log").read_text()
+    log = (out / "service.log").read_text()
+    assert "thrusters released" in log
+    assert "ground station lost" not in log  # the demo's ground station keeps its heartbeat
 
 
 def test_demo_rejects_a_bad_duration() -> None:

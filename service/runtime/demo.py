@@ -80,6 +80,8 @@ def free_tcp_port() -> int:
         return int(s.getsockname()[1])
 
 
+MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE = 6, 8, 4
+
 class Ground:
     """This process as the service's ground station, plus a second client of the SITL."""
 
@@ -186,12 +188,22 @@ def live_line(g: Ground, t: float, duration: float) -> str:
             f"u {f('FTH_U', '6.1f')} %  | {g.texts[-1] if g.texts else ''}")
 
 
+async def _gcs_heartbeat(link: Link) -> None:
+    """A ground station's 1 Hz HEARTBEAT: without it the service (rightly) reports the
+    ground station lost 30 s after the last command."""
+    while True:
+        link.send(link.mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0,
+                                            MAV_STATE_ACTIVE))
+        await asyncio.sleep(1.0)
+
+
 async def fly(args: argparse.Namespace, out: Path) -> tuple[Path, list[Segment], float]:
     """Run the demo; (tick CSV path, profile segments in the service's clock, t_start)."""
     duration = float(args.duration)
     config = ["--config", args.config] if args.config else []
     g = Ground()
     sitl = svc = None
+    beating: asyncio.Future[None] | None = None
     tty = sys.stdout.isatty() and not args.quiet
     try:
         sitl = await _start(["sitl", *config, "--scenario", "terrain-steps", "--depth", "0",
@@ -206,6 +218,7 @@ async def fly(args: argparse.Namespace, out: Path) -> tuple[Path, list[Segment],
                                 source_component=190, on_message=g.on_message)
         g.sitl = await open_link(f"tcp:127.0.0.1:{port}", source_system=255,
                                  source_component=190, on_message=g.on_message)
+        beating = asyncio.ensure_future(_gcs_heartbeat(g.gcs))
         sets = [f"mavlink.autopilot_url=tcp:127.0.0.1:{port}",
                 f"mavlink.gcs_url=udpout:127.0.0.1:{gcs_port}",
                 f"service.state_dir={out / 'state'}",
@@ -281,6 +294,8 @@ async def fly(args: argparse.Namespace, out: Path) -> tuple[Path, list[Segment],
             print(console.render(shutil_columns()))
         return _ticks_file(out), segments, wall_start
     finally:
+        if beating is not None:
+            beating.cancel()
         code = await _stop(svc)
         await _stop(sitl)
         for link in (g.gcs, g.sitl):
