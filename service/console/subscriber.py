@@ -14,8 +14,9 @@ import json
 import logging
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, TypeVar
 
 import zenoh
 from zenoh import ext as zext
@@ -40,6 +41,7 @@ log = logging.getLogger("fathom.console")
 GAP_RETRY_S = 2.0  # how often a gap that zenoh's recovery did not fill is asked for again
 GAP_SETTLE_S = 0.5
 GAP_QUERY_TIMEOUT_S = 10.0
+T = TypeVar("T")
 
 
 class Recording:
@@ -145,36 +147,38 @@ class ConsoleSubscriber:
         if self._rec:
             self._rec.write("alive", name, alive)
 
-    def _on_telemetry(self, sample: zenoh.Sample) -> None:
+    def _decoded(self, sample: zenoh.Sample, decode: Callable[[bytes], T]) -> tuple[str, T] | None:
+        """(vehicle, payload) of a sample, or None (counted) when it is not one we can read."""
         try:
-            name = vehicle_of(str(sample.key_expr))
-            record = decode_record(sample.payload.to_bytes())
+            return vehicle_of(str(sample.key_expr)), decode(sample.payload.to_bytes())
         except SchemaError:
             self.decode_errors += 1
+            return None
+
+    def _on_telemetry(self, sample: zenoh.Sample) -> None:
+        got = self._decoded(sample, decode_record)
+        if got is None:
             return
+        name, record = got
         self.view.on_telemetry(name, record, time.monotonic())
         if self._rec:
             self._rec.write("telemetry", name, record_dict(record))
 
     def _on_identification(self, sample: zenoh.Sample) -> None:
         """An estimate of the online identifier: into the view and the recording."""
-        try:
-            name = vehicle_of(str(sample.key_expr))
-            m = decode_identification(sample.payload.to_bytes())
-        except SchemaError:
-            self.decode_errors += 1
+        got = self._decoded(sample, decode_identification)
+        if got is None:
             return
+        name, m = got
         self.view.on_identification(name, m, time.monotonic())
         if self._rec:
             self._rec.write("identification", name, identification_dict(m))
 
     def _on_event(self, sample: zenoh.Sample) -> None:
-        try:
-            name = vehicle_of(str(sample.key_expr))
-            event = decode_event(sample.payload.to_bytes())
-        except SchemaError:
-            self.decode_errors += 1
+        got = self._decoded(sample, decode_event)
+        if got is None:
             return
+        name, event = got
         self._deliver(name, self.view.on_event(name, event))
         if self.view.gaps():
             self._gap.set()

@@ -250,6 +250,15 @@ class ControlCore:
         self._emit("manoeuvre", f"manoeuvre {why} after {elapsed:.0f} s"[:50], severity)
         return True
 
+    def _governed(self, wanted: float, env: Directive) -> tuple[float, int]:
+        """The thrust the thrusters can give (with its saturation bits), braked to the
+        envelope's speed-limit band [thrust_lo, thrust_hi]."""
+        thr = self.settings.vehicle.thrusters
+        applied, sat_bits = saturate_thrust(thr, wanted)
+        if not env.thrust_lo <= applied <= env.thrust_hi:  # overspeed: brake to the limit
+            applied = thr.saturate(min(max(applied, env.thrust_lo), env.thrust_hi))
+        return applied, sat_bits
+
     def _manoeuvre_command(self, fb: Feedback, est: Estimate, bits: int,
                            env: Directive) -> tuple[Command, ReferenceState]:
         """The excitation's thrust, saturated and speed-braked like the controller's; the
@@ -257,9 +266,7 @@ class ControlCore:
         assert self._manoeuvre is not None and self.controller is not None
         thr = self.settings.vehicle.thrusters
         u = self._manoeuvre.command(self._now - self._manoeuvre_t0, est.z)
-        applied, sat_bits = saturate_thrust(thr, thr.thrust(u))
-        if not env.thrust_lo <= applied <= env.thrust_hi:  # overspeed: brake to the limit
-            applied = thr.saturate(min(max(applied, env.thrust_lo), env.thrust_hi))
+        applied, sat_bits = self._governed(thr.thrust(u), env)
         self.reference.reset(fb.y, fb.y_dot)
         self.controller.align(fb, applied)
         return (Command(thr.command(applied), applied, True,
@@ -496,10 +503,7 @@ class ControlCore:
         fb = self._feedback(est) if est is not None else None
         assert fb is not None
         wanted = self.controller.thrust(fb)
-        applied, sat_bits = saturate_thrust(s.vehicle.thrusters, wanted)
-        if not env.thrust_lo <= applied <= env.thrust_hi:  # overspeed: brake to the limit
-            applied = s.vehicle.thrusters.saturate(min(max(applied, env.thrust_lo),
-                                                       env.thrust_hi))
+        applied, sat_bits = self._governed(wanted, env)
         self.controller.advance(fb, wanted if math.isfinite(wanted) else applied, applied, dt)
         rpm = s.vehicle.thrusters.command(applied)
         ref = ReferenceState(self.frame, target, self.reference.r, self.reference.r_dot,

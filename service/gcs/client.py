@@ -26,6 +26,7 @@ GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER
 VEHICLE_COMPONENT_ID = 191
 MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_ACTIVE = 4
 
 RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
                 4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
@@ -100,13 +101,8 @@ class PymavlinkClient:
             await self.link.close()
 
     async def _heartbeats(self) -> None:
-        """A GCS heartbeat at 1 Hz (udpout peers learn us from it; the service's GCS-lost
-        watch is fed by it)."""
         assert self.link is not None
-        while True:
-            self.link.send(self.link.mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID,
-                                                          0, 0, 4))
-            await asyncio.sleep(1.0)
+        await send_gcs_heartbeats(self.link)
 
     def _on_message(self, msg: Any) -> None:
         if msg.get_srcSystem() != self.system_id \
@@ -181,15 +177,18 @@ class PymavlinkClient:
                                 and m.command == command, 1.5, send, tries=3)
         result = CommandResult(ack.result)
         if ack.result != 0:
-            # Fathom says the reason just before the ACK; other components may say it after
-            before_ack = self.snapshot.texts[texts_before:]
-            if before_ack:
-                result.text = before_ack[-1]
-            else:
-                await asyncio.sleep(0.3)
-                after = self.snapshot.texts[texts_before:]
-                result.text = after[0] if after else ""
+            result.text = await self._reason(texts_before)
         return result
+
+    async def _reason(self, texts_before: int) -> str:
+        """The STATUSTEXT that explained a refusal: Fathom says it just before the ACK; other
+        components may say it after, so wait a little for one when none came."""
+        before_ack = self.snapshot.texts[texts_before:]
+        if before_ack:
+            return before_ack[-1]
+        await asyncio.sleep(0.3)
+        after = self.snapshot.texts[texts_before:]
+        return after[0] if after else ""
 
     async def status(self, listen_s: float) -> Snapshot:
         """Listen for `listen_s` seconds after the first heartbeat."""
@@ -270,10 +269,9 @@ class PymavlinkClient:
                     it.autocontinue, it.param1, 0, 0, 0, it.x, it.y, it.z, 0))
 
             reply = await self.expect(is_reply, 5.0, send_item, tries=1)
+        if reply.type != 0:
+            return int(reply.type), await self._reason(texts_before)
         new = self.snapshot.texts[texts_before:]
-        if reply.type != 0 and not new:  # Fathom says why before the ACK; others may after
-            await asyncio.sleep(0.3)
-            new = self.snapshot.texts[texts_before:]
         return int(reply.type), (new[-1] if new else "")
 
     @staticmethod
@@ -308,6 +306,15 @@ class PymavlinkClient:
                                            self._request_item(seq), tries=3))
         self.send(self.mav.mission_ack_encode(self.system_id, VEHICLE_COMPONENT_ID, 0, 0))
         return items
+
+
+async def send_gcs_heartbeats(link: Link, period_s: float = 1.0) -> None:
+    """A ground station's HEARTBEAT every `period_s`, until cancelled: udpout peers learn us
+    from it, and the service's GCS-lost watch is fed by it."""
+    while True:
+        link.send(link.mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0,
+                                            MAV_STATE_ACTIVE))
+        await asyncio.sleep(period_s)
 
 
 def describe_heartbeat(hb: Any) -> str:

@@ -186,17 +186,27 @@ def resample(trial: Trial, step: float) -> tuple[Vector, Vector, list[tuple[int,
     return grid, z, segments
 
 
-def thrust_means(trial: Trial, curve: ThrusterCurve, opts: Options, grid: Vector, step: float,
-                 sub: int = 1) -> npt.NDArray[np.float64]:
-    """Mean thrust (N) over each of `sub` equal parts of every grid interval [g, g + step),
-    shape (grid.size, sub), after the configured delay, lag and dead zone; NaN where the
-    thrust is unknown (a released channel)."""
+def command_thrust(trial: Trial, curve: ThrusterCurve,
+                   opts: Options) -> tuple[Vector, npt.NDArray[np.bool_]]:
+    """The thrust (N) of each logged command after the dead zone (0 where unknown), and
+    which commands are unknown (a released channel): what every time shift reuses."""
     if trial.cmd_t.size == 0:
         raise ValueError("the log holds no thruster commands")
     unknown = ~np.isfinite(trial.cmd_pct)
     thrust_cmd = np.array([0.0 if bad or abs(u) < opts.dead_zone_pct
                            else curve.thrust(float(u))
                            for u, bad in zip(trial.cmd_pct, unknown, strict=True)])
+    return thrust_cmd, unknown
+
+
+def thrust_means(trial: Trial, curve: ThrusterCurve, opts: Options, grid: Vector, step: float,
+                 sub: int = 1, commands: tuple[Vector, npt.NDArray[np.bool_]] | None = None
+                 ) -> npt.NDArray[np.float64]:
+    """Mean thrust (N) over each of `sub` equal parts of every grid interval [g, g + step),
+    shape (grid.size, sub), after the configured delay, lag and dead zone; NaN where the
+    thrust is unknown (a released channel). `commands`: `command_thrust`'s, if at hand."""
+    thrust_cmd, unknown = commands if commands is not None else command_thrust(trial, curve,
+                                                                                  opts)
     t_cmd = trial.cmd_t + opts.thrust_delay_s
     h = step / sub
     fine = (grid[:, None] + h * np.arange(sub)[None, :]).ravel()
@@ -220,7 +230,8 @@ def identify_trial(trial: Trial, curve: ThrusterCurve, opts: Options,
                     trial.cmd_pct, trial.source)
     step = 1.0 / opts.rate_hz if opts.rate_hz else median_step(t_dep)
     grid, z, segments = resample(cleaned, step)
-    thrust = thrust_means(trial, curve, opts, grid, step)[:, 0]
+    commands = command_thrust(trial, curve, opts)
+    thrust = thrust_means(trial, curve, opts, grid, step, commands=commands)[:, 0]
     kern = kernels(window_samples(opts.window_s, step), opts.polyorder, step)
     hs, ys, ts = [], [], []
     half = kern.span // 2
@@ -251,7 +262,7 @@ def identify_trial(trial: Trial, curve: ThrusterCurve, opts: Options,
     if opts.method == "output-error" and fit.theta[2] > 0.0:  # γ ≤ 0: nothing to refine
         def thrust_of(tau: float) -> npt.NDArray[np.float64]:
             shifted = replace(opts, thrust_delay_s=opts.thrust_delay_s + tau)
-            return thrust_means(trial, curve, shifted, grid, step, SUBSTEPS)
+            return thrust_means(trial, curve, shifted, grid, step, SUBSTEPS, commands)
 
         try:
             # thrust must be known wherever the fitted timing may move it

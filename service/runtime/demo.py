@@ -40,6 +40,7 @@ from protocol.recorder import TICKS, session_files
 from service.console.model import FleetView
 from service.console.render import plain, snapshot_lines
 from service.console.subscriber import ConsoleSubscriber, console_config
+from service.gcs.client import send_gcs_heartbeats
 
 DEFAULT_DURATION_S = 90.0
 MAV_FRAME_LOCAL_NED = 1
@@ -79,8 +80,6 @@ def free_tcp_port() -> int:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
 
-
-MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE = 6, 8, 4
 
 class Ground:
     """This process as the service's ground station, plus a second client of the SITL."""
@@ -188,15 +187,6 @@ def live_line(g: Ground, t: float, duration: float) -> str:
             f"u {f('FTH_U', '6.1f')} %  | {g.texts[-1] if g.texts else ''}")
 
 
-async def _gcs_heartbeat(link: Link) -> None:
-    """A ground station's 1 Hz HEARTBEAT: without it the service (rightly) reports the
-    ground station lost 30 s after the last command."""
-    while True:
-        link.send(link.mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0,
-                                            MAV_STATE_ACTIVE))
-        await asyncio.sleep(1.0)
-
-
 async def fly(args: argparse.Namespace, out: Path) -> tuple[Path, list[Segment], float]:
     """Run the demo; (tick CSV path, profile segments in the service's clock, t_start)."""
     duration = float(args.duration)
@@ -218,7 +208,9 @@ async def fly(args: argparse.Namespace, out: Path) -> tuple[Path, list[Segment],
                                 source_component=190, on_message=g.on_message)
         g.sitl = await open_link(f"tcp:127.0.0.1:{port}", source_system=255,
                                  source_component=190, on_message=g.on_message)
-        beating = asyncio.ensure_future(_gcs_heartbeat(g.gcs))
+        # a ground station's heartbeat: without it the service (rightly) reports the ground
+        # station lost 30 s after the last command
+        beating = asyncio.ensure_future(send_gcs_heartbeats(g.gcs))
         sets = [f"mavlink.autopilot_url=tcp:127.0.0.1:{port}",
                 f"mavlink.gcs_url=udpout:127.0.0.1:{gcs_port}",
                 f"service.state_dir={out / 'state'}",
