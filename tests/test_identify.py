@@ -240,3 +240,15 @@ def test_a_reversed_thrust_sign_is_called_unphysical(trial: Trial) -> None:
     flipped = Trial(trial.t, trial.depth, trial.cmd_t, -trial.cmd_pct)
     ident = identify_trial(flipped, CURVE, Options())
     assert any("unphysical" in w for w in ident.warnings)
+
+
+def test_an_option_out_of_its_settings_range_is_one_clear_line(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`--shoot`, `--window`, … stand for `[identification]` settings and are checked like
+    them: exit 2, one line naming the setting, the value and the allowed range."""
+    log = tmp_path / "t.csv"
+    log.write_text("time_s,depth_m,rpm_pct\n0,1,0\n")
+    assert main(["identify", str(log), "--shoot", "-1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["fathom identify: config error: identification.shoot_s: got -1.0 (float); "
+                   "expected a number in [2.0, 600.0]"]

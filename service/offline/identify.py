@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from config.load import load, update_file
+from config.load import load, update_file, with_overrides
 from config.schema import ConfigError
 from config.settings import Settings
 from config.vehicle import HeaveModel
@@ -102,17 +102,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def options_from(args: argparse.Namespace, settings: Settings) -> Options:
-    """Identification options from the command line over the config's defaults."""
-    ident = settings.identification
-    return Options(window_s=args.window if args.window else ident.window_s,
-                   polyorder=args.polyorder if args.polyorder else ident.polyorder,
-                   rate_hz=args.rate,
-                   min_depth_m=(args.min_depth if args.min_depth is not None
-                                else ident.min_depth_m),
+    """Identification options from the command line over the config's defaults; an option
+    that stands for a setting is checked like the setting (ConfigError naming it)."""
+    given = {"window_s": args.window, "polyorder": args.polyorder,
+             "min_depth_m": args.min_depth, "method": args.method, "shoot_s": args.shoot}
+    ident = with_overrides(settings, {f"identification.{k}": v for k, v in given.items()
+                                      if v is not None}).identification
+    return Options(window_s=ident.window_s, polyorder=ident.polyorder, rate_hz=args.rate,
+                   min_depth_m=ident.min_depth_m,
                    thrust_delay_s=args.thrust_delay, thrust_lag_s=args.thrust_lag,
                    dead_zone_pct=args.dead_zone, depth_latency_s=args.depth_latency,
-                   method=args.method or ident.method,
-                   shoot_s=args.shoot if args.shoot else ident.shoot_s,
+                   method=ident.method, shoot_s=ident.shoot_s,
                    estimate_timing=not args.fixed_timing)
 
 
@@ -245,9 +245,10 @@ def run(args: argparse.Namespace) -> int:
     topts = TlogOptions(depth_source=args.depth_source or mav.depth_source,
                         thrust_source=args.thrust_source, servo_channel=args.servo_channel,
                         surface_hpa=surface_hpa, system_id=args.sysid)
+    opts = options_from(args, settings)  # a bad option is a usage error (exit 2), not a log's
     try:
         trial = read_log(log, mav, topts, progress=sys.stderr.isatty())
-        ident = identify_trial(trial, settings.vehicle.thrusters, options_from(args, settings),
+        ident = identify_trial(trial, settings.vehicle.thrusters, opts,
                                settings.vehicle.model.mass)
     except (LogError, ValueError) as exc:
         sys.stderr.write(f"fathom identify: {exc}\n")
