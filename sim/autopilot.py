@@ -9,7 +9,9 @@ input by RC_CHANNELS_OVERRIDE channel 3 (1500 ± 400 µs, lower descends) or MAN
 failsafe: the last input is held `input_hold_s`, then neutral; after `failsafe_s` without input
 the vehicle disarms with the STATUSTEXT "Lost manual control". On request it streams
 SERVO_OUTPUT_RAW, servo 3 being the vertical thrusters' output: what identification should
-read, because it says when a command acted, not when it was sent.
+read, because it says when a command acted, not when it was sent. Like ArduPilot's MAVLink
+routing, a frame addressed to another component or system (a command to Fathom's 191, its
+ACK) is passed on whole to every client of its endpoint.
 
 The world is `sim.world.Plant` with a scenario's sea floor, disturbances and sensors
 (`sim.scenarios`), plus injected faults (`sim.faults`). Truth for tests, not sent by ArduSub:
@@ -201,6 +203,16 @@ class SitlAutopilot:
     def _for_us(self, msg: Any) -> bool:
         return bool(msg.target_system in (0, self.opt.system_id)
                     and msg.target_component in (0, mavlink2.MAV_COMP_ID_AUTOPILOT1))
+
+    def routes(self, msg: Any) -> bool:
+        """Whether ArduPilot's MAVLink routing would pass this frame on to its other links:
+        one addressed to another component or system (e.g. a command to 191), signature
+        intact. Broadcasts are not passed on here."""
+        target = getattr(msg, "target_system", None)
+        if not self.up or self.faults.link_cut(self.t) or not isinstance(target, int):
+            return False
+        return not (target in (0, self.opt.system_id)
+                    and getattr(msg, "target_component", 0) in (0, mavlink2.MAV_COMP_ID_AUTOPILOT1))
 
     def _from_gcs(self, msg: Any) -> bool:
         ok = bool(msg.get_srcSystem() == self.opt.gcs_sysid)
@@ -438,9 +450,14 @@ async def serve(autopilot: SitlAutopilot, endpoint: str, *, speed: float = 1.0,
     """Run the autopilot behind `endpoint` in real time (× speed) until stopped: the world
     advances in fixed `STEP_S` steps paced by the wall clock; a machine too slow for `speed`
     makes SITL time run slower, never coarser."""
+    def on_message(msg: Any) -> None:
+        autopilot.handle(msg)
+        if autopilot.routes(msg):  # the raw frame to every client (its sender too)
+            link.mav.file.write(msg.get_msgbuf())
+
     link = await open_link(endpoint, source_system=autopilot.opt.system_id,
                            source_component=mavlink2.MAV_COMP_ID_AUTOPILOT1,
-                           on_message=autopilot.handle)
+                           on_message=on_message)
     where = endpoint
     if link.local_address is not None and link.endpoint.kind in ("tcpin", "udpin"):
         where = f"{link.endpoint.kind}:{link.local_address[0]}:{link.local_address[1]}"
