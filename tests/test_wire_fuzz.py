@@ -15,12 +15,10 @@ true depth must stay where it was.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import itertools
 import math
 import random
-import socket
 import struct
 import threading
 import time
@@ -31,6 +29,7 @@ import pytest
 from fault_rig import MAV_FRAME_LOCAL_NED, MAV_STATE_ACTIVE, Rig, Row, free_port
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from tcp_proxy import TcpProxy as FuzzProxy
 
 from config.settings import MavlinkSettings, Settings
 from protocol.mavlink import messages as mm
@@ -166,93 +165,7 @@ def fuzz_stream(rnd: random.Random, n: int, valid: object, others: object,
     return out
 
 
-# -- the autopilot link's proxy ---------------------------------------------------------------
-
-class FuzzProxy:
-    """TCP proxy between the service and the SITL; injects fuzz between the SITL's frames."""
-
-    def __init__(self, sitl_port: int, port: int) -> None:
-        self.sitl_port = sitl_port
-        self.port = port
-        self.listener = socket.create_server(("127.0.0.1", port))
-        self.lock = threading.Lock()
-        self.to_service: socket.socket | None = None
-        self.stop = threading.Event()
-        self.forwarded = 0
-        threading.Thread(target=self._serve, daemon=True).start()
-
-    def _serve(self) -> None:
-        self.listener.settimeout(0.2)
-        while not self.stop.is_set():
-            try:
-                service, _ = self.listener.accept()
-            except TimeoutError:
-                continue
-            except OSError:  # closed by close()
-                return
-            try:
-                sitl = socket.create_connection(("127.0.0.1", self.sitl_port), timeout=2)
-            except OSError:
-                service.close()  # the SITL is not up yet: the service retries
-                continue
-            self.to_service = service
-            threading.Thread(target=self._pump_up, args=(service, sitl), daemon=True).start()
-            self._pump_down(sitl, service)
-
-    def _pump_up(self, service: socket.socket, sitl: socket.socket) -> None:
-        """Service → SITL, unchanged."""
-        try:
-            while not self.stop.is_set():
-                data = service.recv(65536)
-                if not data:
-                    break
-                sitl.sendall(data)
-        except OSError:
-            pass
-
-    def _pump_down(self, sitl: socket.socket, service: socket.socket) -> None:
-        """SITL → service, whole frames only, so injected bytes never split one."""
-        buf = b""
-        sitl.settimeout(0.2)
-        while not self.stop.is_set():
-            try:
-                data = sitl.recv(65536)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            if not data:
-                return
-            buf += data
-            while len(buf) >= 12 and buf[0] == 0xFD:
-                size = buf[1] + 12 + (13 if buf[2] & 1 else 0)
-                if len(buf) < size:
-                    break
-                try:
-                    with self.lock:
-                        service.sendall(buf[:size])
-                except OSError:  # the service went away (or close())
-                    return
-                self.forwarded += 1
-                buf = buf[size:]
-            if buf and buf[0] != 0xFD:  # not a v2 start: resynchronise (never happens)
-                i = buf.find(b"\xfd")
-                buf = b"" if i < 0 else buf[i:]
-
-    def inject(self, chunk: bytes) -> None:
-        """Send one fuzz chunk to the service between two whole frames."""
-        s = self.to_service
-        if s is not None:
-            with self.lock, contextlib.suppress(OSError):  # a reconnecting service
-                s.sendall(chunk)
-
-    def close(self) -> None:
-        """Stop pumping and close the sockets."""
-        self.stop.set()
-        self.listener.close()
-        if self.to_service is not None:
-            self.to_service.close()
-
+# -- the autopilot link's proxy: tests/tcp_proxy.py -----------------------------------------
 
 @pytest.fixture
 def fuzzed(tmp_path: Path) -> Iterator[tuple[Rig, FuzzProxy, Path]]:

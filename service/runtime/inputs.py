@@ -5,6 +5,11 @@ tick (`take()`), keeps roll/pitch for tilt compensation, the autopilot's HEARTBE
 `AutopilotView`, and watches for an autopilot reboot (heartbeat gap, `time_boot_ms` going
 backwards) so the runtime asks for its message rates again.
 
+A flood cannot starve the tick: at most `keep_per_tick` measurements of each kind wait for
+the next tick (the newest; older ones are dropped and counted in `InputStats`), so the observer
+gets a bounded batch whatever the autopilot link delivers, and a sustained flood is said at
+most every `FLOOD_NOTICE_S` ("depth flood: N/s dropped", WARNING).
+
 Surface calibration (depth from pressure): the surface pressure lives in
 `<state_dir>/surface.json`, written atomically, loaded at start and never re-zeroed by a
 restart — a service restarted mid-dive keeps believing the depth it had. It is set
@@ -50,6 +55,11 @@ AUTO_AFTER_REBOOT_S = 15.0  # no automatic calibration this soon after an autopi
 REBOOT_GAP_S = 2.5  # autopilot heartbeat (1 Hz) silent this long: treat it as a reboot
 BOOT_BACKWARDS_MS = 1000  # time_boot_ms going back by more than this: the autopilot restarted
 ATTITUDE_STALE_S = 1.0  # older roll/pitch are not used for tilt compensation
+KEEP_MIN = 4  # measurements of one kind kept per tick, at least
+KEEP_HEADROOM = 2.0  # ... and this many times the asked sensor rate's share of a tick
+FLOOD_NOTICE_S = 10.0  # a flood is said at most this often
+FLOOD_WINDOW_S = 1.0  # the dropped rate is measured over at least this
+PRESSURE_SPACING_S = 0.005  # calibration pressure samples: at most 200 Hz kept
 SENSOR_MESSAGES = ("SCALED_PRESSURE2", "VFR_HUD", "GLOBAL_POSITION_INT", "DISTANCE_SENSOR",
                    "ATTITUDE")
 
@@ -109,9 +119,18 @@ class InputStats:
     heartbeats: int = 0
     reboots: int = 0
     calibrations: int = 0
+    depth_dropped: int = 0  # beyond keep_per_tick within one tick (a flood)
+    altitude_dropped: int = 0
 
 
 Notice = Callable[[str, int], None]  # (text, MAV_SEVERITY) → the operator
+
+
+def keep_per_tick(settings: MavlinkSettings) -> int:
+    """Measurements of one kind a tick takes at most: twice what the asked sensor rate
+    delivers per tick, at least `KEEP_MIN` (10 Hz sensors, 10 Hz tick: 4)."""
+    share = settings.sensor_rate_hz / settings.tick_hz
+    return max(KEEP_MIN, math.ceil(KEEP_HEADROOM * share))
 
 
 class Inputs:
@@ -125,7 +144,11 @@ class Inputs:
         self.on_reboot = on_reboot
         self.stats = InputStats()
         self.depth_message = messages.DEPTH_MESSAGES[settings.depth_source]
-        self._pending: list[Measurement] = []
+        self.keep_per_tick = keep_per_tick(settings)
+        self._pending: dict[str, deque[Measurement]] = {
+            kind: deque(maxlen=self.keep_per_tick) for kind in ("depth", "altitude")}
+        self._flood: dict[str, tuple[float, int]] = {}  # kind → (window start, dropped)
+        self._flood_said = -math.inf
         self._roll_pitch: tuple[float, float] | None = None
         self._attitude_t = -math.inf
         self.last_heartbeat_t: float | None = None
@@ -142,9 +165,32 @@ class Inputs:
 
     # -- the tick's side ---------------------------------------------------------------------
     def take(self) -> tuple[Measurement, ...]:
-        """The measurements since the last call (the next tick's)."""
-        out, self._pending = tuple(self._pending), []
+        """The measurements since the last call (the next tick's): per kind at most
+        `keep_per_tick`, the newest."""
+        out = tuple(m for q in self._pending.values() for m in q)
+        for q in self._pending.values():
+            q.clear()
         return out
+
+    def _queue(self, m: Measurement) -> None:
+        """Buffer one measurement for the next tick, dropping (and counting) the oldest of
+        its kind when the tick's share is full."""
+        q = self._pending[m.kind]
+        if len(q) == q.maxlen:
+            self._dropped(m.kind, m.t)
+        q.append(m)
+
+    def _dropped(self, kind: str, now: float) -> None:
+        setattr(self.stats, f"{kind}_dropped", getattr(self.stats, f"{kind}_dropped") + 1)
+        start, n = self._flood.get(kind, (now, 0))
+        n += 1
+        if now - start < FLOOD_WINDOW_S:
+            self._flood[kind] = (start, n)
+            return
+        self._flood[kind] = (now, 0)
+        if now - self._flood_said >= FLOOD_NOTICE_S:
+            self._flood_said = now
+            self.notice(f"{kind} flood: {n / (now - start):.0f}/s dropped", 4)
 
     def autopilot(self) -> AutopilotView:
         """What the core needs to know of the autopilot."""
@@ -214,16 +260,17 @@ class Inputs:
     def _depth(self, msg: Any, now: float) -> None:
         if msg.get_type() == "SCALED_PRESSURE2":
             press = getattr(msg, "press_abs", math.nan)
-            if isinstance(press, int | float) and math.isfinite(press) and press > 0:
+            if isinstance(press, int | float) and math.isfinite(press) and press > 0 and \
+                    (not self._pressure or now - self._pressure[-1][0] >= PRESSURE_SPACING_S):
                 self._pressure.append((now, float(press)))
         depth = messages.depth_from(msg, self.settings, self.calibration.hpa)
         if depth is None:
             self.stats.depth_invalid += 1
-            self._pending.append(Measurement(now, "depth", math.nan, valid=False))
+            self._queue(Measurement(now, "depth", math.nan, valid=False))
             return
         self.stats.depth += 1
         self.last_depth_t = now
-        self._pending.append(Measurement(now, "depth", depth))
+        self._queue(Measurement(now, "depth", depth))
 
     def _distance(self, msg: Any, now: float) -> None:
         if getattr(msg, "orientation", None) != messages.ORIENTATION_DOWN:
@@ -234,11 +281,11 @@ class Inputs:
         h = messages.altitude_from_distance_sensor(msg, roll, pitch)
         if h is None:
             self.stats.altitude_invalid += 1
-            self._pending.append(Measurement(now, "altitude", math.nan, valid=False))
+            self._queue(Measurement(now, "altitude", math.nan, valid=False))
             return
         self.stats.altitude += 1
         self.last_altitude_valid_t = now
-        self._pending.append(Measurement(now, "altitude", h))
+        self._queue(Measurement(now, "altitude", h))
 
     # -- surface calibration ---------------------------------------------------------------
     def pressure_mean(self, now: float, window: float = CALIBRATION_WINDOW_S
