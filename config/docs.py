@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 
 from config.schema import iter_fields
-from config.settings import Settings
+from config.settings import Settings, rules_markdown
 
 HEADER = """# Configuration reference
 
@@ -16,6 +16,16 @@ Sections may be left out; a missing key takes its default.
 
 This page is generated from `config/settings.py` by `python -m config.docs`; a test fails when
 it is out of date.
+"""
+
+RULES_HEADER = """
+## Rules across fields
+
+Each key's range is checked alone; the pairs below are each in range but fatal together, and
+are refused together wherever settings enter — the file at start, `--set`, a `PARAM_SET`
+(refused, the old value echoed, a STATUSTEXT naming both parameters), the persisted
+parameters at start, and a reload (the running configuration stays). The error names every
+field, its value and what each may be given the others.
 """
 
 
@@ -52,6 +62,7 @@ def render() -> str:
         unit = meta.get("unit", "")
         out.append(f"| `{key}` | `{shown!r}` | {_allowed(meta, hint)} | {unit} | "
                    f"{meta.get('doc', '')} |".replace("`'", "`\"").replace("'`", "\"`"))
+    out += [RULES_HEADER, rules_markdown()]
     return "\n".join(out) + "\n"
 
 

@@ -13,9 +13,15 @@ from pathlib import Path
 from typing import Any
 
 from config.schema import ConfigError, build, to_table
-from config.settings import Settings
+from config.settings import Settings, check_together
 
 DEFAULT_CONFIG = Path(__file__).with_name("medusa.toml")
+
+
+def from_table(table: Mapping[str, object]) -> Settings:
+    """Settings from plain tables, each field checked alone and all together: the one way a
+    file, `--set`, a parameter set, the persisted parameters or a reload become settings."""
+    return check_together(build(Settings, table))
 
 
 def parse(text: str, source: str = "<config>") -> Settings:
@@ -24,7 +30,7 @@ def parse(text: str, source: str = "<config>") -> Settings:
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
-    return build(Settings, table)
+    return from_table(table)
 
 
 def load(path: str | os.PathLike[str] | None = None) -> Settings:
@@ -51,7 +57,7 @@ def with_overrides(settings: Settings, overrides: Mapping[str, object]) -> Setti
         if parts[-1] not in node:
             raise ConfigError(f"{dotted}: unknown key")
         node[parts[-1]] = value
-    return build(Settings, table)
+    return from_table(table)
 
 
 def digest(settings: Settings) -> str:
@@ -126,6 +132,6 @@ def update_file(path: str | os.PathLike[str], overrides: Mapping[str, object]) -
         for part in parts[:-1]:
             node = node.setdefault(part, {})
         node[parts[-1]] = value
-    settings = build(Settings, table)
+    settings = from_table(table)
     atomic_write(p, dumps(table) + "\n")
     return settings

@@ -6,9 +6,11 @@ generated from these declarations (`python -m config.docs`), so code and docs ca
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
-from config.schema import choice, flag, integer, num, section, strings, text
+from config.schema import ConfigError, choice, flag, integer, num, section, strings, text
 from config.vehicle import HeaveModel, ThrusterCurve
 
 CONTROLLERS = ("simple", "precise", "altitude")
@@ -154,10 +156,12 @@ class SafetySettings:
                                                    "while thrust acts mean a frozen sensor",
                                 "s")
     altitude_timeout_s: float = num(3.0, 0.1, 60.0, "altimeter older than this is lost", "s")
-    autopilot_timeout_s: float = num(3.0, 0.1, 60.0, "autopilot heartbeat older than this "
-                                                     "is lost", "s")
-    gcs_timeout_s: float = num(30.0, 1.0, 3600.0, "ground-station heartbeat older than this "
-                                                  "is lost", "s")
+    autopilot_timeout_s: float = num(3.0, 1.5, 60.0, "autopilot heartbeat older than this "
+                                                     "is lost (heartbeats come at 1 Hz: one "
+                                                     "period and half of one for jitter at "
+                                                     "least)", "s")
+    gcs_timeout_s: float = num(30.0, 1.5, 3600.0, "ground-station heartbeat older than this "
+                                                  "is lost (heartbeats come at 1 Hz)", "s")
     gcs_lost_action: str = choice("continue", ("continue", "hold", "surface"),
                                   "what to do when the ground station is lost")
     overrun_limit: int = integer(10, 1, 1000, "tick periods missed by consecutive late ticks "
@@ -326,3 +330,199 @@ class Settings:
             raise ValueError(f"controller: got {controller!r}; expected one of {CONTROLLERS}")
         gains: SimpleGains | PreciseGains = getattr(self.controllers, controller)
         return gains
+
+
+# -- rules across fields ---------------------------------------------------------------------
+# Each field's range is checked alone (config.schema); these are the pairs that are each in
+# range but cannot work together. `conflicts` is the one place they live: file load, --set,
+# PARAM_SET, persisted parameters and SIGHUP reload all go through `config.load`, which calls it.
+SURFACING_MIN_DEPTH_M = 0.5  # a max-depth climb must end this deep at least: at the surface the
+#                              estimate hovers around 0 m, so a climb to ≤ 0 m never ends
+MAX_ALTITUDE_M = 1000.0  # no echo sounder ranges further (service.core.safety refuses targets
+#                          beyond it), so no altitude can release a hold that keeps more
+SAMPLES_PER_TIMEOUT = 2  # a staleness limit spans at least this many sample (or tick) periods
+FROZEN_MIN_SAMPLES = 5  # identical readings over fewer samples than this are no evidence
+
+
+@dataclass(frozen=True)
+class Conflict:
+    """Fields valid one by one that are fatal together: which, their values, what is allowed.
+
+    `allowed` says, for each key, what it may be given the others' current values, so a
+    refusal of one changed key (a PARAM_SET) can name its own limit.
+    """
+
+    keys: tuple[str, ...]
+    values: tuple[float, ...]
+    rule: str  # the requirement in words
+    allowed: tuple[tuple[str, str], ...]  # (key, "≤ 19.5 m") for each key
+
+    def allowed_for(self, key: str) -> str:
+        """What `key` may be, given the other fields' values ("" when not one of ours)."""
+        return dict(self.allowed).get(key, "")
+
+    def __str__(self) -> str:
+        given = " and ".join(f"{k} = {v:g}" for k, v in zip(self.keys, self.values, strict=True))
+        limits = "; ".join(f"{k} {a}" for k, a in self.allowed)
+        return f"{given}: {self.rule} (allowed: {limits})"
+
+
+def _get(settings: Settings, key: str) -> float:
+    node: object = settings
+    for part in key.split("."):
+        node = getattr(node, part)
+    assert isinstance(node, int | float)
+    return float(node)
+
+
+def _at_most(settings: Settings, low: str, high: str, why: str, gap: float = 0.0
+             ) -> Conflict | None:
+    """`low` + `gap` ≤ `high`."""
+    a, b = _get(settings, low), _get(settings, high)
+    if a + gap <= b:
+        return None
+    return Conflict((low, high), (a, b), why, ((low, f"≤ {b - gap:g}"), (high, f"≥ {a + gap:g}")))
+
+
+def _sum_at_most(settings: Settings, k1: str, k2: str, limit: float, why: str
+                 ) -> Conflict | None:
+    a, b = _get(settings, k1), _get(settings, k2)
+    if a + b <= limit:
+        return None
+    return Conflict((k1, k2), (a, b), why, ((k1, f"≤ {limit - b:g}"), (k2, f"≤ {limit - a:g}")))
+
+
+def _periods(settings: Settings, key: str, rates: tuple[str, ...], n: float, why: str
+             ) -> Conflict | None:
+    """`key` (s) ≥ n × the longest period of `rates` (Hz)."""
+    need = n * max(1.0 / _get(settings, r) for r in rates)
+    value = _get(settings, key)
+    if value >= need:
+        return None
+    allowed = [(key, f"≥ {need:.3g}"), *((r, f"≥ {n / value:.3g}") for r in rates)]
+    return Conflict((key, *rates), (value, *(_get(settings, r) for r in rates)), why,
+                    tuple(allowed))
+
+
+def _reference_trackable(settings: Settings) -> Conflict | None:
+    """At the reference's top speed the thrusters still give its top acceleration, both ways."""
+    m, th, ref = settings.vehicle.model, settings.vehicle.thrusters, settings.reference
+    # what full thrust leaves for acceleration after the buoyancy, in the weaker direction
+    spare = min(m.gamma * th.t_max + m.delta, -m.gamma * th.t_min - m.delta)
+    v, a = ref.max_speed_mps, ref.max_accel_mps2
+
+    def left(speed: float) -> float:  # drag (α, β ≤ 0) eats into it as the speed grows
+        return spare + m.alpha * speed + m.beta * speed * speed
+
+    if left(v) >= a:
+        return None
+    if spare <= a:
+        v_top = 0.0  # no speed leaves that much: the acceleration itself is out of reach
+    elif m.beta < 0.0:
+        v_top = (-m.alpha - math.sqrt(m.alpha ** 2 - 4.0 * m.beta * (spare - a))) / (2 * m.beta)
+    else:
+        v_top = (spare - a) / -m.alpha if m.alpha < 0.0 else math.inf
+    return Conflict(
+        ("reference.max_speed_mps", "reference.max_accel_mps2"), (v, a),
+        f"at {v:g} m/s the thrusters (vehicle.thrusters, vehicle.model) leave "
+        f"{max(left(v), 0.0):.3g} m/s² of acceleration, less than the reference asks",
+        (("reference.max_speed_mps",
+          f"≤ {v_top:.3g}" if v_top > 0 else "none: lower reference.max_accel_mps2"),
+         ("reference.max_accel_mps2", f"≤ {max(left(v), 0.0):.3g}")))
+
+
+@dataclass(frozen=True)
+class Rule:
+    """One rule across fields: what it requires (for the docs) and its check."""
+
+    fields: str
+    requires: str
+    check: Callable[[Settings], Conflict | None]
+
+
+_SENSORS, _TICK = "mavlink.sensor_rate_hz", "mavlink.tick_hz"
+_N, _F = SAMPLES_PER_TIMEOUT, FROZEN_MIN_SAMPLES
+RULES: tuple[Rule, ...] = (
+    Rule("`safety.surface_margin_m`, `safety.max_depth_m`",
+         f"surface_margin_m ≤ max_depth_m − {SURFACING_MIN_DEPTH_M:g} m: a max-depth climb ends "
+         "at max_depth_m − surface_margin_m; at or above the surface it never ends",
+         lambda s: _at_most(s, "safety.surface_margin_m", "safety.max_depth_m",
+                            "a max-depth climb ends at max_depth_m − surface_margin_m, which "
+                            f"must be at least {SURFACING_MIN_DEPTH_M:g} m deep or it never "
+                            "ends", SURFACING_MIN_DEPTH_M)),
+    Rule("`safety.min_altitude_m`, `safety.altitude_hysteresis_m`",
+         f"min_altitude_m + altitude_hysteresis_m ≤ {MAX_ALTITUDE_M:g} m: the bottom-clearance "
+         "hold releases only for a target that high, and no altitude target goes beyond",
+         lambda s: _sum_at_most(s, "safety.min_altitude_m", "safety.altitude_hysteresis_m",
+                                MAX_ALTITUDE_M,
+                                "the bottom-clearance hold keeps min_altitude_m + "
+                                "altitude_hysteresis_m and releases only for a target that "
+                                f"high, at most {MAX_ALTITUDE_M:g} m")),
+    Rule("`safety.surface_speed_mps`, `safety.max_vertical_speed_mps`",
+         "surface_speed_mps ≤ max_vertical_speed_mps: a max-depth climb faster than the "
+         "overspeed limit would be braked by it",
+         lambda s: _at_most(s, "safety.surface_speed_mps", "safety.max_vertical_speed_mps",
+                            "a max-depth climb at surface_speed_mps must not exceed the "
+                            "overspeed limit")),
+    Rule("`reference.max_speed_mps`, `reference.max_accel_mps2`, `[vehicle.model]`, "
+         "`[vehicle.thrusters]`",
+         "at the reference's top speed, full thrust less the buoyancy and the drag still gives "
+         "its top acceleration, up and down: the believed vehicle can follow its reference",
+         _reference_trackable),
+    Rule("`safety.depth_timeout_s`, `mavlink.sensor_rate_hz`",
+         f"depth_timeout_s ≥ {_N} / sensor_rate_hz: else every gap between samples is stale",
+         lambda s: _periods(s, "safety.depth_timeout_s", (_SENSORS,), _N,
+                            f"depth must be allowed to age {_N} sample periods, or every gap "
+                            "between samples is stale")),
+    Rule("`safety.altitude_timeout_s`, `mavlink.sensor_rate_hz`",
+         f"altitude_timeout_s ≥ {_N} / sensor_rate_hz: else every gap between samples is lost",
+         lambda s: _periods(s, "safety.altitude_timeout_s", (_SENSORS,), _N,
+                            f"altitude must be allowed to age {_N} sample periods, or every "
+                            "gap between samples is lost")),
+    Rule("`observer.max_coast_s`, `mavlink.sensor_rate_hz`, `mavlink.tick_hz`",
+         f"max_coast_s ≥ {_N} × the longer of the sample and tick periods: else the filter is "
+         "unhealthy between samples",
+         lambda s: _periods(s, "observer.max_coast_s", (_SENSORS, _TICK), _N,
+                            f"the filter must coast {_N} sample and tick periods, or it is "
+                            "unhealthy between samples")),
+    Rule("`observer.max_altitude_coast_s`, `mavlink.sensor_rate_hz`, `mavlink.tick_hz`",
+         f"max_altitude_coast_s ≥ {_N} × the longer of the sample and tick periods",
+         lambda s: _periods(s, "observer.max_altitude_coast_s", (_SENSORS, _TICK), _N,
+                            f"the altitude estimate must coast {_N} sample and tick periods, "
+                            "or it is unhealthy between samples")),
+    Rule("`safety.depth_frozen_s`, `mavlink.sensor_rate_hz`",
+         f"depth_frozen_s ≥ {_F} / sensor_rate_hz: fewer identical samples are no evidence of a "
+         "frozen sensor, and a still vehicle would fail safe",
+         lambda s: _periods(s, "safety.depth_frozen_s", (_SENSORS,), _F,
+                            f"a frozen sensor needs {_F} identical samples, or a still vehicle "
+                            "reads as frozen")),
+)
+
+
+def conflicts(settings: Settings) -> list[Conflict]:
+    """Every rule of `RULES` that `settings` breaks: fields in range alone, fatal together."""
+    found = (rule.check(settings) for rule in RULES)
+    return [c for c in found if c is not None]
+
+
+def rules_markdown() -> str:
+    """The rules across fields as a Markdown table (for `docs/configuration.md`)."""
+    rows = ["| fields | requirement |", "|---|---|"]
+    rows += [f"| {r.fields} | {r.requires} |" for r in RULES]
+    return "\n".join(rows)
+
+
+class ConflictError(ConfigError):
+    """Settings that are fatal together; `conflicts` holds each pair for a short refusal."""
+
+    def __init__(self, found: list[Conflict]) -> None:
+        super().__init__("; also ".join(str(c) for c in found))
+        self.conflicts = found
+
+
+def check_together(settings: Settings) -> Settings:
+    """`settings` when no fields conflict; else `ConflictError` naming every conflict."""
+    found = conflicts(settings)
+    if found:
+        raise ConflictError(found)
+    return settings

@@ -137,3 +137,95 @@ def test_cli_reports_config_error_in_one_line_with_exit_2(tmp_path: Path) -> Non
     proc = subprocess.run([sys.executable, "-m", "service", "gains", "--config", str(unknown)],
                           capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert proc.returncode == 2 and "safety.max_dept_m: unknown key" in proc.stderr
+
+
+# -- rules across fields (issue #12 item 6) --------------------------------------------------
+from config.settings import RULES, ConflictError, conflicts  # noqa: E402
+
+BREAKS = [  # (overrides valid one by one, the keys the refusal must name)
+    ({"safety.surface_margin_m": 25.0}, ("safety.surface_margin_m", "safety.max_depth_m")),
+    ({"safety.surface_margin_m": 20.0}, ("safety.surface_margin_m", "safety.max_depth_m")),
+    ({"safety.max_depth_m": 1.0}, ("safety.surface_margin_m", "safety.max_depth_m")),
+    ({"safety.min_altitude_m": 999.0, "safety.altitude_hysteresis_m": 5.0},
+     ("safety.min_altitude_m", "safety.altitude_hysteresis_m")),
+    ({"safety.surface_speed_mps": 1.5}, ("safety.surface_speed_mps",
+                                         "safety.max_vertical_speed_mps")),
+    ({"reference.max_speed_mps": 0.9, "safety.max_vertical_speed_mps": 2.0},
+     ("reference.max_speed_mps", "reference.max_accel_mps2")),
+    ({"reference.max_accel_mps2": 3.0}, ("reference.max_speed_mps", "reference.max_accel_mps2")),
+    ({"safety.depth_timeout_s": 0.1}, ("safety.depth_timeout_s", "mavlink.sensor_rate_hz")),
+    ({"safety.altitude_timeout_s": 0.1}, ("safety.altitude_timeout_s",
+                                          "mavlink.sensor_rate_hz")),
+    ({"observer.max_coast_s": 0.1}, ("observer.max_coast_s", "mavlink.tick_hz")),
+    ({"observer.max_altitude_coast_s": 1.0, "mavlink.tick_hz": 1.0},
+     ("observer.max_altitude_coast_s", "mavlink.tick_hz")),
+    ({"safety.depth_frozen_s": 3.0, "mavlink.sensor_rate_hz": 1.0},
+     ("safety.depth_frozen_s", "mavlink.sensor_rate_hz")),
+]
+
+
+def test_the_shipped_profile_and_the_defaults_break_no_rule() -> None:
+    assert conflicts(load()) == [] and conflicts(Settings()) == []
+
+
+@pytest.mark.parametrize(("overrides", "keys"), BREAKS)
+def test_fields_fatal_together_are_refused_naming_both_values_and_the_limits(
+        overrides: dict[str, object], keys: tuple[str, str]) -> None:
+    with pytest.raises(ConflictError) as err:
+        with_overrides(Settings(), overrides)
+    text = str(err.value)
+    assert "\n" not in text
+    for key in keys:
+        assert key in text
+    [conflict] = [c for c in err.value.conflicts if set(keys) <= set(c.keys)]
+    assert all(conflict.allowed_for(k) for k in keys)  # what each may be, given the other
+
+
+def test_every_rule_has_a_breaking_case_here() -> None:
+    hit = {r.fields for r in RULES
+           if any(r.check(_unchecked(o)) is not None for o, _ in BREAKS)}
+    assert hit == {r.fields for r in RULES}
+
+
+def _unchecked(overrides: dict[str, object]) -> Settings:
+    """Settings with `overrides`, each field checked alone only (to test rules one by one)."""
+    from config.schema import build
+    table = to_table(Settings())
+    for dotted, value in overrides.items():
+        node: dict[str, object] = table
+        *parents, leaf = dotted.split(".")
+        for part in parents:
+            child = node[part]
+            assert isinstance(child, dict)
+            node = child
+        node[leaf] = value
+    return build(Settings, table)
+
+
+def test_the_surface_margin_case_of_the_issue_is_refused_at_load(tmp_path: Path) -> None:
+    """FTH_SURF_MARGIN ≥ FTH_MAX_DEPTH was accepted: after a breach the climb never ended."""
+    path = tmp_path / "v.toml"
+    path.write_text("[safety]\nmax_depth_m = 20.0\nsurface_margin_m = 25.0\n")
+    with pytest.raises(ConfigError, match=r"surface_margin_m = 25 and safety\.max_depth_m = 20"):
+        load(path)
+    ok = tmp_path / "ok.toml"
+    ok.write_text("[safety]\nmax_depth_m = 5.0\n")
+    before = ok.read_text()
+    with pytest.raises(ConflictError):
+        update_file(ok, {"safety.surface_margin_m": 4.8})
+    assert ok.read_text() == before  # a refused update leaves the file alone
+
+
+def test_a_pair_fixed_together_in_one_file_is_accepted() -> None:
+    s = with_overrides(Settings(), {"safety.max_depth_m": 50.0, "safety.surface_margin_m": 30.0})
+    assert s.safety.surface_margin_m == 30.0
+
+
+def test_cli_reports_a_conflict_in_one_line_with_exit_2(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[safety]\nsurface_margin_m = 25.0\n")
+    proc = subprocess.run([sys.executable, "-m", "service", "gains", "--config", str(bad)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    [line] = proc.stderr.strip().splitlines()
+    assert "safety.surface_margin_m = 25" in line and "safety.max_depth_m = 20" in line

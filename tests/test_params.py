@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import asyncio
+import errno
 import math
+import os
 from pathlib import Path
+from typing import Any
 
+import pytest
 from gcs_fakes import FakeControl, Wire
 
 from config.load import load
@@ -78,7 +83,6 @@ def test_accepted_set_applies_echoes_and_persists_across_restart(tmp_path: Path)
     echo = wire.of_type("PARAM_VALUE")[-1]
     assert echo.param_id == "FTH_P_KP" and math.isclose(echo.param_value, 0.5)
     assert control.current.controllers.precise.kp == 0.5
-    assert svc.persister.flush()
     restarted, kept, notes = apply_persisted(load(), tmp_path / "params.json")
     assert restarted.controllers.precise.kp == 0.5
     assert kept == {"controllers.precise.kp": 0.5} and notes == []
@@ -122,18 +126,20 @@ def test_nan_and_unknown_names_are_refused(tmp_path: Path) -> None:
 
 def test_vehicle_refusal_keeps_old_value(tmp_path: Path) -> None:
     svc, control, wire = _service(tmp_path)
+    _set(wire, svc, "FTH_P_KP", 0.5)
     control.refuse_settings = Refusal("temporarily_rejected", "busy")
     _set(wire, svc, "FTH_S_KP", 10.0)
     assert math.isclose(wire.of_type("PARAM_VALUE")[-1].param_value,
                         control.current.controllers.simple.kp, rel_tol=1e-6)
     assert control.texts[-1][0] == "FTH_S_KP: busy"
+    # written before the vehicle was asked, then put back: a restart does not take it
+    assert read_persisted(tmp_path / "params.json")[0] == {"controllers.precise.kp": 0.5}
 
 
 def test_truncated_file_falls_back_to_the_last_good_copy(tmp_path: Path) -> None:
     svc, _, wire = _service(tmp_path)
     _set(wire, svc, "FTH_P_KP", 0.5)
     _set(wire, svc, "FTH_P_KI", 0.04)
-    assert svc.persister.flush()
     path = tmp_path / "params.json"
     full = path.read_bytes()
     path.write_bytes(full[: len(full) // 2])  # a torn write
@@ -161,16 +167,121 @@ def test_the_ground_station_guide_holds_the_current_parameter_table() -> None:
     assert markdown_table() in doc, "regenerate: python -m protocol.mavlink.params"
 
 
-def test_a_failed_write_is_said_on_the_next_set(tmp_path: Path) -> None:
+def test_a_failed_write_refuses_the_set_and_keeps_the_old_value(tmp_path: Path) -> None:
+    """Durable before acknowledged: a set that cannot be written is not a set."""
     blocker = tmp_path / "file"
     blocker.write_text("")
     control, wire = FakeControl(), Wire()
     svc = ParamService(wire.vehicle, wire.send, control, blocker / "params.json")
+    old = control.current.controllers.precise.kp
     _set(wire, svc, "FTH_P_KP", 0.5)
-    assert svc.persister.flush()
-    _set(wire, svc, "FTH_P_KP", 0.6)
-    assert any(t.startswith("params not saved:") for t, _ in control.texts)
-    assert control.current.controllers.precise.kp == 0.6
+    echo = wire.of_type("PARAM_VALUE")[-1]
+    assert echo.param_id == "FTH_P_KP" and math.isclose(echo.param_value, old, rel_tol=1e-6)
+    assert control.current.controllers.precise.kp == old
+    assert control.texts[-1][0].startswith("FTH_P_KP refused: not saved (")
+    assert svc.refused == 1 and svc.accepted == 0 and svc.persisted == {}
+
+
+def test_a_failed_write_leaves_the_file_as_it_was(tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    svc, control, wire = _service(tmp_path)
+    _set(wire, svc, "FTH_P_KP", 0.5)
+    path = tmp_path / "params.json"
+    before = path.read_bytes()
+
+    def failing(fd: int) -> None:
+        raise OSError(errno.EIO, "Input/output error")
+
+    monkeypatch.setattr(os, "fsync", failing)  # the card fails under the write
+    _set(wire, svc, "FTH_P_KI", 0.04)
+    monkeypatch.undo()
+    assert control.current.controllers.precise.ki != 0.04
+    assert control.texts[-1][0] == "FTH_P_KI refused: not saved (Input/output error)"
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["params.json",
+                                                          "params.json.last-good"]
+
+
+def _echo_sees_the_file(wire: Wire, path: Path) -> list[dict[str, object]]:
+    """Wrap the vehicle's send: at each PARAM_VALUE, note what the file on disk holds."""
+    seen: list[dict[str, object]] = []
+    send = wire.send
+
+    def checking(msg: Any) -> None:
+        if msg.get_type() == "PARAM_VALUE":
+            seen.append(read_persisted(path)[0])
+        send(msg)
+
+    wire.send = checking  # type: ignore[method-assign]
+    return seen
+
+
+def test_the_echo_goes_out_only_once_the_set_is_on_disk(tmp_path: Path) -> None:
+    control, wire = FakeControl(), Wire()
+    path = tmp_path / "params.json"
+    seen = _echo_sees_the_file(wire, path)
+    svc = ParamService(wire.vehicle, wire.send, control, path)
+    _set(wire, svc, "FTH_P_KP", 0.5)
+    assert seen == [{"controllers.precise.kp": 0.5}]
+
+
+def test_in_the_event_loop_the_write_is_off_the_loop_and_still_before_the_echo(
+        tmp_path: Path) -> None:
+    """In the service the write runs on a worker thread; the set applies and the echo goes
+    out only when it is done, and a second set waits for the first (its checks see it)."""
+    control, wire = FakeControl(), Wire()
+    path = tmp_path / "params.json"
+    seen = _echo_sees_the_file(wire, path)
+    svc = ParamService(wire.vehicle, wire.send, control, path)
+
+    async def scenario() -> None:
+        _set(wire, svc, "FTH_MAX_DEPTH", 50.0)
+        _set(wire, svc, "FTH_SURF_MARGIN", 30.0)  # fits only the new max depth
+        assert wire.of_type("PARAM_VALUE") == []  # nothing acknowledged before the write
+        assert control.current.safety.max_depth_m == 20.0
+        for _ in range(500):
+            if len(wire.of_type("PARAM_VALUE")) == 2:
+                break
+            await asyncio.sleep(0.01)
+
+    asyncio.run(scenario())
+    echoes = [(m.param_id, m.param_value) for m in wire.of_type("PARAM_VALUE")]
+    assert echoes == [("FTH_MAX_DEPTH", 50.0), ("FTH_SURF_MARGIN", 30.0)]
+    assert seen == [{"safety.max_depth_m": 50.0},
+                    {"safety.max_depth_m": 50.0, "safety.surface_margin_m": 30.0}]
+    assert control.current.safety.surface_margin_m == 30.0
+
+
+def test_a_set_fatal_with_another_parameter_is_refused_naming_both(tmp_path: Path) -> None:
+    """Issue #12: FTH_SURF_MARGIN ≥ FTH_MAX_DEPTH was accepted, and after a breach the
+    vehicle pushed up at the surface for ever."""
+    svc, control, wire = _service(tmp_path)
+    _set(wire, svc, "FTH_SURF_MARGIN", 25.0)
+    echo = wire.of_type("PARAM_VALUE")[-1]
+    assert (echo.param_id, echo.param_value) == ("FTH_SURF_MARGIN", 1.0)
+    assert control.current.safety.surface_margin_m == 1.0
+    assert control.texts[-1] == ("FTH_SURF_MARGIN=25: need <=19.5, FTH_MAX_DEPTH=20", 4)
+    assert not (tmp_path / "params.json").exists()
+    _set(wire, svc, "FTH_MAX_DEPTH", 50.0)
+    _set(wire, svc, "FTH_SURF_MARGIN", 30.0)
+    assert control.current.safety.surface_margin_m == 30.0
+    _set(wire, svc, "FTH_MAX_DEPTH", 20.0)  # would now leave the margin fatal
+    assert control.current.safety.max_depth_m == 50.0
+    assert control.texts[-1][0] == "FTH_MAX_DEPTH=20: need >=30.5, FTH_SURF_MARGIN=30"
+    restarted, _, notes = apply_persisted(load(), tmp_path / "params.json")
+    assert (restarted.safety.max_depth_m, restarted.safety.surface_margin_m) == (50.0, 30.0)
+    assert notes == []
+
+
+def test_a_persisted_value_that_no_longer_fits_the_config_is_skipped_loudly(
+        tmp_path: Path) -> None:
+    path = tmp_path / "params.json"
+    path.write_text('{"version": 1, "values": {"safety.surface_margin_m": 30.0, '
+                    '"controllers.simple.kp": 12.0}}')
+    settings, kept, notes = apply_persisted(load(), path)  # max depth back at 20 in the file
+    assert settings.safety.surface_margin_m == 1.0 and settings.controllers.simple.kp == 12.0
+    assert kept == {"controllers.simple.kp": 12.0}
+    assert len(notes) == 1 and "safety.surface_margin_m = 30" in notes[0]
 
 
 def test_fth_mode_reads_the_mode_in_force_not_only_the_default(tmp_path: Path) -> None:

@@ -105,3 +105,23 @@ def test_every_ground_station_parameter_is_also_reload_safe() -> None:
     params = pytest.importorskip("protocol.mavlink.params")
     for p in params.PARAMS:
         assert refusal(p.key) is None, p.key
+
+
+def test_a_file_whose_fields_are_fatal_together_is_refused(tmp_path: Path) -> None:
+    """FTH_SURF_MARGIN ≥ FTH_MAX_DEPTH: each in range, together a climb that never ends."""
+    path = tmp_path / "fathom.toml"
+    path.write_text("[safety]\nsurface_margin_m = 25.0\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"safety\.surface_margin_m = 25 and "
+                                          r"safety\.max_depth_m = 20"):
+        reload_file(path, load())
+
+
+def test_a_safe_change_that_only_fits_a_refused_one_refuses_the_reload() -> None:
+    """The file is consistent (20 Hz sensors, a 0.1 s depth timeout), but the sensor rate
+    needs a restart: applying the timeout alone would make every sample gap stale."""
+    running = load()
+    new = with_overrides(running, {"mavlink.sensor_rate_hz": 20.0,
+                                   "safety.depth_timeout_s": 0.1})
+    with pytest.raises(ConfigError, match=r"safety\.depth_timeout_s = 0\.1 and "
+                                          r"mavlink\.sensor_rate_hz = 10"):
+        plan_reload(running, new)

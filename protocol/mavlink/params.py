@@ -3,14 +3,17 @@
 Each parameter is one settings key path (INTERFACES §2: mode, every controller gain, reference
 limits, safety limits and timeouts); its range comes from the `config.schema` metadata of that
 field, so the table, the validation and `docs/ground-station.md` cannot drift apart.
-Accepted sets go to the vehicle through `VehicleControl.apply_settings` and persist in a JSON
-file (atomic write, plus a last-good copy, written off the event loop) that `apply_persisted`
-lays over the config at start.
+A set is durable before it is acknowledged: the JSON file of accepted sets (atomic write,
+file and directory fsync'd, then a last-good copy) is written off the event loop, and only
+once it is on disk does the set go to the vehicle through `VehicleControl.apply_settings`
+and the PARAM_VALUE echo go out; a write that fails refuses the set (the old value echoed, a
+STATUSTEXT why) and leaves the file as it was. `apply_persisted` lays the file over the
+config at start. Sets are taken one at a time, in the order they came.
 """
 
 from __future__ import annotations
 
-import atexit
+import asyncio
 import dataclasses
 import json
 import logging
@@ -18,8 +21,8 @@ import math
 import os
 import struct
 import threading
-import time
 import typing
+from collections import deque
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,7 +30,7 @@ from typing import Any
 
 from config.load import atomic_write, with_overrides
 from config.schema import ConfigError, validate_value
-from config.settings import Settings
+from config.settings import ConflictError, Settings
 from protocol.mavlink.control_port import VehicleControl
 
 log = logging.getLogger("fathom.params")
@@ -215,11 +218,16 @@ def read_persisted(path: Path) -> tuple[dict[str, object], str]:
 
 
 def write_persisted(path: Path, values: Mapping[str, object]) -> None:
-    """Persist `values` atomically to the file and to its last-good copy (in that order)."""
+    """Persist `values` atomically to the file, then to its last-good copy. Raises OSError
+    when the file itself was not written (it then holds what it held); once it is written the
+    values are durable, so a failed last-good copy is only logged."""
     text = json.dumps({"version": FILE_VERSION, "values": dict(values)}, indent=1,
                       sort_keys=True) + "\n"
     atomic_write(path, text)
-    atomic_write(_backup(path), text)
+    try:
+        atomic_write(_backup(path), text)
+    except OSError as exc:
+        log.warning("%s: last-good copy not written: %s", _backup(path), exc.strerror or exc)
 
 
 def apply_persisted(settings: Settings, path: Path | None = None
@@ -227,18 +235,28 @@ def apply_persisted(settings: Settings, path: Path | None = None
     """Lay the persisted parameter values over `settings` at start.
 
     Returns (settings, the overrides in force, notes); an entry that no longer names a
-    parameter or is out of range for the current config is skipped with a note.
+    parameter or is out of range for the current config is skipped with a note. The entries
+    are laid over together (a pair set one after the other, max depth then the margin that
+    only fits it, is checked as the pair); when together they conflict with the config,
+    they are laid one by one in file order and each that does not fit is skipped, loudly.
     """
     p = path if path is not None else default_param_file(settings)
     values, source = read_persisted(p)
     notes: list[str] = []
     if source and source != str(p):
         notes.append(f"parameters restored from {source}")
-    kept: dict[str, object] = {}
+    known: dict[str, object] = {}
     for key, value in values.items():
         if key not in BY_KEY:
             notes.append(f"{p}: {key} is not a parameter any more, ignored")
-            continue
+        else:
+            known[key] = value
+    try:
+        return with_overrides(settings, known), known, notes
+    except ConfigError:
+        pass  # one of them does not fit: find which, one at a time
+    kept: dict[str, object] = {}
+    for key, value in known.items():
         try:
             settings = with_overrides(settings, {key: value})
         except ConfigError as exc:
@@ -255,53 +273,57 @@ def _name(raw: object) -> str:
 
 
 class Persister:
-    """Writes the persisted values off the event loop: a set costs two fsync'd atomic writes
-    (about 13 ms here), which must not stall the tick. The latest table wins; `flush()` (also
-    at interpreter exit) waits for the last one."""
+    """Writes the persisted table durably, one write at a time. A write costs fsyncs (about
+    13 ms here, far more on a tired SD card), which must not stall the tick: inside an event
+    loop it runs on a worker thread and `done` is called back on the loop; without one
+    (tools, unit tests) it runs inline."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.errors = 0
-        self.last_error = ""
-        self._pending: dict[str, object] | None = None
-        self._busy = False
-        self._cv = threading.Condition()
-        self._thread = threading.Thread(target=self._run, name="fathom-params", daemon=True)
-        self._thread.start()
-        atexit.register(self.flush)
+        self._idle = threading.Event()
+        self._idle.set()
 
-    def save(self, values: Mapping[str, object]) -> None:
-        """Queue `values` to be written (replaces anything not yet written)."""
-        with self._cv:
-            self._pending = dict(values)
-            self._cv.notify_all()
+    def write(self, values: Mapping[str, object]) -> str | None:
+        """Write now: None once the file is on disk, else why not (the file is untouched)."""
+        try:
+            write_persisted(self.path, values)
+        except (OSError, ValueError, TypeError) as exc:
+            why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+            log.error("parameters not saved: %s: %s", self.path, why)
+            return why
+        return None
+
+    def submit(self, values: Mapping[str, object], done: Callable[[str | None], None]) -> None:
+        """Write `values`, then call `done(None)` when durable or `done(why)` when not."""
+        try:
+            loop = asyncio.get_running_loop()
+        except RuntimeError:
+            done(self.write(values))
+            return
+        self._idle.clear()
+        future = loop.run_in_executor(None, self.write, dict(values))
+
+        def finished(f: asyncio.Future[str | None]) -> None:
+            self._idle.set()
+            if not f.cancelled():  # cancelled only when the loop shuts down: nothing acked
+                done(f.result())
+
+        future.add_done_callback(finished)
 
     def flush(self, timeout: float = 5.0) -> bool:
-        """Wait until everything queued is on disk; False on timeout."""
-        deadline = time.monotonic() + timeout
-        with self._cv:
-            while self._pending is not None or self._busy:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return False
-                self._cv.wait(left)
-        return True
+        """Wait until no write is in flight; False on timeout."""
+        return self._idle.wait(timeout)
 
-    def _run(self) -> None:
-        while True:
-            with self._cv:
-                while self._pending is None:
-                    self._cv.wait()
-                values, self._pending, self._busy = self._pending, None, True
-            try:
-                write_persisted(self.path, values)
-            except OSError as exc:
-                self.errors += 1
-                self.last_error = f"{self.path}: {exc.strerror}"
-                log.error("parameters not saved: %s", self.last_error)
-            with self._cv:
-                self._busy = False
-                self._cv.notify_all()
+
+@dataclass(frozen=True)
+class _Pending:
+    """A PARAM_SET that passed the checks and waits for its write."""
+
+    p: ParamDef
+    index: int
+    value: float
+    typed: object
+    table: dict[str, object]  # the persisted values with this set
 
 
 class ParamService:
@@ -316,6 +338,8 @@ class ParamService:
         self.persister = Persister(path)
         self.refused = 0
         self.accepted = 0
+        self._waiting: deque[Any] = deque()  # PARAM_SETs that came while one was written
+        self._writing = False
 
     def _for_us(self, msg: Any) -> bool:
         return (msg.target_system in (0, self.system_id)
@@ -375,40 +399,87 @@ class ParamService:
             self._send_value(index)
 
     def _set(self, msg: Any) -> None:
+        """Take a PARAM_SET now, or after the one being written (checks see its result)."""
+        if self._writing:
+            self._waiting.append(msg)
+            return
+        pending = self._check(msg)
+        if pending is not None:
+            self._writing = True
+            self.persister.submit(pending.table, lambda why: self._written(pending, why))
+
+    def _next(self) -> None:
+        self._writing = False
+        while self._waiting and not self._writing:
+            self._set(self._waiting.popleft())
+
+    def _check(self, msg: Any) -> _Pending | None:
+        """The set to write, or None when it was refused (and the refusal sent)."""
         name = _name(msg.param_id)
         p = BY_NAME.get(name)
         if p is None:
             self._refuse(f"unknown parameter {name}", None)
-            return
+            return None
         index = PARAMS.index(p)
         if msg.param_type not in (MAV_PARAM_TYPE_REAL32, 0):
             self._refuse(f"{name}: only REAL32 (type 9)", index)
-            return
+            return None
         value = real32_decimal(float(msg.param_value))
         try:
             typed = check_value(p, value)
-            new = with_overrides(self.control.settings(), {p.key: typed})
         except ConfigError:
             self._refuse(refusal_text(p, value), index)
+            return None
+        if self._with(p, value, typed, index) is None:
+            return None
+        return _Pending(p, index, value, typed, {**self.persisted, p.key: typed})
+
+    def _with(self, p: ParamDef, value: float, typed: object, index: int) -> Settings | None:
+        """The settings in force with the set, or None when together they are fatal (the
+        refusal names the other field)."""
+        try:
+            return with_overrides(self.control.settings(), {p.key: typed})
+        except ConflictError as exc:
+            log.warning("%s=%g refused: %s", p.name, value, exc)
+            self._refuse(conflict_text(p, value, exc), index)
+        except ConfigError as exc:  # not expected: the value passed its own check
+            self._refuse(f"{p.name}={value:g} refused: {exc}", index)
+        return None
+
+    def _written(self, s: _Pending, why: str | None) -> None:
+        """The write is done: on disk → apply and echo; not → refuse, the old value stays."""
+        p, name = s.p, s.p.name
+        if why is not None:
+            self._refuse(f"{name} refused: not saved ({why})", s.index)
+            self._next()
             return
-        if p.name == "FTH_MODE":
-            refusal = self.control.set_mode(round(value))
+        new = self._with(p, s.value, s.typed, s.index)  # in force now (a reload may have run)
+        refusal = None if new is None else self._act(s, new)
+        if new is None or refusal is not None:
             if refusal is not None:
-                self._refuse(f"{name}: {refusal.text}", index)
-                return
-        refusal = self.control.apply_settings(new)
-        if refusal is not None:
-            self._refuse(f"{name}: {refusal.text}", index)
+                self._refuse(f"{name}: {refusal}", s.index)
+            self.persister.submit(self.persisted, self._restored)  # the file back as it was
             return
-        self.persisted[p.key] = typed
-        if self.persister.errors:  # the last write failed: say so once per failure
-            self.persister.errors = 0
-            self.control.status_text(f"params not saved: {self.persister.last_error}"[:50],
-                                     MAV_SEVERITY_WARNING)
-        self.persister.save(self.persisted)
+        self.persisted = s.table
         self.accepted += 1
         self.control.status_text(f"{name} = {param_value(new, p):g}"[:50], MAV_SEVERITY_NOTICE)
-        self._send_value(index)
+        self._send_value(s.index)
+        self._next()
+
+    def _act(self, s: _Pending, new: Settings) -> str | None:
+        """Hand the set to the vehicle: None when it took it, else why not."""
+        if s.p.name == "FTH_MODE":
+            refusal = self.control.set_mode(round(s.value))
+            if refusal is not None:
+                return refusal.text
+        applied = self.control.apply_settings(new)
+        return None if applied is None else applied.text
+
+    def _restored(self, why: str | None) -> None:
+        if why is not None:  # the file now holds a set the vehicle refused: say so
+            self.control.status_text(f"params file not restored: {why}"[:50],
+                                     MAV_SEVERITY_WARNING)
+        self._next()
 
 
 def refusal_text(p: ParamDef, value: float) -> str:
@@ -425,6 +496,18 @@ def refusal_text(p: ParamDef, value: float) -> str:
     else:
         allowed = f"{f.metadata['lo']:g}..{f.metadata['hi']:g}"
     return f"{p.name}={value:g} refused: {allowed}"[:50]
+
+
+def conflict_text(p: ParamDef, value: float, err: ConflictError) -> str:
+    """Why a set of `p` that is in range is refused: the field it conflicts with, that
+    field's value and what `p` may be (≤ 50 characters; the journal has the whole rule)."""
+    mine = [c for c in err.conflicts if p.key in c.keys] or err.conflicts
+    c = mine[0]
+    other, other_value = next(((k, v) for k, v in zip(c.keys, c.values, strict=True)
+                               if k != p.key), (c.keys[0], c.values[0]))
+    other_name = BY_KEY[other].name if other in BY_KEY else other.rsplit(".", 1)[-1]
+    allowed = c.allowed_for(p.key).replace("≤ ", "<=").replace("≥ ", ">=")
+    return f"{p.name}={value:g}: need {allowed}, {other_name}={other_value:g}"[:50]
 
 
 def markdown_table() -> str:

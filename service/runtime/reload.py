@@ -11,8 +11,10 @@ its record rate, the recorder, the online identifier, the state directory, and t
 believed physics — is refused with a reason and keeps its running value until the next
 restart. A key nobody classified is refused too: unknown means unsafe.
 
-A file that does not load (bad TOML, unknown key, value out of range) raises `ConfigError`
-before any of this runs; the caller logs it and keeps the running configuration.
+A file that does not load (bad TOML, unknown key, value out of range, fields that are fatal
+together — `config.settings.conflicts`) raises `ConfigError` before any of this runs; the
+caller logs it and keeps the running configuration. So does a plan whose mix of applied and
+kept values is fatal together.
 """
 
 from __future__ import annotations
@@ -20,8 +22,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from config.load import load
-from config.schema import build, iter_fields, to_table
+from config.load import from_table, load
+from config.schema import ConfigError, iter_fields, to_table
 from config.settings import Settings
 
 # (key or key prefix, why it cannot change in flight). An exact key on the safe list wins
@@ -144,7 +146,9 @@ def plan_reload(old: Settings, new: Settings) -> tuple[Settings, list[str]]:
     """The settings to run with after a reload, and one line per refused change.
 
     The result is `old` with every safe change of `new` applied; each refused change keeps
-    its running value and is reported as `"key: old -> new refused: reason"`.
+    its running value and is reported as `"key: old -> new refused: reason"`. The mix is
+    checked together like a file: when a change that applies conflicts with the running
+    value of one that does not, the whole reload is refused (`ConfigError`).
     """
     table = to_table(old)
     refused: list[str] = []
@@ -154,7 +158,12 @@ def plan_reload(old: Settings, new: Settings) -> tuple[Settings, list[str]]:
             _set(table, change.key, change.new)
         else:
             refused.append(f"{change} refused: {why}")
-    return build(Settings, table), refused
+    try:
+        planned = from_table(table)
+    except ConfigError as exc:
+        raise ConfigError(f"the changes that apply in flight do not fit the running values "
+                          f"of those that need a restart: {exc}") from None
+    return planned, refused
 
 
 def applied(old: Settings, planned: Settings) -> list[str]:
