@@ -183,6 +183,10 @@ class MavlinkSettings:
     system_id: int = integer(1, 1, 255, "the vehicle's MAVLink system id")
     component_id: int = integer(191, 1, 255, "Fathom's component id (ONBOARD_COMPUTER)")
     autopilot_component_id: int = integer(1, 1, 255, "the autopilot's component id")
+    gcs_system_id: int = integer(0, 0, 255, "the ground station's system id: only its "
+                                            "HEARTBEAT (type GCS; signed when signing is "
+                                            "on) counts as the ground station heard; 0: "
+                                            "any GCS-type heartbeat")
     sink: str = choice("rc_override", ("rc_override", "manual_control"),
                        "how thruster commands reach the autopilot")
     sink_system_id: int = integer(255, 1, 255, "source system id of sink messages (the "

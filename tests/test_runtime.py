@@ -265,4 +265,6 @@ def test_commands_on_either_link_and_plugged_handlers(tmp_path: Path) -> None:
     loop.rt._on_gcs(from_gcs(gcs_mav.param_request_list_encode(1, 191)))
     assert seen == ["PARAM_SET"]
     assert loop.rt.handler_errors == 1 and not loop.rt.faults  # counted, no failsafe
+    assert loop.rt.gcs_last_heard is None  # only a GCS heartbeat says it is there
+    loop.rt._on_gcs(from_gcs(gcs_mav.heartbeat_encode(6, 8, 0, 0, 4)))
     assert loop.rt.gcs_last_heard == loop.t

@@ -73,7 +73,7 @@ def test_unsigned_badly_signed_and_replayed_messages_are_dropped_and_counted_apa
     assert _accepted(receiver, good)
     assert not _accepted(receiver, good)  # the same frame again: a replay
     assert guard.counters() == {"unsigned": 1, "bad_signature": 1, "replayed": 1,
-                                "dropped": 3}
+                                "dropped": 3, "autopilot_refused": 0}
 
 
 def test_radio_status_may_come_unsigned() -> None:
@@ -97,3 +97,61 @@ def test_the_guard_works_with_the_link_callback_form() -> None:
     guard = SigningGuard(KEY)
     assert guard.allow_unsigned(76) is False and guard.unsigned == 1
     assert guard.allow_unsigned(109) is True
+
+
+def test_verify_checks_one_frame_for_the_autopilot_link() -> None:
+    guard = SigningGuard(KEY)
+    good = bytes(_frame(_sender(KEY)))
+    assert guard.verify(good, 255, 190) is None
+    assert guard.verify(good, 255, 190) == "replayed"
+    assert guard.verify(bytes(_frame(_sender(None))), 255, 190) == "unsigned"
+    forger = _sender(bytes(32), ts=10**14)
+    assert guard.verify(bytes(_frame(forger)), 255, 190) == "bad_signature"
+    assert guard.verify(bytes(_frame(_sender(KEY))), 255, 190) is None  # window not moved
+    assert guard.verify(good[:20], 255, 190) == "unsigned"  # not a whole frame
+    assert guard.dropped == 0  # verify only judges; refuse counts
+    guard.refuse("unsigned")
+    guard.refuse("replayed")
+    assert guard.counters() == {"unsigned": 1, "bad_signature": 0, "replayed": 1,
+                                "dropped": 2, "autopilot_refused": 2}
+
+
+def test_a_frame_heard_on_the_ground_station_link_cannot_be_replayed_on_the_other() -> None:
+    receiver, guard = _receiver()
+    frame = _frame(_sender(KEY))
+    assert _accepted(receiver, frame)
+    assert guard.verify(bytes(frame), 255, 190) == "replayed"
+
+
+def test_refusals_are_told_at_once_then_at_most_once_a_minute() -> None:
+    guard = SigningGuard(KEY)
+    assert guard.report(0.0) is None
+    guard.refuse("unsigned")
+    assert guard.report(1.0) == "signing: refused 1 frame(s), 1 via autopilot"
+    guard.refuse("unsigned")
+    guard.allow_unsigned(76)  # one dropped on the ground-station link
+    assert guard.report(30.0) is None
+    text = guard.report(61.0)
+    assert text == "signing: refused 2 frame(s), 1 via autopilot" and len(text) <= 50
+    assert guard.report(200.0) is None  # nothing new
+
+
+def test_replies_on_the_autopilot_link_are_signed_and_the_link_stays_unsigned() -> None:
+    class Wire:
+        def __init__(self) -> None:
+            self.mav = mavlink.MAVLink(self, srcSystem=1, srcComponent=191)
+            self.frames: list[bytes] = []
+
+        def write(self, buf: bytes) -> None:
+            self.frames.append(bytes(buf))
+
+        def send(self, msg: object) -> None:
+            self.mav.send(msg)
+
+    wire, guard = Wire(), SigningGuard(KEY)
+    guard.send_signed(wire, wire.mav.command_ack_encode(186, 0, 0, 0, 255, 190))
+    wire.send(wire.mav.heartbeat_encode(18, 8, 0, 0, 3))
+    signed, plain = wire.frames
+    assert signed[2] & mavlink.MAVLINK_IFLAG_SIGNED and signed[-13] == 1  # link id 1
+    assert guard.mac_ok(bytearray(signed))
+    assert not plain[2] & mavlink.MAVLINK_IFLAG_SIGNED

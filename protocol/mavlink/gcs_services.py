@@ -21,6 +21,7 @@ from protocol.mavlink.setpoints import SetpointStream
 from protocol.mavlink.signing import SigningGuard, key_file_is_private, load_key
 
 log = logging.getLogger("fathom.gcs")
+MAV_SEVERITY_WARNING = 4
 
 
 def signing_guard(settings: Settings) -> SigningGuard | None:
@@ -57,7 +58,7 @@ class GcsServices:
     COMMANDS = MissionServer.COMMANDS
 
     def _extra(self) -> dict[str, float]:
-        """Signing drop counter in telemetry, when signing is on."""
+        """Signing drop counter in telemetry, when signing is on (both links' refusals)."""
         if self.guard is None:
             return {}
         return {"FTH_SIGDRP": float(self.guard.dropped)}
@@ -81,7 +82,12 @@ class GcsServices:
         return self.mission.command(command, params, now)
 
     def poll(self, now: float, record: Any) -> None:
-        """Per tick: timeouts, progress messages, stale streams, telemetry."""
+        """Per tick: timeouts, progress messages, stale streams, telemetry, and the
+        rate-limited notice of frames refused for their signature."""
+        if self.guard is not None:
+            notice = self.guard.report(now)
+            if notice is not None:
+                self._control.status_text(notice, MAV_SEVERITY_WARNING)
         self.telemetry.rate_hz = self._control.settings().mavlink.telemetry_hz
         self.mission.poll(now)
         self.setpoints.poll(now)

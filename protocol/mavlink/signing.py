@@ -1,9 +1,14 @@
-"""MAVLink 2 signing on the ground-station link: the key, the policy, the counters.
+"""MAVLink 2 signing: the key, the policy on both links, the counters.
 
 The key lives in its own file (`[mavlink].signing_key_file`: 64 hex digits or 32 raw
-bytes), never in the config. With a key, incoming unsigned, badly signed and replayed
-(old timestamp) messages are dropped and counted apart; outgoing messages are signed.
-`SigningGuard.attach(mav)` works on any pymavlink `MAVLink` object (the link's encoder).
+bytes), never in the config. With a key, on the ground-station link incoming unsigned,
+badly signed and replayed (old timestamp) messages are dropped and counted apart; outgoing
+messages are signed. `SigningGuard.attach(mav)` works on any pymavlink `MAVLink` object.
+The autopilot link cannot be signed (the autopilot's own sensor stream is unsigned), so
+there `verify` checks one frame: commands to 191 arriving through the autopilot's router
+are served only when signed with our key and newer than their stream's last timestamp
+(the replay table is the ground-station link's: a frame heard on one link cannot be
+replayed on the other); replies to them go out signed (`send_signed`).
 """
 
 from __future__ import annotations
@@ -20,6 +25,11 @@ from config.schema import ConfigError
 KEY_LEN = 32
 SIGNING_EPOCH = 1420070400  # signing timestamps count 10 µs since 2015-01-01 UTC
 RADIO_STATUS = 109  # radios insert it unsigned; the MAVLink spec lets it through
+NEW_STREAM_SLACK = 6_000_000  # a new stream may start 60 s behind our clock (pymavlink's)
+AUTOPILOT_LINK_ID = 1  # signing link id of our signed replies on the autopilot link
+REPORT_PERIOD_S = 60.0  # refused frames are told at most once per this period
+SIGNATURE_LEN = 13  # link id, 48-bit timestamp, 48-bit MAC
+MARKER_V2, HEADER_V2, IFLAG_SIGNED = 0xFD, 10, 0x01
 
 
 def load_key(path: str | os.PathLike[str]) -> bytes:
@@ -70,7 +80,11 @@ class SigningGuard:
         self.unsigned = 0  # dropped: no signature
         self.bad_signature = 0  # dropped: signed with another key (or corrupted)
         self.replayed = 0  # dropped: right key, timestamp not newer than the stream's last
+        self.autopilot_refused = 0  # of those, commands to us through the autopilot link
         self._verdict_pending = False
+        self._state: Any = _Streams()  # replay table and clock; the GCS link's once attached
+        self._told_at: float | None = None
+        self._told = (0, 0)  # (dropped, autopilot_refused) when last told
 
     @property
     def dropped(self) -> int:
@@ -80,7 +94,8 @@ class SigningGuard:
     def counters(self) -> dict[str, int]:
         """The counters for status and telemetry."""
         return {"unsigned": self.unsigned, "bad_signature": self.bad_signature,
-                "replayed": self.replayed, "dropped": self.dropped}
+                "replayed": self.replayed, "dropped": self.dropped,
+                "autopilot_refused": self.autopilot_refused}
 
     def allow_unsigned(self, *args: Any) -> bool:
         """The unsigned/bad-signature callback (pymavlink passes (mav, msg_id), the link
@@ -102,6 +117,7 @@ class SigningGuard:
             enable_signing(mav, self.key, self.allow_unsigned, self.link_id)
         elif mav.signing.allow_unsigned_callback is None:
             mav.signing.allow_unsigned_callback = self.allow_unsigned
+        self._state = mav.signing  # one replay table for both links
         if getattr(mav, "_fathom_guard", None) is self:
             return
         original = mav.check_signature
@@ -141,3 +157,69 @@ class SigningGuard:
         h.update(self.key)
         h.update(msgbuf[:-6])
         return h.digest()[:6] == bytes(msgbuf[-6:])
+
+    def verify(self, msgbuf: bytes | bytearray, src_system: int, src_component: int) -> \
+            str | None:
+        """None when a whole frame is signed with our key and newer than its stream's last
+        timestamp (which it then becomes); else why not: "unsigned", "bad_signature" or
+        "replayed". The MAC is checked first, so a forged frame never moves the window."""
+        if len(msgbuf) < HEADER_V2 + 2 + SIGNATURE_LEN or msgbuf[0] != MARKER_V2 or \
+                not msgbuf[2] & IFLAG_SIGNED or \
+                len(msgbuf) != HEADER_V2 + msgbuf[1] + 2 + SIGNATURE_LEN:
+            return "unsigned"
+        if not self.mac_ok(bytearray(msgbuf)):
+            return "bad_signature"
+        stamp = int.from_bytes(msgbuf[-12:-6], "little")
+        stream = (msgbuf[-13], src_system, src_component)
+        stamps, state = self._state.stream_timestamps, self._state
+        last = stamps.get(stream)
+        if (last is not None and stamp <= last) or \
+                (last is None and stamp + NEW_STREAM_SLACK < state.timestamp):
+            return "replayed"
+        stamps[stream] = stamp
+        state.timestamp = max(state.timestamp, stamp)
+        return None
+
+    def refuse(self, why: str) -> None:
+        """Count a command to us refused on the autopilot link (`why` from `verify`)."""
+        if why == "bad_signature":
+            self.bad_signature += 1
+        elif why == "replayed":
+            self.replayed += 1
+        else:
+            self.unsigned += 1
+        self.autopilot_refused += 1
+
+    def send_signed(self, link: Any, msg: Any) -> None:
+        """Send `msg` on a link that does not sign (the autopilot's), signed with our key
+        under `AUTOPILOT_LINK_ID`, its timestamps from the same clock as the GCS link's."""
+        mav = link.mav
+        saved = mav.signing
+        signer = type(saved)()
+        signer.secret_key, signer.sign_outgoing = self.key, True
+        signer.link_id, signer.timestamp = AUTOPILOT_LINK_ID, self._state.timestamp
+        mav.signing = signer
+        try:
+            link.send(msg)
+        finally:
+            mav.signing = saved
+            self._state.timestamp = max(self._state.timestamp, signer.timestamp)
+
+    def report(self, now: float) -> str | None:
+        """The operator's notice of frames refused since the last one: the first at once,
+        then at most one per `REPORT_PERIOD_S`; None when nothing is due."""
+        told_dropped, told_ap = self._told
+        if self.dropped == told_dropped or (
+                self._told_at is not None and now - self._told_at < REPORT_PERIOD_S):
+            return None
+        new, ap = self.dropped - told_dropped, self.autopilot_refused - told_ap
+        self._told_at, self._told = now, (self.dropped, self.autopilot_refused)
+        return f"signing: refused {new} frame(s), {ap} via autopilot"
+
+
+class _Streams:
+    """A replay table and clock of our own, until the guard is attached to a link."""
+
+    def __init__(self) -> None:
+        self.stream_timestamps: dict[tuple[int, int, int], int] = {}
+        self.timestamp = int((time.time() - SIGNING_EPOCH) * 100_000)

@@ -73,6 +73,7 @@ TASK_RESTART_S = 1.0  # a failed background task is restarted after this (faults
 STATUSTEXT_LEN = 50
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
@@ -270,17 +271,43 @@ class Runtime:
         if kind == self.inputs.depth_message:
             self._depth_arrived.set()
         if kind in ("COMMAND_LONG", "COMMAND_INT"):
-            assert self.autopilot is not None
-            self.commands.handle(msg, self.autopilot.mav, self.autopilot.send)
+            link = self.autopilot
+            assert link is not None
+            send: Callable[[Any], None] = link.send
+            guard = self.guard
+            if guard is not None and self.commands.for_us(msg):
+                # the autopilot's router forwards anyone's frames to 191: with a key, a
+                # command through it must be signed like one on the ground-station link
+                why = guard.verify(msg.get_msgbuf(), msg.get_srcSystem(),
+                                   msg.get_srcComponent())
+                if why is not None:
+                    guard.refuse(why)  # counted; told by the ground-station services
+                    return
+
+                def send(reply: Any) -> None:
+                    guard.send_signed(link, reply)
+            self.commands.handle(msg, link.mav, send)
         elif kind == "COMMAND_ACK" and msg.command == MAV_CMD_SET_MESSAGE_INTERVAL and \
                 msg.get_srcComponent() == self.settings.mavlink.autopilot_component_id:
             self.rate_acks += 1
+        elif self._gcs_heartbeat(msg) and (self.guard is None or self.guard.verify(
+                msg.get_msgbuf(), msg.get_srcSystem(), msg.get_srcComponent()) is None):
+            self.gcs_last_heard = now  # a ground station behind the autopilot's router
+
+    def _gcs_heartbeat(self, msg: Any) -> bool:
+        """A HEARTBEAT of type GCS from `[mavlink].gcs_system_id` (any system when 0): the
+        only thing that says the ground station is there — a radio's RADIO_STATUS or
+        another vehicle's heartbeat does not (the caller checks the signature)."""
+        if msg.get_type() != "HEARTBEAT" or msg.type != MAV_TYPE_GCS:
+            return False
+        want = self.settings.mavlink.gcs_system_id
+        return not want or msg.get_srcSystem() == want
 
     def _on_gcs(self, msg: Any) -> None:
         now = self.now()
         self._record(msg)
-        if msg.get_srcSystem() != self.settings.mavlink.system_id:
-            self.gcs_last_heard = now
+        if self._gcs_heartbeat(msg) and (self.guard is None or msg.get_signed()):
+            self.gcs_last_heard = now  # signed: the link's decoder checked key and replay
         assert self.gcs is not None
         try:
             if self.commands.handle(msg, self.gcs.mav, self.gcs.send):
