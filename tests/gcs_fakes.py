@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from config.load import load
 from config.settings import Settings
 from protocol.mavlink.control_port import Refusal
+from service.core.safety import target_allowed
 
 
 @dataclass
@@ -49,6 +50,11 @@ class FakeControl:
             return Refusal("denied", f"depth {value:g} out of range")
         self.targets.append((frame, value, velocity, acceleration))
         return None
+
+    def target_refusal(self, frame: str, value: float) -> Refusal | None:
+        """The real bounds of a target (the runtime's port asks the same function)."""
+        outside = target_allowed(self.current.safety, frame, value)  # type: ignore[arg-type]
+        return None if outside is None else Refusal("denied", outside)
 
     def settings(self) -> Settings:
         return self.current

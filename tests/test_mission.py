@@ -90,7 +90,7 @@ def test_a_bad_item_fails_the_upload_and_keeps_the_previous_profile() -> None:
     ack = wire.sent[-1]
     assert ack.get_type() == "MISSION_ACK" and ack.type == m.MAV_MISSION_INVALID_PARAM7
     assert runner.items == before and len(srv.items) == 3
-    assert control.texts[-1][0] == "upload refused: item 2: depth 500 not in 0..20"
+    assert control.texts[-1][0] == "upload refused: item 2: depth 500.00 m outside [0, 20] m"
     for bad, result in ((_item(wire, 0, 1.0, command=22), m.MAV_MISSION_UNSUPPORTED),
                         (_item(wire, 0, 1.0, frame=8), m.MAV_MISSION_UNSUPPORTED_FRAME),
                         (_item(wire, 0, 1.0, hold=-2.0), m.MAV_MISSION_INVALID_PARAM1),
@@ -231,3 +231,33 @@ def test_a_second_ground_station_cannot_interleave_an_upload() -> None:
     srv.handle(_item(wire, 1, 2.0), 0.4)
     assert wire.sent[-1].type == m.MAV_MISSION_ACCEPTED
     assert [i.value for i in runner.items] == [1.0, 2.0]
+
+
+def test_an_item_gets_the_bounds_the_same_target_commanded_gets() -> None:
+    """Issue #12: an altitude of 3.4e38 m uploaded (the command refuses it) and the run then
+    paused with "target changed". One set of bounds: `service.core.safety.target_allowed`."""
+    from service.core.safety import MAX_ALTITUDE_M, target_allowed
+
+    srv, runner, control, wire = _loaded()
+    before = runner.items
+    _upload(srv, wire, [_home(wire), _item(wire, 1, 2.0),
+                        _item(wire, 2, 3.4e38, frame=m.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)])
+    ack = wire.sent[-1]
+    assert ack.get_type() == "MISSION_ACK" and ack.type == m.MAV_MISSION_INVALID_PARAM7
+    assert runner.items == before
+    text, severity = control.texts[-1]
+    assert severity == m.MAV_SEVERITY_WARNING
+    assert text.startswith("upload refused: item 2: altitude 3.4e+38 m")
+    assert f"{MAX_ALTITUDE_M:g} m" in text
+    safety = control.current.safety
+    for frame, z, value in ((m.MAV_FRAME_GLOBAL_TERRAIN_ALT, 1000.5, 1000.5),
+                            (m.MAV_FRAME_GLOBAL_TERRAIN_ALT, 0.5, 0.5),
+                            (m.MAV_FRAME_LOCAL_NED, -0.5, -0.5),
+                            (m.MAV_FRAME_GLOBAL_RELATIVE_ALT, -25.0, 25.0),
+                            (m.MAV_FRAME_LOCAL_NED, float("inf"), float("inf"))):
+        _upload(srv, wire, [_item(wire, 0, z, frame=frame)])
+        kind = "altitude" if frame == m.MAV_FRAME_GLOBAL_TERRAIN_ALT else "depth"
+        assert wire.sent[-1].type == m.MAV_MISSION_INVALID_PARAM7, (frame, z)
+        assert control.texts[-1][0] == f"upload refused: item 0: " \
+            f"{target_allowed(safety, kind, value)}"  # type: ignore[arg-type]
+    assert runner.items == before

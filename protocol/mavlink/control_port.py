@@ -55,6 +55,11 @@ class VehicleControl(Protocol):
                    acceleration: float | None = None) -> Refusal | None:
         """A depth (m, down) or altitude (m above the floor) target, optional feed-forward."""
 
+    def target_refusal(self, frame: Literal["depth", "altitude"], value: float
+                       ) -> Refusal | None:
+        """Why `set_target` would refuse this target outright (its bounds), without acting:
+        a profile's items are checked with it before the profile is accepted."""
+
     def start_manoeuvre(self, request: ManoeuvreRequest) -> Refusal | None:
         """Fly the identification manoeuvre (open-loop thrust inside the envelope)."""
 

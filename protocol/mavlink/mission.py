@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 from protocol.mavlink.control_port import Refusal, VehicleControl
 
@@ -93,7 +93,7 @@ class ProfileControl(Protocol):
         """An object with `state` (.value str), `current`, `total`, `reached` (tuple)."""
 
 
-def item_target(frame: int, z: float) -> tuple[str, float] | None:
+def item_target(frame: int, z: float) -> tuple[Literal["depth", "altitude"], float] | None:
     """The (frame, value) an item's z means, or None for a frame we do not take."""
     if frame in (MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
         return "depth", -z
@@ -104,23 +104,23 @@ def item_target(frame: int, z: float) -> tuple[str, float] | None:
     return None
 
 
-def item_problem(item: WireItem, max_depth: float, min_altitude: float
-                 ) -> tuple[int, str] | None:
-    """Why an item cannot be flown: (MAV_MISSION_RESULT, text), or None when it is good."""
+TargetCheck = Callable[[Literal["depth", "altitude"], float], Refusal | None]
+
+
+def item_problem(item: WireItem, target_refusal: TargetCheck) -> tuple[int, str] | None:
+    """Why an item cannot be flown: (MAV_MISSION_RESULT, text), or None when it is good.
+
+    Its target gets the same bounds as the same target commanded (`target_refusal`, the
+    vehicle's own check), so a value no command may set cannot enter through a profile."""
     if item.command not in ITEM_COMMANDS:
         return MAV_MISSION_UNSUPPORTED, f"item {item.seq}: command {item.command} unsupported"
     target = item_target(item.frame, item.z)
     if target is None:
         return MAV_MISSION_UNSUPPORTED_FRAME, f"item {item.seq}: frame {item.frame} unsupported"
     frame, value = target
-    if not math.isfinite(value):
-        return MAV_MISSION_INVALID_PARAM7, f"item {item.seq}: z is not a number"
-    if frame == "depth" and not 0.0 <= value <= max_depth:
-        return (MAV_MISSION_INVALID_PARAM7,
-                f"item {item.seq}: depth {value:g} not in 0..{max_depth:g}")
-    if frame == "altitude" and value < min_altitude:
-        return (MAV_MISSION_INVALID_PARAM7,
-                f"item {item.seq}: altitude {value:g} < {min_altitude:g}")
+    refusal = target_refusal(frame, value)
+    if refusal is not None:
+        return MAV_MISSION_INVALID_PARAM7, f"item {item.seq}: {refusal.text}"
     if not math.isfinite(item.param1) or item.param1 < 0.0:
         return MAV_MISSION_INVALID_PARAM1, f"item {item.seq}: hold {item.param1} invalid"
     return None
@@ -128,7 +128,7 @@ def item_problem(item: WireItem, max_depth: float, min_altitude: float
 
 def profile_items(items: Sequence[WireItem]) -> list[tuple[str, float, float]]:
     """The runner's (frame, value, hold_s) list of checked wire items (home skipped)."""
-    out = []
+    out: list[tuple[str, float, float]] = []
     for it in items:
         if it.home:
             continue
@@ -187,7 +187,7 @@ class MissionServer:
         self.send(self.mav.mission_ack_encode(sysid, compid, result, mission_type))
 
     def _say(self, text: str, severity: int = MAV_SEVERITY_WARNING) -> None:
-        self.control.status_text(text[:50], severity)
+        self.control.status_text(text, severity)  # a longer text goes out in chunks
 
     def _request(self, up: _Upload, now: float) -> None:
         up.asked_at = now
@@ -259,8 +259,7 @@ class MissionServer:
                         float(msg.z), msg.autocontinue,
                         home=msg.seq == 0 and msg.frame in HOME_FRAMES)
         if not item.home:
-            safety = self.control.settings().safety
-            problem = item_problem(item, safety.max_depth_m, safety.min_altitude_m)
+            problem = item_problem(item, self.control.target_refusal)
             if problem is not None:
                 self._fail(up, problem[0], "upload refused: " + problem[1])
                 return

@@ -689,8 +689,8 @@ class Runtime:
         self._install_telemetry()
         self._install_identification()
         if not self.calibration.calibrated and m.depth_source == "pressure":
-            self.say("depth uncalibrated: standard atmosphere",
-                     MAV_SEVERITY_WARNING, "calibration")
+            self.say(self.calibration.problem or "depth uncalibrated: standard atmosphere",
+                     MAV_SEVERITY_WARNING, "calibration")  # a stored value not used: said
         log.info("fathom run: autopilot %s, ground station %s, %g Hz tick, sink %s",
                  m.autopilot_url, m.gcs_url, m.tick_hz, m.sink,
                  extra={"event": "started", "fields": {"digest": digest(self.settings)}})

@@ -75,36 +75,70 @@ def default_state_dir(configured: str) -> Path:
     return Path(base) / "fathom"
 
 
+SURFACE_HPA_RANGE = (500.0, 1200.0)  # a plausible surface pressure: set, automatic or stored
+
+
+def surface_problem(hpa: float) -> str | None:
+    """Why `hpa` cannot be the surface pressure (None: plausible); ≤ 50 characters."""
+    lo, hi = SURFACE_HPA_RANGE
+    if math.isfinite(hpa) and lo <= hpa <= hi:
+        return None
+    return f"surface {hpa:.1f} hPa implausible: not in {lo:g}..{hi:g}"
+
+
 @dataclass
 class SurfaceCalibration:
-    """The persisted surface pressure (hPa) that pressure → depth is measured from."""
+    """The persisted surface pressure (hPa) that pressure → depth is measured from.
+
+    The same bounds (`SURFACE_HPA_RANGE`) hold when it is set and when it is loaded: an
+    implausible pressure is refused, and a stored one outside them is not used and is said
+    (`problem`), not dropped without a word."""
 
     path: Path
     hpa: float = messages.STANDARD_SURFACE_HPA
     calibrated: bool = False
     source: str = "default"
     wall_time: float = 0.0
+    problem: str = ""  # why a stored calibration was not used (the runtime says it at start)
 
     @classmethod
     def load(cls, path: Path) -> SurfaceCalibration:
-        """The calibration in `path`; the standard atmosphere when missing or unreadable."""
+        """The calibration in `path`; the standard atmosphere when missing, and also when
+        damaged or implausible — then with `problem` saying so."""
         cal = cls(path)
+        if not path.exists():
+            return cal
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
             hpa = float(data["surface_hpa"])
-        except (OSError, ValueError, KeyError, TypeError):
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            cal.problem = f"{path} unreadable ({exc}): depth uses the standard atmosphere"
             return cal
-        if math.isfinite(hpa) and 500.0 < hpa < 1200.0:
-            cal.hpa, cal.calibrated = hpa, True
-            cal.source = str(data.get("source", "file"))
-            cal.wall_time = float(data.get("wall_time", 0.0))
+        why = surface_problem(hpa)
+        if why is not None:
+            cal.problem = f"{path}: stored {why} hPa, not used: depth uses the standard " \
+                          "atmosphere; calibrate at the surface"
+            return cal
+        cal.hpa, cal.calibrated = hpa, True
+        cal.source = str(data.get("source", "file"))
+        cal.wall_time = float(data.get("wall_time", 0.0))
         return cal
 
-    def set(self, hpa: float, source: str) -> None:
-        """Take a new surface pressure and persist it (atomic: old or new, never torn)."""
-        self.hpa, self.calibrated, self.source, self.wall_time = hpa, True, source, time.time()
-        atomic_write(self.path, json.dumps({"surface_hpa": hpa, "source": source,
-                                            "wall_time": self.wall_time}) + "\n")
+    def set(self, hpa: float, source: str) -> str | None:
+        """Take a new surface pressure and persist it (atomic: old or new, never torn); the
+        reason when refused (implausible, or not written: the old calibration stays)."""
+        why = surface_problem(hpa)
+        if why is not None:
+            return why
+        wall_time = time.time()
+        try:
+            atomic_write(self.path, json.dumps({"surface_hpa": hpa, "source": source,
+                                                "wall_time": wall_time}) + "\n")
+        except OSError as exc:
+            return f"surface not saved: {exc.strerror or exc}"
+        self.hpa, self.calibrated, self.source, self.wall_time = hpa, True, source, wall_time
+        self.problem = ""
+        return None
 
 
 @dataclass
@@ -306,7 +340,9 @@ class Inputs:
         if mean is None:
             return "no fresh pressure sample to zero depth"
         old = self.calibration.hpa
-        self.calibration.set(mean[0], source)
+        why = self.calibration.set(mean[0], source)
+        if why is not None:
+            return why
         self.stats.calibrations += 1
         self._pressure.clear()
         self.notice(f"surface {mean[0]:.1f} hPa ({source}, was {old:.1f})", 5)
@@ -339,6 +375,9 @@ class Inputs:
         if cal.calibrated and abs(mean[0] - cal.hpa) < AUTO_MIN_CHANGE_HPA:
             return
         old = cal.hpa
-        cal.set(mean[0], "autopilot at surface")
+        why = cal.set(mean[0], "autopilot at surface")
+        if why is not None:
+            self.notice(f"autopilot says surface: {why}", 4)
+            return
         self.stats.calibrations += 1
         self.notice(f"surface {mean[0]:.1f} hPa (autopilot, was {old:.1f})", 5)

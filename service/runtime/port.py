@@ -89,11 +89,17 @@ class CorePort:
                    velocity: float | None = None,
                    acceleration: float | None = None) -> Refusal | None:
         """A depth or altitude target; outside the envelope is DENIED."""
-        outside = target_allowed(self.core.settings.safety, frame, value)
+        outside = self.target_refusal(frame, value)
         if outside is not None:
-            return Refusal("denied", outside[:50])
+            return Refusal("denied", outside.text[:50])
         return _temporarily(self.core.set_setpoint(
             self.host.now(), Setpoint(frame, value, velocity, acceleration)))
+
+    def target_refusal(self, frame: Literal["depth", "altitude"], value: float
+                       ) -> Refusal | None:
+        """The command's bounds on a target (`target_allowed`), for commands and profiles."""
+        outside = target_allowed(self.core.settings.safety, frame, value)
+        return None if outside is None else Refusal("denied", outside)
 
     def start_manoeuvre(self, request: ManoeuvreRequest) -> Refusal | None:
         """The identification manoeuvre: a band outside the envelope is DENIED, anything
