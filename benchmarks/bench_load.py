@@ -5,10 +5,14 @@ recorder logs every tick (`time_s`, `late_s`). Phase 1: no flood. Phase 2: 10,00
 MAVLink messages per second on the autopilot link (the autopilot's SYSTEM_TIME and the
 HEARTBEATs of other systems, as a chatty router forwards them) and 10,000 on the
 ground-station link (HEARTBEAT, NAMED_VALUE_FLOAT, and in every hundred a PARAM_REQUEST_READ
-the service must answer). Reported: ticks, period median and p99, jitter p99
-(|period − 1/tick_hz|), worst lateness, missed ticks (a tick that started more than one period
-late), the service's CPU share, and whether it stayed engaged. A bare asyncio loop sleeping
-to 10 Hz slots in the benchmark's own process is the control: what it shows is the machine.
+the service must answer). Phase 3: 5,000 RELEVANT depth messages per second on the autopilot
+link — SCALED_PRESSURE2 from the autopilot's identity saying 4 m, the depth source of the
+shipped profile (issue #12: before the per-tick decimation in `Inputs` each of them waited for
+the next tick and went to the observer, ~500 a tick). Reported: ticks, period median and p99,
+jitter p99 (|period − 1/tick_hz|), worst lateness, missed ticks (a tick that started more than
+one period late), the service's CPU share, and whether it stayed engaged. A bare asyncio loop
+sleeping to 10 Hz slots in the benchmark's own process is the control: what it shows is the
+machine.
 Target: no missed tick at 10 Hz.
 """
 
@@ -36,6 +40,8 @@ from pymavlink import mavutil
 
 ROOT = Path(__file__).resolve().parent.parent
 RATE_PER_LINK = 10_000  # messages per second on each link
+DEPTH_RATE = 5_000  # phase 3: depth messages per second on the autopilot link
+DEPTH_M = 4.0
 PHASE_S = 20.0
 BATCH = 20  # messages per datagram
 
@@ -72,13 +78,26 @@ def flood_frames(side: str) -> list[bytes]:
     return [b"".join(frames[i:i + BATCH]) for i in range(0, len(frames), BATCH)]
 
 
+def depth_frames() -> list[bytes]:
+    """Valid SCALED_PRESSURE2 frames from the autopilot (1, 1) at DEPTH_M, batched."""
+    from config.load import load
+    from protocol.mavlink.messages import STANDARD_SURFACE_HPA, depth_to_pressure
+
+    m = load(None).mavlink
+    ap = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    press = depth_to_pressure(DEPTH_M, STANDARD_SURFACE_HPA, m.water_density, m.gravity)
+    frames = [bytes(ap.scaled_pressure2_encode(i, press, 0.0, 1500).pack(ap))
+              for i in range(1000)]
+    return [b"".join(frames[i:i + BATCH]) for i in range(0, len(frames), BATCH)]
+
+
 def flood(port: int, datagrams: list[bytes], stop: threading.Event,
           sent: dict[str, int], side: str, sock: socket.socket | None = None,
-          peer: tuple[str, int] | None = None) -> None:
-    """Send RATE_PER_LINK messages/s in BATCH-sized datagrams until stopped."""
+          peer: tuple[str, int] | None = None, rate: int = RATE_PER_LINK) -> None:
+    """Send `rate` messages/s in BATCH-sized datagrams until stopped."""
     s = sock or socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     to = peer or ("127.0.0.1", port)
-    period = BATCH / RATE_PER_LINK
+    period = BATCH / rate
     nxt = time.monotonic()
     i = 0
     while not stop.is_set():
@@ -185,6 +204,20 @@ def measure() -> dict[str, dict[str, float]]:
         stop.set()
         for th in threads:
             th.join()
+        stop.clear()  # phase 3: relevant depth messages
+        sent["depth"] = 0
+        th = threading.Thread(target=flood, args=(ap_port, depth_frames(), stop, sent, "depth"),
+                              kwargs={"rate": DEPTH_RATE})
+        th.start()
+        time.sleep(1.0)
+        w0, c0, s0 = time.time(), cpu_s(service.pid), dict(sent)
+        time.sleep(PHASE_S)
+        w1 = time.time()
+        phases[f"{DEPTH_RATE:,} depth msg/s on the autopilot link"] = (
+            w0, w1, cpu_s(service.pid) - c0)
+        rates["depth"] = (sent["depth"] - s0["depth"]) / (w1 - w0)
+        stop.set()
+        th.join()
         time.sleep(1.5)  # the recorder flushes every 0.5 s
         rows: list[dict[str, str]] = []
         for path in sorted(rec.glob("*.ticks.csv")):
@@ -199,7 +232,8 @@ def measure() -> dict[str, dict[str, float]]:
                              control_late_p99_ms=ctl_late[int(0.99 * (len(ctl_late) - 1))] * 1e3,
                              control_missed=float(sum(1 for x in ctl_late if x > 0.1)))
         out["10,000 msg/s on each link"].update(
-            sent_autopilot=rates["autopilot"], sent_gcs=rates["gcs"])
+            sent_autopilot=rates["autopilot"], sent_gcs=rates["gcs"], sent_depth=rates["depth"])
+        out["dropped"] = {"depth_dropped": float(_dropped(tmp / "service.log"))}
         return out
     finally:
         stop.set()
@@ -213,6 +247,11 @@ def measure() -> dict[str, dict[str, float]]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def _dropped(log: Path) -> int:
+    """How often the service said "depth flood: N/s dropped" (rate-limited, ≤ 1 per 10 s)."""
+    return log.read_text(errors="replace").count("depth flood:")
+
+
 def main() -> str:
     """The Markdown section of docs/benchmarks.md ("Load")."""
     res = measure()
@@ -224,6 +263,7 @@ def main() -> str:
              "worst lateness ms | missed ticks | service CPU % | stayed engaged | "
              "control loop: lateness p99 ms, missed |",
              "|---|---|---|---|---|---|---|---|---|---|"]
+    dropped = res.pop("dropped")["depth_dropped"]
     for name, r in res.items():
         lines.append(f"| {name} | {r['ticks']:.0f} | {r['median_ms']:.1f} | {r['p99_ms']:.1f} "
                      f"| {r['jitter_p99_ms']:.2f} | {r['late_max_ms']:.2f} | "
@@ -232,7 +272,9 @@ def main() -> str:
                      f"{r['control_late_p99_ms']:.2f}, {r['control_missed']:.0f} |")
     flood_row = res["10,000 msg/s on each link"]
     lines += ["", f"Flood actually sent: {flood_row['sent_autopilot']:.0f} msg/s on the "
-              f"autopilot link, {flood_row['sent_gcs']:.0f} msg/s on the ground-station link."]
+              f"autopilot link, {flood_row['sent_gcs']:.0f} msg/s on the ground-station link, "
+              f"{flood_row['sent_depth']:.0f} depth msg/s in phase 3; the service said "
+              f"'depth flood' {dropped:.0f} times."]
     return "\n".join(lines) + "\n"
 
 
