@@ -7,11 +7,14 @@ ArduSub's default rates (STREAM_DEFAULTS_HZ) changed by MAV_CMD_SET_MESSAGE_INTE
 input by RC_CHANNELS_OVERRIDE channel 3 (1500 ± 400 µs, lower descends) or MANUAL_CONTROL z
 (500 neutral, lower descends) accepted only from the GCS system id, and the pilot-input
 failsafe: the last input is held `input_hold_s`, then neutral; after `failsafe_s` without input
-the vehicle disarms with the STATUSTEXT "Lost manual control". On request it streams
-SERVO_OUTPUT_RAW, servo 3 being the vertical thrusters' output: what identification should
-read, because it says when a command acted, not when it was sent. Like ArduPilot's MAVLink
-routing, a frame addressed to another component or system (a command to Fathom's 191, its
-ACK) is passed on whole to every client of its endpoint.
+the vehicle disarms with the STATUSTEXT "Lost manual control". Those three are ArduSub's
+parameters FS_PILOT_INPUT (0 disabled, 1 warn only: neutral, still armed, 2 disarm),
+FS_PILOT_TIMEOUT (s) and RC_OVERRIDE_TIME (s, −1 never), readable and settable over
+PARAM_REQUEST_READ / PARAM_REQUEST_LIST / PARAM_SET with PARAM_VALUE answers as ArduPilot's.
+On request it streams SERVO_OUTPUT_RAW, servo 3 being the vertical thrusters' output: what
+identification should read, because it says when a command acted, not when it was sent.
+Like ArduPilot's MAVLink routing, a frame addressed to another component or system (a command
+to Fathom's 191, its ACK) is passed on whole to every client of its endpoint.
 
 The world is `sim.world.Plant` with a scenario's sea floor, disturbances and sensors
 (`sim.scenarios`), plus injected faults (`sim.faults`). Truth for tests, not sent by ArduSub:
@@ -75,6 +78,12 @@ STREAM_IDS: dict[int, str] = {getattr(mavlink2, f"MAVLINK_MSG_ID_{name}"): name
                               for name in STREAM_DEFAULTS_HZ}
 DEPTH_STREAMS = ("SCALED_PRESSURE2", "VFR_HUD", "GLOBAL_POSITION_INT")
 
+FS_DISABLED, FS_WARN, FS_DISARM = 0, 1, 2  # ArduSub FS_PILOT_INPUT
+FS_TIMEOUT_DEFAULT_S = 3.0                 # ArduSub FS_PILOT_TIMEOUT default
+PARAM_TYPES = {"FS_PILOT_INPUT": int(mavlink2.MAV_PARAM_TYPE_INT8),
+               "FS_PILOT_TIMEOUT": int(mavlink2.MAV_PARAM_TYPE_REAL32),
+               "RC_OVERRIDE_TIME": int(mavlink2.MAV_PARAM_TYPE_REAL32)}
+
 ACCEPTED: int = int(mavlink2.MAV_RESULT_ACCEPTED)
 FAILED: int = int(mavlink2.MAV_RESULT_FAILED)
 UNSUPPORTED: int = int(mavlink2.MAV_RESULT_UNSUPPORTED)
@@ -130,6 +139,12 @@ class SitlAutopilot:
         self.armed = False
         self.mode = MANUAL
         self.failsafe = False
+        # ArduSub's parameters (persist across reboots, like its EEPROM)
+        self.params: dict[str, float] = {
+            "FS_PILOT_INPUT": float(FS_DISARM if options.failsafe_s > 0.0 else FS_DISABLED),
+            "FS_PILOT_TIMEOUT": options.failsafe_s if options.failsafe_s > 0.0
+            else FS_TIMEOUT_DEFAULT_S,
+            "RC_OVERRIDE_TIME": options.input_hold_s}
         self.up = True                           # False while rebooting
         self.down_until = 0.0
         self.boot_t = 0.0
@@ -199,6 +214,48 @@ class SitlAutopilot:
         elif (kind == "SET_MODE" and msg.target_system == self.opt.system_id
               and int(msg.custom_mode) in MODES):
             self.mode = int(msg.custom_mode)
+        elif kind in ("PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET") and \
+                self._for_us(msg):
+            self._param(kind, msg)
+
+    # --- parameters (ArduPilot's parameter protocol, three of ArduSub's) ------------------
+    def _param(self, kind: str, msg: Any) -> None:
+        names = list(self.params)
+        if kind == "PARAM_REQUEST_LIST":
+            for name in names:
+                self._param_value(name)
+            return
+        if kind == "PARAM_REQUEST_READ" and msg.param_index >= 0:
+            if msg.param_index < len(names):
+                self._param_value(names[msg.param_index])
+            return
+        name = str(msg.param_id)
+        if name not in self.params:
+            return  # ArduPilot does not answer an unknown name
+        if kind == "PARAM_SET":
+            self._param_set(name, float(msg.param_value))
+        self._param_value(name)
+
+    def _param_set(self, name: str, value: float) -> None:
+        """Take a new value when it is one ArduSub would store (else keep the old one)."""
+        if not math.isfinite(value):
+            return
+        if name == "FS_PILOT_INPUT" and value not in (FS_DISABLED, FS_WARN, FS_DISARM):
+            return
+        if name == "FS_PILOT_TIMEOUT" and value <= 0.0:
+            return
+        self.params[name] = value
+
+    def _param_value(self, name: str) -> None:
+        names = list(self.params)
+        self._out.append(self.mav.param_value_encode(
+            name.encode(), self.params[name], PARAM_TYPES[name], len(names), names.index(name)))
+
+    @property
+    def input_hold_s(self) -> float:
+        """How long the last pilot input is held (RC_OVERRIDE_TIME; −1: for ever)."""
+        hold = self.params["RC_OVERRIDE_TIME"]
+        return math.inf if hold < 0 else hold
 
     def _for_us(self, msg: Any) -> bool:
         return bool(msg.target_system in (0, self.opt.system_id)
@@ -319,12 +376,15 @@ class SitlAutopilot:
             since = t - max(self.armed_t, self.last_input_t if self.last_input_t is not None
                             else self.armed_t)
             if self.last_input_t is not None and self.last_input_t >= self.armed_t \
-                    and since <= self.opt.input_hold_s:
+                    and since <= self.input_hold_s:
                 u = self.pilot_u
-            if self.opt.failsafe_s > 0.0 and since > self.opt.failsafe_s:
-                self.failsafe = True
-                self._status("Lost manual control", mavlink2.MAV_SEVERITY_CRITICAL)
-                self._set_armed(False, "pilot-input failsafe")
+            action = self.params["FS_PILOT_INPUT"]
+            if action != FS_DISABLED and since > self.params["FS_PILOT_TIMEOUT"]:
+                if not self.failsafe:  # ArduSub acts once: text, neutral, disarm if asked
+                    self.failsafe = True
+                    self._status("Lost manual control", mavlink2.MAV_SEVERITY_CRITICAL)
+                    if action == FS_DISARM:
+                        self._set_armed(False, "pilot-input failsafe")
                 u = 0.0
         stuck = self.faults.stuck_rpm(t)
         return u if stuck is None else stuck

@@ -226,6 +226,9 @@ class Link:
         self.stats = LinkStats()
         self.on_message = on_message
         self.on_sent: Callable[[bytes], None] | None = None  # e.g. the flight recorder
+        # a peer (re)connected: a TCP connection made, a serial port reopened, a new udpin
+        # peer — what was sent while it was away is lost (the runtime re-asserts its release)
+        self.on_connect: Callable[[], None] | None = None
         self.mav: Any = new_mavlink(source_system, source_component, _Encoder(self))
         self._decoder: Any = new_mavlink(source_system, source_component)
         if signing_key is not None:
@@ -349,6 +352,14 @@ class Link:
     def _new_splitter(self) -> FrameSplitter:
         return FrameSplitter(self._decoder, self.stats)
 
+    def _peer_connected(self) -> None:
+        """Tell `on_connect` (a raising hook is logged, never fatal to the link)."""
+        if self.on_connect is not None:
+            try:
+                self.on_connect()
+            except Exception:
+                log.exception("%s: on_connect raised", self.url)
+
     # --- transmit -----------------------------------------------------------------------
     def _emit(self, buf: bytes) -> None:
         sent = False
@@ -402,6 +413,7 @@ class Link:
     def _udp_received(self, data: bytes, addr: tuple[Any, ...]) -> None:
         peers = self._udp_peers
         splitter = peers.pop(addr, None)
+        new = splitter is None
         if splitter is None:
             splitter = self._new_splitter()
             if len(peers) >= MAX_PEERS:
@@ -411,6 +423,8 @@ class Link:
         if self.endpoint.kind == "udpin":
             self.stats.peers = len(peers)
         self._connected_event.set()
+        if new:
+            self._peer_connected()
         self._deliver(splitter, data, final=True)
 
     # --- TCP ----------------------------------------------------------------------------
@@ -423,6 +437,7 @@ class Link:
         self._streams[transport] = self._new_splitter()
         self.stats.peers = len(self._streams)
         self._connected_event.set()
+        self._peer_connected()
         with contextlib.suppress(OSError, AttributeError):
             sock = transport.get_extra_info("socket")
             if sock is not None:
@@ -604,6 +619,7 @@ class Link:
                     continue
                 self.stats.reconnects += 1
                 backoff = BACKOFF_MIN_S
+                self._peer_connected()
 
     async def _start(self) -> None:
         kind = self.endpoint.kind

@@ -4,7 +4,12 @@
 (ArduSub: 1500 − 4u, lower PWM descends), every other channel "untouched"; released with 0
 (65534 for channels 9–18, the MAVLink "release" of the extension channels).
 `manual_control`: MANUAL_CONTROL with x = y = r = 0 and z = 500 − 5u (z < 500 descends);
-released by one neutral z = 500, after which the sink stays silent.
+released by a neutral z = 500, after which the sink stays silent.
+
+The release is a level, not an edge: the runtime (`Runtime._sink`) sends it a few times once
+the autopilot hears us, re-asserts it at 1 Hz for a few seconds, and starts over whenever the
+autopilot comes back (reconnect, heartbeat after a gap), so a release lost in an outage is
+sent again — but not for ever, since ArduSub counts each of these messages as pilot input.
 
 ArduSub takes both only from its GCS system id, so each message is sent with
 `link.send_as(msg, sink.source_system, sink.source_component)`.
@@ -109,7 +114,8 @@ class ManualControlSink:
         return self._manual(self.z(u))
 
     def release(self) -> list[Any]:
-        """One neutral message; the caller then stops sending (the autopilot's input ends)."""
+        """One neutral message; the runtime repeats it a bounded number of times, then stops
+        (the autopilot's pilot input ends)."""
         return [self._manual(MANUAL_NEUTRAL)]
 
     def send(self, link: Sender, u: float) -> None:

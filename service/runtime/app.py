@@ -58,7 +58,14 @@ from service.core.safety import AutopilotView
 from service.core.tick import ControlCore, TickInputs, TickOutput
 from service.core.types import Measurement, Reason
 from service.runtime import ticklog
-from service.runtime.inputs import SURFACE_FILE, Inputs, SurfaceCalibration, default_state_dir
+from service.runtime.inputs import (
+    PILOT_FAILSAFE_PARAMS,
+    SURFACE_FILE,
+    Inputs,
+    SurfaceCalibration,
+    default_state_dir,
+    pilot_failsafe_problem,
+)
 from service.runtime.port import CorePort
 
 log = logging.getLogger("fathom.runtime")
@@ -66,9 +73,13 @@ log = logging.getLogger("fathom.runtime")
 HEARTBEAT_PERIOD_S = 1.0
 RATE_CHECK_PERIOD_S = 5.0  # how often delivered sensor rates are checked
 RATE_MIN_FRACTION = 0.5  # below this share of the asked rate, the rates are asked again
-RELEASE_REPEATS = 3  # release messages sent after the last command (UDP may lose one)
+RELEASE_REPEATS = 3  # release messages at tick rate once the autopilot hears us (UDP may lose one)
+RELEASE_REASSERT_S = 1.0  # then the release is re-asserted this often ...
+RELEASE_REASSERTS = 5  # ... this many times (bounded: see `_sink`)
 SYNC_SPACING = 0.9  # tick_on_depth: a sample may trigger a tick this far into its period
 SYNC_FALLBACK = 1.5  # tick_on_depth: without a sample, tick this many periods after the last
+PARAM_RETRY_S = 1.0  # the autopilot's FS_PILOT_* are asked again this often ...
+PARAM_ATTEMPTS = 5  # ... this many times before the operator is told they are unknown
 TASK_RESTART_S = 1.0  # a failed background task is restarted after this (faults stay)
 STATUSTEXT_LEN = 50
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
@@ -118,7 +129,7 @@ class Runtime:
         self.commands.register(MAV_CMD_PREFLIGHT_CALIBRATION, self._calibrate_command)
         self.state_dir = default_state_dir(settings.service.state_dir)
         self.calibration = SurfaceCalibration.load(self.state_dir / SURFACE_FILE)
-        self.inputs = Inputs(m, self.calibration, self.say, self.request_rates)
+        self.inputs = Inputs(m, self.calibration, self.say, self._autopilot_back)
         self.inputs.engaged = lambda: self.core.engaged
         self.sink = make_sink(m)
         self.profile = ProfileRunner(tolerance_m=settings.reference.profile_tolerance_m)
@@ -139,6 +150,11 @@ class Runtime:
         self.max_late_s = 0.0
         self.handler_errors = 0
         self._release_left = RELEASE_REPEATS  # a fresh start releases what a crash left
+        self._reassert_left = RELEASE_REASSERTS
+        self._reassert_next = -math.inf
+        self._fs_attempts = 0  # FS_PILOT_* requests since the autopilot was last (re)heard
+        self._fs_done = False
+        self.autopilot_failsafe: dict[str, object] = {"checked": False}
         self._tasks: dict[str, asyncio.Task[None]] = {}
         self._factories: dict[str, Callable[[], Any]] = {}
         self._stop = asyncio.Event()
@@ -234,7 +250,57 @@ class Runtime:
     def _release_now(self) -> None:
         if self.autopilot is not None:
             self.sink.send_release(self.autopilot)
-        self._release_left = RELEASE_REPEATS
+        self._release_again()
+
+    def _release_again(self) -> None:
+        """(Re)start the release: RELEASE_REPEATS at tick rate, then RELEASE_REASSERTS at
+        1 Hz, counted only while the autopilot is heard (a new command restarts it too)."""
+        self._release_left, self._reassert_left = RELEASE_REPEATS, RELEASE_REASSERTS
+        self._reassert_next = -math.inf
+
+    def _autopilot_back(self) -> None:
+        """The autopilot heard for the first time or again after a gap or reboot: ask for
+        the rates and assert the release again (a release sent into the gap was lost)."""
+        self.request_rates()
+        self._release_again()
+        self._fs_attempts, self._fs_done = 0, False  # a reboot may have changed them
+        self.inputs.autopilot_params.clear()
+
+    async def _pilot_failsafe_check(self) -> None:
+        """Read the autopilot's FS_PILOT_INPUT / FS_PILOT_TIMEOUT (PARAM_REQUEST_READ) each
+        time it is (re)heard, and say loudly when they would leave our last command on the
+        thrusters after Fathom died (kill -9, power loss): nothing else would stop them.
+        Warn only, never refuse to engage (docs/safety.md says why)."""
+        m = self.settings.mavlink
+        while True:
+            await asyncio.sleep(PARAM_RETRY_S)
+            link = self.autopilot
+            if self._fs_done or link is None or not self._autopilot_heard(self.now()):
+                continue
+            params = self.inputs.autopilot_params
+            missing = [n for n in PILOT_FAILSAFE_PARAMS if n not in params]
+            if not missing or self._fs_attempts >= PARAM_ATTEMPTS:
+                self._fs_done = True
+                problem = pilot_failsafe_problem(params) if not missing else \
+                    ("cannot read autopilot FS_PILOT_INPUT/TIMEOUT", MAV_SEVERITY_WARNING)
+                self.autopilot_failsafe = {"checked": True, **dict(params),
+                                           "problem": problem[0] if problem else None}
+                if problem is not None:
+                    self.say(problem[0], problem[1], "autopilot_failsafe")
+                else:
+                    log.info("autopilot pilot-input failsafe: %s", params,
+                             extra={"event": "autopilot_failsafe", "fields": dict(params)})
+                continue
+            self._fs_attempts += 1
+            for name in missing:
+                link.send(link.mav.param_request_read_encode(
+                    m.system_id, m.autopilot_component_id, name.encode(), -1))
+
+    def _autopilot_heard(self, now: float) -> bool:
+        """Whether a release sent now reaches an autopilot we hear (link up, heartbeat fresh)."""
+        link, hb = self.autopilot, self.inputs.last_heartbeat_t
+        return bool(link is not None and link.connected and hb is not None
+                    and now - hb <= self.settings.safety.autopilot_timeout_s)
 
     def _spawn(self, name: str, factory: Callable[[], Any]) -> None:
         self._factories[name] = factory
@@ -372,16 +438,31 @@ class Runtime:
                 self.fault(name, exc)
 
     def _sink(self, out: TickOutput | None) -> None:
+        """The command while active; otherwise the release, as a level: a burst once the
+        autopilot hears us, then 1 Hz re-assertions, restarted whenever the autopilot comes
+        back (reconnect, heartbeat after a gap, reboot), so a release lost in an outage is
+        sent again. Bounded, not forever: ArduSub counts every RC override (a release too)
+        and MANUAL_CONTROL as pilot input, so an endless release would hold off its
+        pilot-input failsafe for the real pilot (and a neutral z would fight a joystick)."""
         link = self.autopilot
         if link is None:
             return
         cmd = out.command if out is not None else None
         if cmd is not None and cmd.active and not self.faults:
             self.sink.send(link, cmd.rpm_pct)
-            self._release_left = RELEASE_REPEATS
-        elif self._release_left > 0:
-            self.sink.send_release(link)
+            self._release_again()
+            return
+        now = self.now()
+        heard = self._autopilot_heard(now)
+        if self._release_left > 0 and heard:
             self._release_left -= 1
+        elif self._release_left + self._reassert_left > 0 and now >= self._reassert_next:
+            if heard and self._release_left == 0:
+                self._reassert_left -= 1
+        else:
+            return
+        self.sink.send_release(link)
+        self._reassert_next = now + RELEASE_REASSERT_S
 
     def _gcs_fault(self, now: float) -> int:
         last = self.gcs_last_heard
@@ -544,6 +625,7 @@ class Runtime:
             "surface_hpa": self.calibration.hpa, "calibrated": self.calibration.calibrated,
             "rate_requests": self.rate_requests, "inputs": dict(self.inputs.stats.__dict__),
             "commands": dict(self.commands.counts), "handler_errors": self.handler_errors,
+            "autopilot_failsafe": dict(self.autopilot_failsafe),
         }
         for name, link in (("autopilot", self.autopilot), ("gcs", self.gcs)):
             if link is not None:
@@ -676,6 +758,7 @@ class Runtime:
         self.autopilot = await open_link(m.autopilot_url, source_system=m.system_id,
                                          source_component=m.component_id,
                                          on_message=self._on_autopilot)
+        self.autopilot.on_connect = self._release_again  # a reconnect: release once more
         guard = self.guard
         self.gcs = await open_link(m.gcs_url, source_system=m.system_id,
                                    source_component=m.component_id, on_message=self._on_gcs,
@@ -698,6 +781,7 @@ class Runtime:
         self._spawn("tick", self._tick_loop)
         self._spawn("heartbeat", self._heartbeat_loop)
         self._spawn("rates", self._rate_keeper)
+        self._spawn("autopilot failsafe", self._pilot_failsafe_check)
         inject = os.environ.get("FATHOM_INJECT_TASK_FAULT", "")
         if inject:  # rehearsal hook (docs/safety.md): a task raises that many s after start
             self._spawn("injected", self._injected_fault(float(inject)))

@@ -10,6 +10,10 @@ the next tick (the newest; older ones are dropped and counted in `InputStats`), 
 gets a bounded batch whatever the autopilot link delivers, and a sustained flood is said at
 most every `FLOOD_NOTICE_S` ("depth flood: N/s dropped", WARNING).
 
+The autopilot's pilot-input failsafe parameters (ArduSub FS_PILOT_INPUT, FS_PILOT_TIMEOUT),
+read by the runtime at start, are kept from their PARAM_VALUE answers (`autopilot_params`);
+`pilot_failsafe_problem` says whether they would leave the thrusters on after Fathom died.
+
 Surface calibration (depth from pressure): the surface pressure lives in
 `<state_dir>/surface.json`, written atomically, loaded at start and never re-zeroed by a
 restart — a service restarted mid-dive keeps believing the depth it had. It is set
@@ -60,6 +64,9 @@ KEEP_HEADROOM = 2.0  # ... and this many times the asked sensor rate's share of 
 FLOOD_NOTICE_S = 10.0  # a flood is said at most this often
 FLOOD_WINDOW_S = 1.0  # the dropped rate is measured over at least this
 PRESSURE_SPACING_S = 0.005  # calibration pressure samples: at most 200 Hz kept
+PILOT_FAILSAFE_PARAMS = ("FS_PILOT_INPUT", "FS_PILOT_TIMEOUT")
+PILOT_TIMEOUT_MAX_S = 3.0  # ArduSub's default FS_PILOT_TIMEOUT, the top of its documented range
+FS_PILOT_INPUT_DISABLED = 0.0
 SENSOR_MESSAGES = ("SCALED_PRESSURE2", "VFR_HUD", "GLOBAL_POSITION_INT", "DISTANCE_SENSOR",
                    "ATTITUDE")
 
@@ -160,6 +167,18 @@ class InputStats:
 Notice = Callable[[str, int], None]  # (text, MAV_SEVERITY) → the operator
 
 
+def pilot_failsafe_problem(params: dict[str, float]) -> tuple[str, int] | None:
+    """(text, MAV_SEVERITY) when the autopilot's pilot-input failsafe would leave our last
+    command on the thrusters after Fathom died — disabled (CRITICAL) or slower than
+    `PILOT_TIMEOUT_MAX_S` (WARNING); None when it stops them in time or is unknown."""
+    action, timeout = params.get("FS_PILOT_INPUT"), params.get("FS_PILOT_TIMEOUT")
+    if action == FS_PILOT_INPUT_DISABLED:
+        return "autopilot FS_PILOT_INPUT=0: thrust stays if we die", 2
+    if timeout is not None and not timeout <= PILOT_TIMEOUT_MAX_S:
+        return f"autopilot FS_PILOT_TIMEOUT {timeout:g} s > {PILOT_TIMEOUT_MAX_S:g} s", 4
+    return None
+
+
 def keep_per_tick(settings: MavlinkSettings) -> int:
     """Measurements of one kind a tick takes at most: twice what the asked sensor rate
     delivers per tick, at least `KEEP_MIN` (10 Hz sensors, 10 Hz tick: 4)."""
@@ -183,6 +202,7 @@ class Inputs:
             kind: deque(maxlen=self.keep_per_tick) for kind in ("depth", "altitude")}
         self._flood: dict[str, tuple[float, int]] = {}  # kind → (window start, dropped)
         self._flood_said = -math.inf
+        self.autopilot_params: dict[str, float] = {}  # PILOT_FAILSAFE_PARAMS as answered
         self._roll_pitch: tuple[float, float] | None = None
         self._attitude_t = -math.inf
         self.last_heartbeat_t: float | None = None
@@ -242,6 +262,11 @@ class Inputs:
         if kind == "HEARTBEAT":
             if messages.is_autopilot_heartbeat(msg, self.settings):
                 self._heartbeat(msg, now)
+            return
+        if kind == "PARAM_VALUE":
+            name = str(msg.param_id)
+            if name in PILOT_FAILSAFE_PARAMS and self._from_autopilot(msg):
+                self.autopilot_params[name] = float(msg.param_value)
             return
         if kind not in SENSOR_MESSAGES or not self._from_autopilot(msg):
             return

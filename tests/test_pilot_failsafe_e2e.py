@@ -1,0 +1,113 @@
+"""The autopilot's pilot-input failsafe is what stops the thrusters when Fathom dies (issue #12,
+item 13): Fathom reads ArduSub's FS_PILOT_INPUT / FS_PILOT_TIMEOUT at start and says loudly
+when they would leave its last command on; killed with SIGKILL mid-dive, the SITL's thrusters
+go neutral within FS_PILOT_TIMEOUT (read from the SITL over the parameter protocol).
+
+Real `fathom sitl` + `fathom run` pairs (`fault_rig.Rig`). The SITL's failsafe options map to
+ArduSub's parameters: `--failsafe-timeout 0` is FS_PILOT_INPUT = 0, `--failsafe-timeout S` is
+FS_PILOT_INPUT = 2 (disarm) with FS_PILOT_TIMEOUT = S, `--input-hold S` is RC_OVERRIDE_TIME.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from fault_rig import NEUTRAL_PCT, Rig, Row
+
+os.environ["MAVLINK20"] = "1"  # before any pymavlink dialect import (LIBRARIES.md)
+
+from pymavlink import mavutil
+
+START_S = 90.0  # wall s for a rig to come up on a loaded machine
+CHECKED = "autopilot pilot-input failsafe"  # the service's log line when the check passed
+
+
+@contextlib.contextmanager
+def rig_with(tmp: Path, name: str, sitl: list[str]) -> Iterator[Rig]:
+    """A running rig whose SITL has these failsafe options; yields once it is engaged."""
+    rig = Rig(Row(name, sitl=sitl), tmp)
+    try:
+        rig.start()
+        deadline = time.monotonic() + START_S
+        while not rig.poll_ready() or rig.engaged_at is None:
+            assert time.monotonic() < deadline, f"{name}: {rig.log('service')[-2000:]}"
+            time.sleep(0.1)
+        yield rig
+    finally:
+        rig.close()
+
+
+def wait(pred: object, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not pred():  # type: ignore[operator]
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.1)
+
+
+def sitl_param(port: int, name: str) -> float:
+    """One of the SITL's parameters, read as a ground station would (PARAM_REQUEST_READ)."""
+    conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=249,
+                                      source_component=1)
+    try:
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            conn.mav.param_request_read_send(1, 1, name.encode(), -1)
+            m = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0)
+            if m is not None and m.param_id == name:
+                return float(m.param_value)
+        raise AssertionError(f"the SITL never answered {name}")
+    finally:
+        conn.close()
+
+
+@pytest.mark.e2e
+def test_a_disabled_autopilot_failsafe_is_said_at_critical_severity(tmp_path: Path) -> None:
+    with rig_with(tmp_path, "disabled", ["--failsafe-timeout", "0"]) as rig:
+        wait(lambda: rig.said("FS_PILOT_INPUT=0"), 15.0, "the warning")
+        [(_, severity, text)] = rig.said("FS_PILOT_INPUT=0")
+        assert severity <= 2, text
+        assert "thrust stays" in text
+
+
+@pytest.mark.e2e
+def test_a_slow_autopilot_failsafe_is_warned_and_the_default_is_not(tmp_path: Path) -> None:
+    with rig_with(tmp_path, "slow", ["--failsafe-timeout", "10", "--input-hold", "0.5"]) as slow, \
+            rig_with(tmp_path, "default", ["--failsafe-timeout", "3"]) as default:
+        wait(lambda: slow.said("FS_PILOT_TIMEOUT"), 15.0, "the slow-timeout warning")
+        [(_, severity, text)] = slow.said("FS_PILOT_TIMEOUT")
+        assert severity == 4 and "10 s > 3 s" in text, text
+        wait(lambda: CHECKED in default.log("service"), 15.0, "the check of the default")
+        assert not default.said("FS_PILOT"), [x[2] for x in default.texts]
+        assert "FS_PILOT_INPUT=2" in default.log("service") or \
+            "'FS_PILOT_INPUT': 2.0" in default.log("service")
+
+
+@pytest.mark.e2e
+def test_kill_9_mid_dive_the_autopilot_goes_neutral_within_fs_pilot_timeout(
+        tmp_path: Path) -> None:
+    # the override alone would be held 30 s (RC_OVERRIDE_TIME): only the failsafe stops it
+    with rig_with(tmp_path, "kill9", ["--failsafe-timeout", "3", "--input-hold", "30"]) as rig:
+        timeout = sitl_param(rig.port, "FS_PILOT_TIMEOUT")
+        assert sitl_param(rig.port, "FS_PILOT_INPUT") == 2.0 and timeout == 3.0
+        rig._command(186, 8.0, 1)  # DO_CHANGE_ALTITUDE 8 m: mid-dive, thrusting down
+        wait(lambda: any(u > 10.0 for _, u in rig.series("SIM_U", rig.t() - 0.5)), 20.0,
+             "the dive")
+        assert rig.service is not None
+        killed = rig.t()
+        rig.service.send_signal(signal.SIGKILL)
+        rig.service.wait(10)
+        wait(lambda: rig.t() > killed + timeout + 2.0, 30.0, "the autopilot's timeout")
+        after = rig.series("SIM_U", killed)
+        neutral = next((t for t, u in after if abs(u) <= NEUTRAL_PCT), None)
+        assert neutral is not None and neutral <= killed + timeout + 0.5, \
+            f"thrusters at {after[-1:]} {timeout:g} s after the kill"
+        assert any(u > 10.0 for t, u in after if t < killed + timeout - 0.5), \
+            "the SITL went neutral before its failsafe: the test proves nothing"
+        rig.assert_neutral(neutral, rig.t())
+        assert rig.said("FS_PILOT") == [], [x[2] for x in rig.texts]
