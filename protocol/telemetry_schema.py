@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import struct
+import unicodedata
 from dataclasses import dataclass, field
 
 SCHEMA_VERSION = 1
@@ -41,8 +42,109 @@ LINK_NAMES = {LINK_AUTOPILOT: "autopilot", LINK_ARMED: "armed", LINK_GCS: "gcs",
               LINK_DEPTH: "depth", LINK_ALTIMETER: "altimeter"}
 
 
+# What a decoder accepts (a console faces any peer on the session, INTERFACES §3): payloads are
+# refused above these sizes before parsing, numbers outside these ranges and texts are cut.
+JSON_PAYLOAD_MAX = 8192  # bytes of an event or identification payload (real ones ~100-160)
+STATUS_PAYLOAD_MAX = 65536  # bytes of a status reply (the runtime adds its counters)
+NAME_MAX = 64  # characters of a vehicle name (a key segment)
+CODE_MAX = 32  # characters of an event code (identifiers such as `failsafe`)
+TEXT_MAX = 200  # characters of an event text kept (a STATUSTEXT holds 50)
+RUN_MAX = 32  # characters of a publisher run id (8 hex digits)
+SEQ_MAX = 0xFFFFFFFF  # sequence numbers are u32 on the record; the JSON ones likewise
+TIME_MAX = 1e12  # |t| of service monotonic time and UNIX wall time, s
+VALUE_MAX = 1e9  # |x| of any other float a record or estimate carries
+KNOWN_MODES = range(4)  # off, depth-simple, depth-precise, altitude (service Mode)
+_FLAG_BITS = 0x0F
+_LINK_BITS = 0x1F
+
+
 class SchemaError(ValueError):
-    """A payload that is not a telemetry record or event of a known schema version."""
+    """A payload that is not a telemetry record or event of a known schema version.
+
+    `reason` is a short word the console counts refusals by (version, size, json, field,
+    range, name, key).
+    """
+
+    def __init__(self, message: str, reason: str = "field") -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+def clean_text(text: str, limit: int) -> str:
+    """`text` without control or format characters (a terminal would act on them: ESC
+    sequences, bidi overrides), cut to `limit` characters with a trailing `…`."""
+    out = "".join("\ufffd" if unicodedata.category(ch) in ("Cc", "Cf", "Cs", "Zl", "Zp")
+                  else ch for ch in text[:limit + 1])
+    return out if len(out) <= limit else out[:limit - 1] + "…"
+
+
+def _reject_constant(name: str) -> float:
+    raise SchemaError(f"non-finite number {name} in JSON", "range")
+
+
+def _finite_float(text: str) -> float:
+    v = float(text)
+    if not math.isfinite(v):
+        raise SchemaError(f"number {text[:20]} out of range", "range")
+    return v
+
+
+def loads_strict(payload: bytes, limit: int = JSON_PAYLOAD_MAX) -> object:
+    """JSON of at most `limit` bytes with finite numbers only (no NaN, Infinity, 1e400)."""
+    if len(payload) > limit:
+        raise SchemaError(f"payload of {len(payload)} bytes; at most {limit}", "size")
+    try:
+        return json.loads(payload, parse_constant=_reject_constant, parse_float=_finite_float)
+    except SchemaError:
+        raise
+    except (ValueError, RecursionError) as exc:  # includes UnicodeDecodeError, huge ints
+        raise SchemaError(f"not JSON: {str(exc)[:80]}", "json") from None
+
+
+def _field(d: dict[str, object], name: str) -> object:
+    if name not in d:
+        raise SchemaError(f"missing field {name!r}", "field")
+    return d[name]
+
+
+def _int(d: dict[str, object], name: str, lo: int, hi: int) -> int:
+    """The integer field `name` in [lo, hi] (a bool or a float is refused)."""
+    v = _field(d, name)
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise SchemaError(f"field {name!r} must be an integer", "field")
+    if not lo <= v <= hi:
+        raise SchemaError(f"field {name!r} = {str(v)[:20]} outside [{lo}, {hi}]", "range")
+    return v
+
+
+def _num(d: dict[str, object], name: str, limit: float, nullable: bool = False) -> float:
+    """The number field `name` with |x| ≤ limit (null → NaN when `nullable`)."""
+    v = _field(d, name)
+    if v is None and nullable:
+        return math.nan
+    return _bounded(v, name, limit)
+
+
+def _bounded(v: object, name: str, limit: float) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise SchemaError(f"field {name!r} must be a number", "field")
+    if not abs(v) <= limit:  # ints beyond float range land here too (no OverflowError)
+        raise SchemaError(f"field {name!r} outside ±{limit:g}", "range")
+    return float(v)
+
+
+def _text(d: dict[str, object], name: str, limit: int, default: str | None = None) -> str:
+    v = d.get(name, default) if default is not None else _field(d, name)
+    if not isinstance(v, str):
+        raise SchemaError(f"field {name!r} must be a string", "field")
+    return clean_text(v, limit)
+
+
+def _object(payload: bytes, what: str) -> dict[str, object]:
+    d = loads_strict(payload)
+    if not isinstance(d, dict):
+        raise SchemaError(f"not a fathom {what}: not a JSON object", "json")
+    return d
 
 
 def key(vehicle: str, what: str) -> str:
@@ -54,8 +156,12 @@ def vehicle_of(key_expr: str) -> str:
     """The vehicle segment of a `fathom/<vehicle>/…` key."""
     parts = str(key_expr).split("/")
     if len(parts) < 3 or parts[0] != KEY_PREFIX:
-        raise SchemaError(f"not a fathom key: {key_expr!r}")
-    return parts[1]
+        raise SchemaError(f"not a fathom key: {key_expr[:80]!r}", "key")
+    name = parts[1]
+    if not name or len(name) > NAME_MAX or clean_text(name, NAME_MAX) != name:
+        raise SchemaError(f"vehicle name {name[:NAME_MAX]!r} is not a printable name of at most "
+                          f"{NAME_MAX} characters", "name")
+    return name
 
 
 @dataclass(slots=True)
@@ -127,15 +233,27 @@ def encode_record(s: TelemetrySample, seq: int) -> bytes:
 
 
 def decode_record(payload: bytes) -> TelemetrySample:
-    """A sample from its wire form; refuses unknown versions and wrong sizes."""
+    """A sample from its wire form; refuses unknown versions, wrong sizes, unknown modes or
+    flag bits, a time that is not finite and floats that are infinite or beyond ±VALUE_MAX
+    (NaN is "unknown" and stays allowed)."""
     if len(payload) < 1 or payload[0] != SCHEMA_VERSION:
         got = payload[0] if payload else None
-        raise SchemaError(f"telemetry schema version {got!r}; this build reads {SCHEMA_VERSION}")
+        raise SchemaError(f"telemetry schema version {got!r}; this build reads "
+                          f"{SCHEMA_VERSION}", "version")
     if len(payload) != RECORD_BYTES:
-        raise SchemaError(f"telemetry record of {len(payload)} bytes; expected {RECORD_BYTES}")
+        raise SchemaError(f"telemetry record of {len(payload)} bytes; expected {RECORD_BYTES}",
+                          "size")
+    fields = _RECORD.unpack(payload)
     (_, flags, mode, links, seq, t, depth, altitude, z_hat, h_hat, w_hat, delta, z_std, r,
-     r_dot, r_ddot, target, thrust, rpm, reasons, z_rej, h_rej, ap_age,
-     gcs_age) = _RECORD.unpack(payload)
+     r_dot, r_ddot, target, thrust, rpm, reasons, z_rej, h_rej, ap_age, gcs_age) = fields
+    if not abs(t) <= TIME_MAX:
+        raise SchemaError(f"telemetry time {t!r} not finite or beyond ±{TIME_MAX:g}", "range")
+    if mode not in KNOWN_MODES or flags & ~_FLAG_BITS or links & ~_LINK_BITS:
+        raise SchemaError(f"telemetry mode {mode}, flags {flags:#x} or links {links:#x} "
+                          f"unknown", "range")
+    for v in (*fields[6:19], ap_age, gcs_age):
+        if abs(v) > VALUE_MAX:  # NaN compares False: allowed
+            raise SchemaError(f"telemetry value {v!r} beyond ±{VALUE_MAX:g}", "range")
     return TelemetrySample(
         t=t, mode=mode, engaged=bool(flags & ENGAGED),
         frame_altitude=bool(flags & FRAME_ALTITUDE), depth=_opt(depth),
@@ -186,18 +304,17 @@ def encode_event(e: EventMessage) -> bytes:
 
 
 def decode_event(payload: bytes) -> EventMessage:
-    """An event from its JSON; refuses unknown versions and missing fields."""
-    try:
-        d = json.loads(payload)
-        if d.get("v") != SCHEMA_VERSION:
-            raise SchemaError(f"event schema version {d.get('v')!r}; "
-                              f"this build reads {SCHEMA_VERSION}")
-        return EventMessage(int(d["n"]), float(d["t"]), float(d["w"]), str(d["c"]),
-                            str(d["x"]), int(d["s"]), str(d.get("r", "")))
-    except (ValueError, KeyError, TypeError, AttributeError) as exc:
-        if isinstance(exc, SchemaError):
-            raise
-        raise SchemaError(f"not a fathom event: {exc}") from None
+    """An event from its JSON; refuses unknown versions, missing fields, wrong types,
+    non-finite or out-of-range numbers and payloads over JSON_PAYLOAD_MAX bytes; the code and
+    text come back cleaned of control characters and cut to CODE_MAX / TEXT_MAX."""
+    d = _object(payload, "event")
+    if d.get("v") != SCHEMA_VERSION:
+        raise SchemaError(f"event schema version {str(d.get('v'))[:20]}; "
+                          f"this build reads {SCHEMA_VERSION}", "version")
+    return EventMessage(_int(d, "n", 0, SEQ_MAX), _num(d, "t", TIME_MAX),
+                        _num(d, "w", TIME_MAX), _text(d, "c", CODE_MAX),
+                        _text(d, "x", TEXT_MAX), _int(d, "s", 0, 7),
+                        _text(d, "r", RUN_MAX, default=""))
 
 
 def event_dict(e: EventMessage) -> dict[str, object]:
@@ -250,31 +367,36 @@ def encode_identification(m: IdentificationMessage) -> bytes:
 
 def _four(d: dict[str, object], name: str) -> tuple[float, float, float, float]:
     """The 4-element float list `name` (null → NaN); SchemaError for any other shape."""
-    v = d[name]
+    v = _field(d, name)
     if not isinstance(v, list) or len(v) != len(IDENTIFIED):
         raise SchemaError(f"identification field {name!r} must list {len(IDENTIFIED)} values")
-    a, b, c, e = (math.nan if x is None else float(x) for x in v)
+    a, b, c, e = (math.nan if x is None else _bounded(x, name, VALUE_MAX) for x in v)
     return a, b, c, e
 
 
 def decode_identification(payload: bytes) -> IdentificationMessage:
-    """An estimate from its JSON; refuses unknown versions, missing fields and wrong shapes."""
+    """An estimate from its JSON; refuses unknown versions, missing fields, wrong shapes and
+    types, out-of-range numbers and payloads over JSON_PAYLOAD_MAX bytes."""
     try:
-        d = json.loads(payload)
-        if not isinstance(d, dict) or d.get("v") != IDENTIFICATION_VERSION:
-            got = d.get("v") if isinstance(d, dict) else None
-            raise SchemaError(f"identification schema version {got!r}; "
-                              f"this build reads {IDENTIFICATION_VERSION}")
-        mask = int(d["c"])
+        d = loads_strict(payload)
+    except SchemaError as exc:
+        raise SchemaError(f"not a fathom identification estimate: {exc}", exc.reason) from None
+    if not isinstance(d, dict) or d.get("v") != IDENTIFICATION_VERSION:
+        got = d.get("v") if isinstance(d, dict) else None
+        raise SchemaError(f"identification schema version {str(got)[:20]}; "
+                          f"this build reads {IDENTIFICATION_VERSION}", "version")
+    try:
+        mask = _int(d, "c", 0, (1 << len(IDENTIFIED)) - 1)
         c0, c1, c2, c3 = (bool(mask >> i & 1) for i in range(len(IDENTIFIED)))
-        drift = math.nan if d["d"] is None else float(d["d"])
-        return IdentificationMessage(int(d["n"]), float(d["t"]), _four(d, "p"), _four(d, "e"),
-                                     (c0, c1, c2, c3), drift, bool(d["f"]), int(d["k"]),
-                                     float(d["s"]), str(d.get("r", "")))
-    except (ValueError, KeyError, TypeError, AttributeError) as exc:
-        if isinstance(exc, SchemaError):
-            raise
-        raise SchemaError(f"not a fathom identification estimate: {exc}") from None
+        drifting = _field(d, "f")
+        if not isinstance(drifting, bool):
+            raise SchemaError("field 'f' must be true or false")
+        return IdentificationMessage(
+            _int(d, "n", 0, SEQ_MAX), _num(d, "t", TIME_MAX), _four(d, "p"), _four(d, "e"),
+            (c0, c1, c2, c3), _num(d, "d", VALUE_MAX, nullable=True), drifting,
+            _int(d, "k", 0, 1 << 53), _num(d, "s", VALUE_MAX), _text(d, "r", RUN_MAX, ""))
+    except SchemaError as exc:
+        raise SchemaError(f"not a fathom identification estimate: {exc}", exc.reason) from None
 
 
 def identification_dict(m: IdentificationMessage) -> dict[str, object]:

@@ -29,7 +29,7 @@ from config.load import with_overrides
 from config.settings import Settings
 from protocol.telemetry import TelemetryPublisher
 from service.console.model import FleetView
-from service.console.subscriber import ConsoleSubscriber, console_config
+from service.console.subscriber import UNAUTHENTICATED, ConsoleSubscriber, console_config
 
 OPENSSL = shutil.which("openssl")
 pytestmark = [
@@ -317,3 +317,48 @@ def test_fathom_console_with_a_tls_config_file_sees_the_vehicle(pki: Pki,
     assert v["state"] == "live" and v["engaged"] is True
     assert [e["code"] for e in v["events"]] == ["engaged"]
     assert v["status"]["health"] == "ok" and v["status"]["vehicle"] == VEHICLE
+
+
+def _docs_setup(tmp_path: Path, addr: str) -> Path:
+    """Run docs/telemetry.md's one-command set-up block in `tmp_path`; the `zenoh/` dir."""
+    docs = (ROOT / "docs" / "telemetry.md").read_text()
+    block = docs.split("<!-- zenoh-setup -->", 1)[1].split("```sh\n", 1)[1].split("```", 1)[0]
+    block = block.replace("VEHICLE_ADDR=192.168.2.2", f"VEHICLE_ADDR={addr}", 1)
+    done = subprocess.run(["sh", "-c", block], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=120, check=False)
+    assert done.returncode == 0, done.stderr
+    return tmp_path / "zenoh"
+
+
+def test_the_documented_one_command_set_up_authenticates_and_clears_the_banner(
+        tmp_path: Path) -> None:
+    """docs/telemetry.md's block, run as written: the vehicle with its fragment (paths moved
+    from /etc/fathom/zenoh to where the block wrote them) and `fathom console --config
+    shore.toml --once` see each other, and the screen has no unauthenticated banner; the
+    same console without the config shows it (and hears nothing: the vehicle wants a
+    password)."""
+    from config.load import load
+
+    d = _docs_setup(tmp_path, "127.0.0.1")
+    vehicle_toml = d / "vehicle.toml"
+    vehicle_toml.write_text(vehicle_toml.read_text().replace("/etc/fathom/zenoh", str(d)))
+    ep = f"tls/127.0.0.1:{free_port()}"
+    vehicle = with_overrides(load(str(vehicle_toml)), {
+        "vehicle.name": VEHICLE, "telemetry.enabled": True, "telemetry.scouting": False,
+        "telemetry.listen": [ep], "telemetry.connect": []})
+
+    def screen(*config: str) -> str:
+        once = subprocess.run(
+            [sys.executable, "-m", "service", "console", *config, "--connect", ep, "--once",
+             "--wait", "3"], cwd=ROOT, capture_output=True, text=True, timeout=120,
+            check=False)
+        assert once.returncode == 0, once.stderr
+        return once.stdout
+
+    with _vehicles(vehicle):
+        text = wait_for(lambda: (s := screen("--config", str(d / "shore.toml")))
+                        and "● live" in s and s, 2 * HEARD_S, step=1.0,
+                        what="the vehicle live on the authenticated console's screen")
+        assert VEHICLE in text and "unauthenticated" not in text
+        bare = screen()
+    assert UNAUTHENTICATED in bare and "● live" not in bare

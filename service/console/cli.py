@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import curses
-import json
 import os
 import signal
 import sys
@@ -22,7 +21,13 @@ import time
 from config.load import load
 from service.console.model import FleetView
 from service.console.render import Line, plain, snapshot_lines
-from service.console.subscriber import ConsoleSubscriber, Recording, console_config
+from service.console.subscriber import (
+    ConsoleSubscriber,
+    Recording,
+    console_config,
+    dumps_strict,
+    session_warning,
+)
 
 STATUS_PERIOD_S = 5.0
 CLOSE_TIMEOUT_S = 5.0  # the longest Ctrl-C waits for zenoh to close the session
@@ -63,7 +68,9 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.write("fathom console: --json needs --once\n")
         return 2
     settings = load(args.config)
-    view = FleetView(window_s=args.window, stale_s=args.stale)
+    view = FleetView(window_s=args.window, stale_s=args.stale,
+                     warning=session_warning(settings.telemetry, args.mode, args.listen,
+                                             args.connect))
     rec = Recording(args.record) if args.record else None
     conf = console_config(settings.telemetry, args.mode, args.listen, args.connect)
     sub = ConsoleSubscriber(view, conf, args.vehicle, rec)
@@ -136,7 +143,7 @@ def _once(sub: ConsoleSubscriber, view: FleetView, args: argparse.Namespace) -> 
     snap = view.snapshot(now)
     if args.json:
         snap["time"] = time.time()
-        print(json.dumps(snap, indent=2, ensure_ascii=False))
+        print(dumps_strict(snap, indent=2, ensure_ascii=False))
     else:
         hist = {n: view.history(n) for n in view.names()}
         print(plain(snapshot_lines(snap, hist, 100, 4, args.window)))

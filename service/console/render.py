@@ -10,6 +10,8 @@ import math
 import time
 from collections.abc import Mapping, Sequence
 
+from protocol.telemetry_schema import clean_text
+
 # braille dot bits, indexed [row 0..3][column 0..1] within one character cell
 _DOTS = ((0x01, 0x08), (0x02, 0x10), (0x04, 0x20), (0x40, 0x80))
 Segment = tuple[str, str]  # (style, text); styles: title, ok, warn, bad, dim, plot, ref, text
@@ -19,6 +21,11 @@ Line = list[Segment]
 def plain(lines: Sequence[Line]) -> str:
     """The lines as plain text (no styles)."""
     return "\n".join("".join(text for _, text in line).rstrip() for line in lines)
+
+
+def clean(v: object, limit: int = 200) -> str:
+    """Any value as printable text (no terminal control characters), at most `limit` long."""
+    return clean_text(str(v), limit)
 
 
 def _fmt(v: object, unit: str = "", digits: int = 2, signed: bool = False) -> str:
@@ -140,7 +147,9 @@ def vehicle_lines(name: str, v: dict[str, object],
         engaged = "ENGAGED" if v.get("engaged") else "disengaged"
         head += f"   mode {v.get('mode')}   {engaged}"
     rate, loss = v.get("rx_rate_hz"), v.get("loss_pct")
-    head += f"   rx {_fmt(rate, ' Hz', 1)}  loss {_fmt(loss, ' %', 1)}"
+    withheld = v.get("loss_withheld")
+    loss_text = f"? ({clean(withheld)})" if withheld else _fmt(loss, ' %', 1)
+    head += f"   rx {_fmt(rate, ' Hz', 1)}  loss {loss_text}"
     lines.append([(badge[0] if state != "live" else "title", head[:width])])
     if not isinstance(last, dict):
         lines.append([("dim", "  no telemetry yet"[:width])])
@@ -182,32 +191,78 @@ def vehicle_lines(name: str, v: dict[str, object],
                               f"(white: estimate, cyan: reference)"[:width])])
     status = v.get("status")
     if isinstance(status, dict):
-        lines.append([("dim", (f"  status: {status.get('health')}  v{status.get('version')}  "
-                              f"config {status.get('config_digest')}  "
+        lines.append([("dim", (f"  status: {clean(status.get('health'), 20)}  "
+                              f"v{clean(status.get('version'), 40)}  "
+                              f"config {clean(status.get('config_digest'), 40)}  "
                               f"up {_fmt(status.get('uptime_s'), ' s', 0)}")[:width])])
     ident = v.get("identification")
     if isinstance(ident, dict):
         lines.append(identification_line(ident, width))
-    for e in _seq(v.get("events"))[-events:]:
-        if not isinstance(e, dict):
-            continue
-        sev = int(e.get("severity", 6))
-        when = time.strftime("%H:%M:%S", time.localtime(float(e.get("wall", 0.0))))
+    runs = v.get("event_runs")
+    if isinstance(runs, int) and runs > 1:
+        lines.append([("warn", f"  events from {runs} publisher runs (restarts, or another "
+                               f"publisher on this vehicle's key)"[:width])])
+    for e in _fair(_seq(v.get("events")), events):
+        sev = e.get("severity")
+        sev = sev if isinstance(sev, int) else 6
+        wall = e.get("wall")
+        when = time.strftime("%H:%M:%S", time.localtime(wall)) \
+            if isinstance(wall, int | float) and 0 <= wall < 1e11 else "--:--:--"
         style = "bad" if sev <= 3 else ("warn" if sev == 4 else "text")
-        lines.append([(style, f"  {when} {e.get('code')}: {e.get('text')}"[:width])])
+        lines.append([(style, f"  {when} {clean(e.get('code'), 40)}: "
+                              f"{clean(e.get('text'))}"[:width])])
     return lines
+
+
+def _fair(events: list[object], n: int) -> list[dict[str, object]]:
+    """The last `n` events with an equal share per publisher run (in the order given)."""
+    by_run: dict[object, list[int]] = {}
+    for i, e in enumerate(events):
+        if isinstance(e, dict):
+            by_run.setdefault(e.get("run"), []).append(i)
+    chosen: list[int] = []
+    depth = 0
+    while len(chosen) < n and any(depth < len(ix) for ix in by_run.values()):
+        for ix in by_run.values():
+            if depth < len(ix) and len(chosen) < n:
+                chosen.append(ix[-1 - depth])
+        depth += 1
+    return [e for i in sorted(chosen) if isinstance(e := events[i], dict)]
+
+
+REFUSED_SHOWN = 4  # keys named on the refusals line
+
+
+def refused_line(refused: object, width: int) -> Line | None:
+    """`refused 1234 payload(s): fathom/x/telemetry size×1000, …` (the most refused keys
+    first), or None when nothing was refused."""
+    if not isinstance(refused, dict) or not refused.get("total"):
+        return None
+    keys = refused.get("keys")
+    per = sorted(((sum(r.values()), k, r) for k, r in keys.items() if isinstance(r, dict)),
+                 reverse=True) if isinstance(keys, dict) else []
+    parts = [f"{clean(k)} " + " ".join(f"{clean(reason)}×{n}" for reason, n in sorted(r.items()))
+             for _, k, r in per[:REFUSED_SHOWN]]
+    more = f", +{len(per) - REFUSED_SHOWN} key(s)" if len(per) > REFUSED_SHOWN else ""
+    return [("warn", f"refused {refused['total']} payload(s): {', '.join(parts)}{more}"[:width])]
 
 
 def snapshot_lines(snapshot: dict[str, object],
                    histories: Mapping[str, Sequence[tuple[float, float | None, float | None]]],
                    width: int, plot_height: int, window_s: float) -> list[Line]:
-    """Every vehicle's panel, or a waiting line when none has been heard of."""
+    """The session warning and refusals, then every vehicle's panel (or a waiting line)."""
+    out: list[Line] = []
+    warning = snapshot.get("warning")
+    if warning:
+        out.append([("bad", f"⚠ {clean(warning)}"[:width])])
+    refused = refused_line(snapshot.get("refused"), width)
+    if refused:
+        out.append(refused)
     vehicles = snapshot.get("vehicles") or {}
     if not vehicles:
-        return [[("dim", "waiting for vehicles (liveliness fathom/*/alive)…")]]
-    out: list[Line] = []
+        return [*out, [("dim", "waiting for vehicles (liveliness fathom/*/alive)…")]]
     for name, v in vehicles.items():  # type: ignore[attr-defined]
-        out.extend(vehicle_lines(name, v, histories.get(name, []), width, plot_height,
+        out.extend(vehicle_lines(clean(name), v, histories.get(name, []), width, plot_height,
                                  window_s))
         out.append([("text", "")])
     return out

@@ -5,6 +5,10 @@ Telemetry and identification are plain subscribers (latest value); events use ze
 advanced subscriber with history (late joiner) and heartbeat recovery, so a console that starts
 late or was cut off gets every event it missed from the vehicle's cache. Everything received
 can be appended to a JSON-lines recording.
+
+Every payload is decoded strictly (`protocol/telemetry_schema.py`): one that fails — or makes
+any callback raise — is counted in the view by key and reason, never raised into zenoh's
+thread (where it would print a traceback and lose the sample's neighbours' handling).
 """
 
 from __future__ import annotations
@@ -12,9 +16,10 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import IO, Any, TypeVar
 
@@ -23,6 +28,7 @@ from zenoh import ext as zext
 
 from config.settings import TelemetrySettings
 from protocol.telemetry_schema import (
+    STATUS_PAYLOAD_MAX,
     EventMessage,
     SchemaError,
     decode_event,
@@ -31,6 +37,7 @@ from protocol.telemetry_schema import (
     event_dict,
     identification_dict,
     key,
+    loads_strict,
     record_dict,
     vehicle_of,
 )
@@ -42,6 +49,23 @@ GAP_RETRY_S = 2.0  # how often a gap that zenoh's recovery did not fill is asked
 GAP_SETTLE_S = 0.5
 GAP_QUERY_TIMEOUT_S = 10.0
 T = TypeVar("T")
+UNAUTHENTICATED = "unauthenticated session: any peer can publish as a vehicle"
+
+
+def strict_json(obj: object) -> object:
+    """`obj` with every non-finite float replaced by None (strict JSON has no NaN/Infinity)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k): strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [strict_json(v) for v in obj]
+    return obj
+
+
+def dumps_strict(obj: object, **kw: Any) -> str:
+    """JSON text that any strict parser reads: NaN/Infinity become null."""
+    return json.dumps(strict_json(obj), allow_nan=False, **kw)
 
 
 class Recording:
@@ -54,9 +78,9 @@ class Recording:
 
     def write(self, kind: str, vehicle: str, data: object) -> None:
         """One line: receive time (UNIX and monotonic), kind, vehicle, payload."""
-        line = json.dumps({"rx": round(time.time(), 6), "mono": round(time.monotonic(), 6),
-                           "kind": kind, "vehicle": vehicle, "data": data},
-                          separators=(",", ":"))
+        line = dumps_strict({"rx": round(time.time(), 6), "mono": round(time.monotonic(), 6),
+                             "kind": kind, "vehicle": vehicle, "data": data},
+                            separators=(",", ":"))
         with self._lock:
             if not self._file.closed:  # a late callback after close writes nothing
                 self._file.write(line + "\n")
@@ -122,13 +146,17 @@ class ConsoleSubscriber:
             return 0
         n = 0
         try:
-            replies = self._session.get(key(self._vehicle, "status"), timeout=timeout_s)
+            # every vehicle's reply, and a forger's, carry the same key: zenoh's default
+            # (LATEST) consolidation would keep one of them, perhaps the forged one
+            replies = self._session.get(key(self._vehicle, "status"), timeout=timeout_s,
+                                        consolidation=zenoh.ConsolidationMode.NONE)
             for reply in replies:
                 if reply.ok is None:
                     continue
-                sample = reply.ok
-                name = vehicle_of(str(sample.key_expr))
-                status = json.loads(sample.payload.to_bytes())
+                got = self._decoded(reply.ok, _decode_status)
+                if got is None:
+                    continue
+                name, status = got
                 self.view.on_status(name, status)
                 if self._rec:
                     self._rec.write("status", name, status)
@@ -138,24 +166,43 @@ class ConsoleSubscriber:
         return n
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
-        try:
-            name = vehicle_of(str(sample.key_expr))
-        except SchemaError:
+        got = self._decoded(sample, lambda _: sample.kind == zenoh.SampleKind.PUT)
+        if got is None:
             return
-        alive = sample.kind == zenoh.SampleKind.PUT
+        name, alive = got
         self.view.on_alive(name, alive, time.monotonic())
         if self._rec:
             self._rec.write("alive", name, alive)
 
     def _decoded(self, sample: zenoh.Sample, decode: Callable[[bytes], T]) -> tuple[str, T] | None:
-        """(vehicle, payload) of a sample, or None (counted) when it is not one we can read."""
+        """(vehicle, payload) of a sample, or None (counted by key and reason) when it is not
+        one we can read."""
+        key_expr = str(sample.key_expr)
         try:
-            return vehicle_of(str(sample.key_expr)), decode(sample.payload.to_bytes())
-        except SchemaError:
-            self.decode_errors += 1
-            return None
+            return vehicle_of(key_expr), decode(sample.payload.to_bytes())
+        except SchemaError as exc:
+            self._refused(key_expr, exc.reason)
+        except Exception as exc:  # a decoder bug must not print tracebacks on zenoh's thread
+            log.debug("payload on %s: %r", key_expr[:120], exc)
+            self._refused(key_expr, "error")
+        return None
+
+    def _refused(self, key_expr: str, reason: str) -> None:
+        self.decode_errors += 1
+        self.view.refuse(key_expr, reason)
+
+    def _guarded(self, sample: zenoh.Sample, handle: Callable[[zenoh.Sample], None]) -> None:
+        """Run one callback; anything it raises is counted, not thrown at zenoh."""
+        try:
+            handle(sample)
+        except Exception as exc:
+            log.debug("callback on %s: %r", str(sample.key_expr)[:120], exc)
+            self._refused(str(sample.key_expr), "error")
 
     def _on_telemetry(self, sample: zenoh.Sample) -> None:
+        self._guarded(sample, self._telemetry)
+
+    def _telemetry(self, sample: zenoh.Sample) -> None:
         got = self._decoded(sample, decode_record)
         if got is None:
             return
@@ -166,6 +213,9 @@ class ConsoleSubscriber:
 
     def _on_identification(self, sample: zenoh.Sample) -> None:
         """An estimate of the online identifier: into the view and the recording."""
+        self._guarded(sample, self._identification)
+
+    def _identification(self, sample: zenoh.Sample) -> None:
         got = self._decoded(sample, decode_identification)
         if got is None:
             return
@@ -175,6 +225,9 @@ class ConsoleSubscriber:
             self._rec.write("identification", name, identification_dict(m))
 
     def _on_event(self, sample: zenoh.Sample) -> None:
+        self._guarded(sample, self._event)
+
+    def _event(self, sample: zenoh.Sample) -> None:
         got = self._decoded(sample, decode_event)
         if got is None:
             return
@@ -205,7 +258,8 @@ class ConsoleSubscriber:
         if self._session is None:
             return
         events: list[EventMessage] = []
-        complete = False
+        complete = other_run = False
+        history_key = key(name, "events/history")
         try:
             # Every reply carries the same key: zenoh's default (AUTO → LATEST) consolidation
             # would keep only the last one, the end marker, and the gap would be "lost".
@@ -215,17 +269,46 @@ class ConsoleSubscriber:
                 if reply.ok is None:
                     continue
                 payload = reply.ok.payload.to_bytes()
-                if b'"end"' in payload:
-                    complete = json.loads(payload).get("r") == run
-                    continue
-                events.append(decode_event(payload))
+                try:
+                    d = loads_strict(payload)
+                    if isinstance(d, dict) and d.get("end") is True:
+                        complete = complete or d.get("r") == run
+                        other_run = other_run or d.get("r") != run
+                        continue
+                    events.append(decode_event(payload))
+                except SchemaError as exc:
+                    self._refused(history_key, exc.reason)
         except Exception as exc:  # link down: the next round retries
             log.info("event history replay from %s failed: %s", name, exc)
             return
         for e in sorted(events, key=lambda e: e.seq):
             self._deliver(name, self.view.on_event(name, e))
-        if complete:
+        if complete or other_run:  # the vehicle holds nothing more of this run
             self._deliver(name, self.view.history_answered(name, run))
+
+
+def _decode_status(payload: bytes) -> dict[str, object]:
+    """A status reply: a strict JSON object of at most STATUS_PAYLOAD_MAX bytes."""
+    d = loads_strict(payload, STATUS_PAYLOAD_MAX)
+    if not isinstance(d, dict):
+        raise SchemaError("status reply is not a JSON object", "json")
+    return d
+
+
+def session_warning(t: TelemetrySettings, mode: str | None, listen: Sequence[str] | None,
+                    connect: Sequence[str] | None) -> str | None:
+    """UNAUTHENTICATED when nothing proves who the other ends of this console's session are,
+    else None. They are proven by user/password (`user` + `password_file` or an
+    `auth_dictionary_file`: zenoh refuses a link whose other end lacks them) or by mutual TLS
+    when every endpoint is `tls/` and scouting cannot bring in peers by other links. Plain TLS
+    (only `tls_root_ca`) encrypts but lets any peer that can reach a listener in."""
+    if (t.user and t.password_file) or t.auth_dictionary_file:
+        return None
+    endpoints = list(listen or []) + list(connect if connect else t.connect)
+    if t.tls_mtls and endpoints and not t.scouting \
+            and all(ep.startswith("tls/") for ep in endpoints):
+        return None
+    return UNAUTHENTICATED
 
 
 def console_config(t: TelemetrySettings, mode: str | None, listen: list[str] | None,
