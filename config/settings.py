@@ -56,6 +56,17 @@ class ObserverSettings:
     max_altitude_coast_s: float = num(3.0, 0.1, 60.0,
                                       "time without an accepted altimeter sample before the "
                                       "altitude estimate is unhealthy", "s")
+    floor_confirm_s: float = num(1.5, 0.0, 30.0,
+                                 "a sea floor the altimeter puts deeper than the estimate is "
+                                 "believed only after its readings agreed this long (a "
+                                 "closer floor after max_rejects readings)", "s")
+    floor_max_rate_mps: float = num(0.5, 0.01, 10.0,
+                                    "fastest the believed floor may move deeper once a jump "
+                                    "is confirmed (the steepest slope × along-track speed)",
+                                    "m/s")
+    altimeter_max_m: float = num(50.0, 0.5, 1000.0,
+                                 "the echo sounder's range: readings within 2 % of it, or of "
+                                 "the sensor's own max_distance, are no return", "m")
 
 
 @dataclass(frozen=True)
@@ -155,6 +166,10 @@ class SafetySettings:
     depth_frozen_s: float = num(10.0, 0.5, 3600.0, "identical depth readings for this long "
                                                    "while thrust acts mean a frozen sensor",
                                 "s")
+    frozen_travel_m: float = num(0.3, 0.05, 100.0, "identical depth readings while the heave "
+                                 "model, driven by the thrust acting and δ̂, moved the vehicle "
+                                 "this far mean a frozen sensor (found in about a second under "
+                                 "full thrust, not depth_frozen_s)", "m")
     altitude_timeout_s: float = num(3.0, 0.1, 60.0, "altimeter older than this is lost", "s")
     autopilot_timeout_s: float = num(3.0, 1.5, 60.0, "autopilot heartbeat older than this "
                                                      "is lost (heartbeats come at 1 Hz: one "

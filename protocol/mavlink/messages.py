@@ -20,6 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from config.settings import MavlinkSettings
 
 ORIENTATION_DOWN = mavlink2.MAV_SENSOR_ROTATION_PITCH_270  # 25: a downward rangefinder
+NO_RETURN_FRACTION = 0.98  # a range this close to max_distance is the sounder's "no echo"
 SIGNAL_QUALITY_INVALID = 1  # DISTANCE_SENSOR.signal_quality: 0 unknown, 1 invalid, 100 best
 STANDARD_SURFACE_HPA = 1013.25
 
@@ -103,8 +104,10 @@ def altitude_from_distance_sensor(msg: Any, roll: float = 0.0,
                                   pitch: float = 0.0) -> float | None:
     """Altitude above the floor (m) from a downward `DISTANCE_SENSOR`, or None if invalid.
 
-    Valid only for orientation 25, `min_distance ≤ current_distance ≤ max_distance` and
-    `signal_quality != 1`; roll/pitch (rad, from ATTITUDE) tilt-compensate the slant range.
+    Valid only for orientation 25, `min_distance ≤ current_distance` below
+    `NO_RETURN_FRACTION` of `max_distance` (sounders report their range, or just under it,
+    when no echo came back: 4999 cm on a 50 m sounder, 65535) and `signal_quality != 1`;
+    roll/pitch (rad, from ATTITUDE) tilt-compensate the slant range.
     """
     if getattr(msg, "orientation", None) != ORIENTATION_DOWN:
         return None
@@ -113,7 +116,7 @@ def altitude_from_distance_sensor(msg: Any, roll: float = 0.0,
     d = _finite(getattr(msg, "current_distance", None))
     lo = _finite(getattr(msg, "min_distance", None))
     hi = _finite(getattr(msg, "max_distance", None))
-    if d is None or lo is None or hi is None or not lo <= d <= hi:
+    if d is None or lo is None or hi is None or not lo <= d < NO_RETURN_FRACTION * hi:
         return None
     r, p = _finite(roll), _finite(pitch)
     if r is None or p is None or abs(r) >= math.pi / 2 or abs(p) >= math.pi / 2:

@@ -11,14 +11,18 @@ the vehicle or the operator's screen chatter:
   sinking past max_depth again climbs again. Latched until acknowledged; acknowledging is
   refused while still climbing, and control resumes holding the depth the vehicle is at.
 - min altitude: with a valid floor estimate, ĥ < min_altitude is a breach — the reference
-  jumps to the clearance min_altitude + altitude_hysteresis at rest, so the controller climbs
-  as hard as the thrusters allow, and the target is at least that clearance. In depth mode a
-  depth target whose altitude f − target is below min_altitude starts the same
+  jumps to the clearance min_altitude + altitude_hysteresis at rest, the target is at least
+  that clearance, and while breached the thrust is bounded to what climbs at
+  max_vertical_speed (a floor rising under the vehicle outruns the reference's limits). In
+  depth mode a depth target whose altitude f − target is below min_altitude starts the same
   bottom-clearance hold without a breach. The hold lets go once the operator's target is
   itself clear by the hysteresis (or on acknowledgement); while the altimeter is lost the
   last clearance depth stays a ceiling.
 - max vertical speed: |ŵ| > max_vertical_speed bounds the thrust to what brakes the motion
   back to the limit (the law keeps control inside the bound; anti-windup sees the bound).
+- surface guard: rising shallower than SURFACE_GUARD_M while the target is at least twice
+  that deep bounds the thrust to what stops the ascent (a push, or a reference still
+  carrying a climb, must not broach the vehicle).
 - ground station lost (GCS_LOST supplied by the runtime): continue, hold where the vehicle is,
   or surface (depth target 0 m), per `gcs_lost_action`; hold and surface stay until the link
   is back and the operator acknowledges.
@@ -35,6 +39,7 @@ from service.core.types import Estimate, Frame, Reason
 
 SPEED_TAU_S = 1.0  # time constant of the speed regulation used by surfacing and braking
 OVERSPEED_REARM = 0.8  # an overspeed notice re-arms below this share of the limit
+SURFACE_GUARD_M = 0.5  # rising shallower than this toward a deeper target is stopped
 
 
 @dataclass(frozen=True)
@@ -176,6 +181,11 @@ class Envelope:
         if c_target is not None:
             target = c_target
         lo, hi = self._speed_bounds(est)
+        if self._clear.breach:  # climb now: the reference's gentle limits are no escape
+            climb = speed_thrust(self.model, est, -self.settings.max_vertical_speed_mps)
+            hi = max(lo, min(hi, climb))
+        elif self._surface_guard(view, est, target):  # rising into the surface: stop it
+            lo = min(hi, max(lo, speed_thrust(self.model, est, 0.0)))
         return self._directive(Directive(
             reasons=self.latched() | (Reason.OVERSPEED if self._overspeed else 0),
             target=target, thrust=thrust, thrust_lo=lo, thrust_hi=hi,
@@ -242,6 +252,19 @@ class Envelope:
             return ("altitude", keep if wanted is None else max(wanted, keep)), restart
         return ("depth", c.depth_ceiling if wanted is None
                 else min(wanted, c.depth_ceiling)), restart
+
+    def _surface_guard(self, view: View, est: Estimate,
+                       target: tuple[Frame, float] | None) -> bool:
+        """Rising within SURFACE_GUARD_M of the surface while the target (the operator's, or
+        the envelope's own) is below it: no broach unless commanded."""
+        if est.z >= SURFACE_GUARD_M or est.w >= 0.0:
+            return False
+        frame, wanted = target if target is not None else (view.frame, view.target)
+        if wanted is None:
+            return False
+        depth = wanted if frame == "depth" else (
+            None if est.altitude is None else est.z + est.altitude - wanted)
+        return depth is not None and depth >= 2.0 * SURFACE_GUARD_M
 
     def _speed_bounds(self, est: Estimate) -> tuple[float, float]:
         """Max-vertical-speed rule: thrust bounds that brake |ŵ| back to the limit."""

@@ -12,7 +12,7 @@ The drag input L = β ż|ż| Ts (precise-following variant) is optional.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -67,6 +67,22 @@ def process_noise(settings: ObserverSettings, layout: Layout, dt: float) -> Matr
 
 
 @dataclass
+class FloorJump:
+    """A run of altimeter readings that put the sea floor away from the believed one.
+
+    Nothing acts on it until it is confirmed: `max_rejects` readings that agree with each
+    other, and for a deeper floor `floor_confirm_s` of them; a deeper floor is then approached
+    no faster than `floor_max_rate_mps` from where it was believed when the jump began.
+    """
+
+    since: float  # filter time of its first reading
+    base: float  # the believed floor depth when it began (m)
+    deeper: bool  # the readings put the floor deeper than believed
+    floors: list[float] = field(default_factory=list)  # floor depths they put, newest last
+    confirmed: bool = False
+
+
+@dataclass
 class GateStats:
     """Counters of one measurement channel."""
 
@@ -94,6 +110,9 @@ class HeaveObserver:
         self.initialised = False
         self.floor_initialised = False
         self.resets = 0
+        self.floor_resets = 0  # confirmed restarts of the floor (fused) or altitude filter
+        self.last_jump_m = 0.0  # signed size of the last confirmed floor jump (m, + deeper)
+        self.jump: FloorJump | None = None  # an unconfirmed or slewing floor jump
         self.primary = GateStats()  # depth (or altitude, for the altitude layout)
         self.secondary = GateStats()  # altimeter of the fused layout
         self.last_nis = 0.0
@@ -201,11 +220,50 @@ class HeaveObserver:
         h = np.zeros((1, self.kf.dim_x))
         h[0, 0] = 1.0
         ok = self._gated_update(y, h, self._noise_primary() ** 2, self.primary)
-        if not ok and math.isfinite(y) and \
-                self.primary.consecutive_rejects >= self.settings.max_rejects:
+        if ok:
+            self.jump = None
+        elif math.isfinite(y) and self._restart_confirmed(y):
+            before = float(self.kf.x[0, 0])
             self.reset(y, float(self.kf.x[1, 0]))
             self.primary.accepted += 1
+            if self.layout == "altitude":
+                self.floor_resets += 1
+                self.last_jump_m = y - before
         return ok
+
+    def _restart_confirmed(self, y: float) -> bool:
+        """Whether `max_rejects` gated samples may restart the filter on `y`. For the
+        altitude layout a larger altitude (a floor further away) must also have lasted
+        `floor_confirm_s`: an unconfirmed jump must not let the vehicle sink toward it."""
+        s = self.settings
+        if self.layout != "altitude":
+            return self.primary.consecutive_rejects >= s.max_rejects
+        j = self._track_jump(y, float(self.kf.x[0, 0]))
+        return self._jump_agrees(j) and (not j.deeper
+                                         or self._t() - j.since >= s.floor_confirm_s)
+
+    def _t(self) -> float:
+        return self.t if self.t is not None else 0.0
+
+    def _track_jump(self, value: float, believed: float) -> FloorJump:
+        """Add one disagreeing reading (floor depth, or altitude for that layout)."""
+        deeper = value > believed
+        j = self.jump
+        if j is None or j.deeper != deeper:
+            j = self.jump = FloorJump(self._t(), believed, deeper)
+        j.floors.append(value)
+        del j.floors[:-self.settings.max_rejects]
+        return j
+
+    def _jump_agrees(self, j: FloorJump) -> bool:
+        """`max_rejects` readings of the jump that agree with each other (a real floor, not
+        a scatter of multipath echoes): spread within the gate and the floor's rate."""
+        s = self.settings
+        if len(j.floors) < s.max_rejects:
+            return False
+        spread = max(j.floors) - min(j.floors)
+        span = self._t() - j.since
+        return spread <= 2.0 * s.gate_sigma * s.altitude_noise_m + s.floor_max_rate_mps * span
 
     def update_altitude(self, h_meas: float) -> bool:
         """Altimeter sample of the fused layout: y = f − z."""
@@ -216,21 +274,62 @@ class HeaveObserver:
                 self.secondary.rejected += 1
             return False
         r = self.settings.altitude_noise_m**2
-        if not self.floor_initialised or \
-                self.secondary.consecutive_rejects >= self.settings.max_rejects:
-            self.kf.x[3, 0] = float(self.kf.x[0, 0]) + h_meas
-            self.kf.x[4, 0] = 0.0
-            self.kf.P[3:, :] = 0.0
-            self.kf.P[:, 3:] = 0.0
-            self.kf.P[3, 3] = r + float(self.kf.P[0, 0])
-            self.kf.P[4, 4] = FLOOR_RATE_STD0**2
-            self.floor_initialised = True
-            self.secondary.accepted += 1
-            self.secondary.consecutive_rejects = 0
-            self.secondary.since_accept_s = 0.0
+        if not self.floor_initialised:
+            self._restart_floor(float(self.kf.x[0, 0]) + h_meas)
             return True
         h = np.array([[-1.0, 0.0, 0.0, 1.0, 0.0]])
-        return self._gated_update(h_meas, h, r, self.secondary)
+        if self._gated_update(h_meas, h, r, self.secondary):
+            self.jump = None
+            return True
+        self._floor_jump(float(self.kf.x[0, 0]) + h_meas)
+        return False
+
+    def _floor_jump(self, floor: float) -> None:
+        """A gated altimeter reading: restart the floor only on a confirmed jump — closer at
+        once after `max_rejects` agreeing readings, deeper after `floor_confirm_s` of them and
+        then no faster than `floor_max_rate_mps` from where the floor was believed."""
+        s = self.settings
+        believed = float(self.kf.x[3, 0])
+        j = self.jump
+        if j is not None and j.confirmed and j.deeper and floor > believed:
+            j.floors.append(floor)
+            del j.floors[:-s.max_rejects]
+        else:
+            j = self._track_jump(floor, believed)
+            if not self._jump_agrees(j) or (j.deeper
+                                             and self._t() - j.since < s.floor_confirm_s):
+                return
+        target = sorted(j.floors[-3:])[len(j.floors[-3:]) // 2]  # median of the newest
+        if j.deeper:
+            target = min(target, j.base + s.floor_max_rate_mps * (self._t() - j.since))
+        if not j.confirmed:
+            self.floor_resets += 1
+            self.last_jump_m = sorted(j.floors)[len(j.floors) // 2] - j.base
+        j.confirmed = True
+        self._restart_floor(target)
+        if not j.deeper or target >= j.floors[-1] - s.gate_sigma * s.altitude_noise_m:
+            self.jump = None  # reached: the readings pass the gate again
+
+    def _restart_floor(self, floor: float) -> None:
+        """(Re)start the floor state at `floor` (m), at rest, with the sounder's variance."""
+        r = self.settings.altitude_noise_m**2
+        self.kf.x[3, 0] = floor
+        self.kf.x[4, 0] = 0.0
+        self.kf.P[3:, :] = 0.0
+        self.kf.P[:, 3:] = 0.0
+        self.kf.P[3, 3] = r + float(self.kf.P[0, 0])
+        self.kf.P[4, 4] = FLOOR_RATE_STD0**2
+        self.floor_initialised = True
+        self.secondary.accepted += 1
+        self.secondary.consecutive_rejects = 0
+        self.secondary.since_accept_s = 0.0
+
+    @property
+    def floor_suspect(self) -> bool:
+        """The altimeter has disagreed with the believed floor for `max_rejects` readings
+        and the jump is not taken whole yet (unconfirmed, or a deeper floor approached)."""
+        j = self.jump
+        return j is not None and (j.confirmed or len(j.floors) >= self.settings.max_rejects)
 
     # -- what the controllers see ---------------------------------------------------------
     @property
@@ -288,6 +387,11 @@ class Observer:
             stats.late_dropped += 1
             return False
         return obs.update_primary(h) if self.alt is not None else obs.update_altitude(h)
+
+    @property
+    def floor_channel(self) -> HeaveObserver:
+        """The filter that holds the floor: the fused one, or the thesis's altitude filter."""
+        return self.alt if self.alt is not None else self.depth
 
     @property
     def altitude_stats(self) -> GateStats:

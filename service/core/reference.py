@@ -62,7 +62,7 @@ class ReferenceGenerator:
         """Advance by dt toward `target`; `feed_forward_speed` lets a moving target lead."""
         if dt <= 0.0 or not math.isfinite(target):
             return
-        self._plan(dt, target, feed_forward_speed)
+        self._plan(dt, target, self.bounded_feed_forward(target, feed_forward_speed))
         tau = self.settings.smoothing_s
         c = 1.0 if tau <= 0.0 else 1.0 - math.exp(-dt / tau)
         self.r += c * (self.p - self.r)
@@ -70,6 +70,21 @@ class ReferenceGenerator:
         self.r_ddot += c * (self.p_ddot - self.r_ddot)
         if self.p == target and abs(self.r - target) < _SETTLED and abs(self.r_dot) < _SETTLED:
             self.r, self.r_dot, self.r_ddot = target, 0.0, 0.0
+
+    def bounded_feed_forward(self, target: float, speed: float) -> float:
+        """The target's speed as the profile may use it: finite, within the speed limit, and
+        faded to zero inside the braking distance of the target; `_plan` then never lets it
+        push the profile faster than the braking curve to the target, so a streamed speed
+        (vz with a fixed z, or 1e30) can neither carry the vehicle past z nor beat it."""
+        if not math.isfinite(speed) or speed == 0.0:
+            return 0.0
+        v_max, a_max = self.settings.max_speed_mps, self.settings.max_accel_mps2
+        v = max(-v_max, min(v_max, speed))
+        ahead = (target - self.p) * v  # > 0: the feed-forward runs toward the target
+        if ahead <= 0.0:
+            return 0.0  # a target speed away from the target would carry the profile past it
+        braking = v * v / (2.0 * a_max)
+        return v * min(1.0, abs(target - self.p) / braking)
 
     def _plan(self, dt: float, target: float, feed_forward_speed: float) -> None:
         """One step of the time-optimal profile (p, ṗ, p̈) toward the target."""
@@ -82,6 +97,8 @@ class ReferenceGenerator:
         toward = math.copysign(1.0, error)
         approach = braking_speed(distance, toward * self.p_dot, a_max, dt)
         v_des = feed_forward_speed + toward * approach
+        if toward * v_des > approach:  # never faster than what still stops on the target
+            v_des = toward * approach
         v_des = max(-v_max, min(v_max, v_des))
         accel = max(-a_max, min(a_max, (v_des - self.p_dot) / dt))
         v_next = max(-v_max, min(v_max, self.p_dot + accel * dt))

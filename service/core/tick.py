@@ -40,7 +40,9 @@ from service.core.types import (
 
 DEPTH_PLAUSIBLE = (-2.0, 11000.0)  # m: readings outside are sensor garbage
 ALTITUDE_PLAUSIBLE = (0.0, 1000.0)  # m
+NO_RETURN_FRACTION = 0.98  # altimeter readings this close to its range are no echo
 FROZEN_THRUST_FRACTION = 0.1  # thrust above this share of full scale "acts" on the depth
+AT_SURFACE_M = 0.05  # readings this shallow: a vehicle floating at the surface cannot rise
 
 
 @dataclass(frozen=True)
@@ -73,20 +75,54 @@ class TickOutput:
     events: tuple[Event, ...] = ()
 
 
+FEED_FORWARD_HOLD_S = 1.0  # a streamed target's speed is believed this long after its message
+
+
 @dataclass
 class _Targets:
     depth: float | None = None
     altitude: float | None = None
     velocity_ff: float = 0.0
     accel_ff: float = 0.0
+    set_t: float = -math.inf  # when the last setpoint arrived
+    set_frame: Frame | None = None
+    set_value: float = math.nan
+
+    def observed_feed_forward(self, now: float, frame: Frame, value: float,
+                              claimed: float | None) -> float:
+        """The target speed believed: what the setpoint claims, but no more than the target
+        was seen to move since the previous setpoint, and nothing when it did not move that
+        way (a fixed z with vz ≠ 0 must not carry the vehicle past z)."""
+        if claimed is None or not math.isfinite(claimed) or claimed == 0.0 or \
+                self.set_frame != frame or not 0.0 < now - self.set_t <= 2 * FEED_FORWARD_HOLD_S:
+            return 0.0
+        seen = (value - self.set_value) / (now - self.set_t)
+        if seen * claimed <= 0.0:
+            return 0.0
+        return math.copysign(min(abs(claimed), abs(seen)), claimed)
 
 
 @dataclass
 class _DepthWatch:
+    """The frozen-depth monitor: since the reading last changed, was thrust acting, and how
+    far does the heave model say the vehicle has moved (speed and travel, open loop)?"""
+
     last_value: float | None = None
     changed_t: float | None = None
     thrust_acted: bool = False
     last_t: float | None = None
+    model_w: float = 0.0  # the model's heave speed since the reading last changed (m/s)
+    model_travel: float = 0.0  # the model's travel since then (m)
+    delta0: float = 0.0  # the observer's δ̂ when the reading last changed (m/s²)
+
+
+@dataclass
+class _AltWatch:
+    """The frozen-altimeter monitor: the last reading and the depth estimate when it came."""
+
+    last_value: float | None = None
+    changed_z: float | None = None
+    frozen: bool = False
 
 
 @dataclass
@@ -106,6 +142,7 @@ class ControlCore:
     _missed_ticks: int = 0  # periods missed by consecutive late ticks
     _targets: _Targets = field(default_factory=_Targets)
     _watch: _DepthWatch = field(default_factory=_DepthWatch)
+    _alt_watch: _AltWatch = field(default_factory=_AltWatch)
     _last_t: float | None = None
     _last_altitude: float | None = None
     _pending: list[Event] = field(default_factory=list)
@@ -316,8 +353,10 @@ class ControlCore:
             if self.mode in (Mode.ALTITUDE, Mode.OFF):
                 self._switch(self._default_depth_mode())
             self._targets.depth = sp.value
-        self._targets.velocity_ff = sp.velocity or 0.0
-        self._targets.accel_ff = sp.acceleration or 0.0
+        tg = self._targets
+        tg.velocity_ff = tg.observed_feed_forward(now, sp.frame, sp.value, sp.velocity)
+        tg.accel_ff = sp.acceleration or 0.0
+        tg.set_t, tg.set_frame, tg.set_value = now, sp.frame, sp.value
         return None
 
     @property
@@ -361,8 +400,12 @@ class ControlCore:
         """Feed the samples to the observer in time order; returns Reason bits seen."""
         bits = 0
         obs = self.observer
+        floor = obs.floor_channel
+        suspect = floor.floor_suspect
+        no_return = NO_RETURN_FRACTION * self.settings.observer.altimeter_max_m
         for m in sorted(inputs.measurements, key=lambda m: m.t):
-            lo, hi = DEPTH_PLAUSIBLE if m.kind == "depth" else ALTITUDE_PLAUSIBLE
+            lo, hi = DEPTH_PLAUSIBLE if m.kind == "depth" else (ALTITUDE_PLAUSIBLE[0],
+                                                                no_return)
             ok = m.valid and math.isfinite(m.value) and lo <= m.value <= hi
             if m.kind == "depth":
                 if not ok:
@@ -380,23 +423,69 @@ class ControlCore:
                 if not ok:
                     obs.altitude_stats.rejected += 1
                     continue
+                if self._altimeter_frozen(m.value):
+                    obs.altitude_stats.rejected += 1
+                    continue
+                resets = floor.floor_resets
                 if obs.add_altitude(m.t, m.value, self.applied_thrust):
                     self._last_altitude = m.value
+                if floor.floor_resets != resets:
+                    self._emit("floor_reset", f"floor reset: altimeter jump "
+                                              f"{floor.last_jump_m:+.1f} m confirmed", 4)
+        if floor.floor_suspect and not suspect:
+            self._emit("floor_suspect", "altimeter disagrees with the floor: floor held", 4)
+        if floor.floor_suspect:
+            bits |= Reason.FLOOR_SUSPECT
         return bits
+
+    def _altimeter_frozen(self, h: float) -> bool:
+        """An echo-sounder reading identical to the last while the depth estimate moved
+        `frozen_travel_m`: a stuck sounder, whose readings would drag the floor along with
+        the vehicle (a floor that follows the vehicle down is a dive into the real one)."""
+        w = self._alt_watch
+        est = self.observer.estimate()
+        z = est.z if est is not None else None
+        if h != w.last_value or z is None or w.changed_z is None:
+            w.last_value, w.changed_z = h, z
+            if w.frozen:
+                w.frozen = False
+                self._emit("altimeter", "altimeter readings change again", 5)
+            return False
+        if abs(z - w.changed_z) > self.settings.safety.frozen_travel_m and not w.frozen:
+            w.frozen = True
+            self._emit("altimeter", "altimeter frozen: readings ignored", 4)
+        return w.frozen
 
     def _watch_depth(self, t: float, z: float) -> None:
         w = self._watch
         w.last_t = t if w.last_t is None else max(w.last_t, t)
         if w.last_value is None or z != w.last_value:
             w.last_value, w.changed_t, w.thrust_acted = z, t, False
+            est = self.observer.estimate()
+            w.model_w, w.model_travel = (est.w if est is not None else 0.0), 0.0
+            w.delta0 = est.delta if est is not None else self.settings.vehicle.model.delta
 
-    def _frozen(self, now: float) -> bool:
+    def _frozen(self, now: float, dt: float) -> bool:
+        """Identical depth readings while thrust acted for `depth_frozen_s`, or while the
+        heave model moved the vehicle `frozen_travel_m`: a stuck sensor must not blind the
+        controller for ten seconds of full thrust. The model (SPEC §2 with the observer's δ̂)
+        starts at the estimated speed and is driven by the applied thrust; a vehicle pinned
+        at the surface by its buoyancy is left to the `depth_frozen_s` rule."""
         w = self._watch
         t_full = self.settings.vehicle.thrusters.t_max
         if abs(self.applied_thrust) > FROZEN_THRUST_FRACTION * t_full:
             w.thrust_acted = True
-        return (self.engaged and w.changed_t is not None and w.thrust_acted
-                and now - w.changed_t > self.settings.safety.depth_frozen_s)
+        if w.changed_t is not None and dt > 0.0:
+            m = self.settings.vehicle.model
+            v = w.model_w
+            v += (m.alpha * v + m.beta * v * abs(v) + m.gamma * self.applied_thrust
+                  + w.delta0) * dt
+            w.model_travel += (w.model_w + v) * dt / 2.0
+            w.model_w = v
+        at_surface = w.last_value is not None and w.last_value <= AT_SURFACE_M
+        return (self.engaged and w.changed_t is not None and (
+            (abs(w.model_travel) > self.settings.safety.frozen_travel_m and not at_surface)
+            or (w.thrust_acted and now - w.changed_t > self.settings.safety.depth_frozen_s)))
 
     def tick(self, inputs: TickInputs) -> TickOutput:
         """One control step at time `inputs.now`."""
@@ -414,7 +503,7 @@ class ControlCore:
         health |= inputs.faults | self._runtime_health(inputs)
         if self.observer.depth.resets != resets:  # innovations gated too long: diverged
             health |= Reason.OBSERVER_UNHEALTHY
-        if self._frozen(now):
+        if self._frozen(now, dt):
             health |= Reason.DEPTH_FROZEN
         if self.engaged and health & FAILSAFE:
             self.latched = health & FAILSAFE
@@ -499,7 +588,9 @@ class ControlCore:
         target, clamp_bits = clamp_target(s.safety, self.frame, target)
         if env.restart_reference is not None:  # a breach: jump to the clearance, at rest
             self.reference.reset(env.restart_reference, 0.0)
-        self.reference.step(dt, target, 0.0 if env.target else self._targets.velocity_ff)
+        fresh = self._now - self._targets.set_t <= FEED_FORWARD_HOLD_S
+        self.reference.step(dt, target, self._targets.velocity_ff
+                            if fresh and not env.target else 0.0)
         fb = self._feedback(est) if est is not None else None
         assert fb is not None
         wanted = self.controller.thrust(fb)

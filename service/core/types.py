@@ -87,6 +87,7 @@ class Reason(IntEnum):
     DEPTH_FROZEN = 1 << 18  # depth unchanged for too long while thrust acts
     AUTOPILOT_MODE = 1 << 19  # autopilot changed mode under us
     MANOEUVRE = 1 << 20  # the identification manoeuvre drives the thrusters (open loop)
+    FLOOR_SUSPECT = 1 << 21  # the altimeter disagrees with the believed floor: held
 
     @staticmethod
     def names(bits: int) -> list[str]:
