@@ -81,3 +81,18 @@ def test_the_observer_is_fed_the_bounded_batch(tmp_path: Path) -> None:
     assert max(fed) <= rig.inputs.keep_per_tick
     est = out.record.estimate
     assert est is not None and math.isclose(est.z, 4.0, abs_tol=0.05)
+
+
+def test_a_flood_of_garbage_does_not_crowd_out_the_good_sample(tmp_path: Path) -> None:
+    rig = Rig(tmp_path)  # what the wire fuzz does: absurd pressures beside the real stream
+    for tick in range(10):
+        t = tick * 0.1
+        rig.pressure(t + 0.001, 4.0)
+        for i in range(50):
+            rig.inputs.handle(_m(AP.scaled_pressure2_encode(0, [math.nan, 1e30, -5.0][i % 3],
+                                                            0.0, 0)), t + 0.002 + i * 1e-4)
+        batch = rig.inputs.take()
+        good = [m for m in batch if m.valid and -2.0 <= m.value <= 11000.0]
+        assert [round(m.value, 3) for m in good] == [4.0]
+        assert len(batch) == 1 + rig.inputs.keep_per_tick  # and enough garbage to flag it
+    assert rig.inputs.stats.depth_dropped == 10 * (50 - rig.inputs.keep_per_tick)

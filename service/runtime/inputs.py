@@ -6,9 +6,11 @@ tick (`take()`), keeps roll/pitch for tilt compensation, the autopilot's HEARTBE
 backwards) so the runtime asks for its message rates again.
 
 A flood cannot starve the tick: at most `keep_per_tick` measurements of each kind wait for
-the next tick (the newest; older ones are dropped and counted in `InputStats`), so the observer
-gets a bounded batch whatever the autopilot link delivers, and a sustained flood is said at
-most every `FLOOD_NOTICE_S` ("depth flood: N/s dropped", WARNING).
+the next tick (the newest; older ones are dropped and counted in `InputStats`), usable and
+unusable ones (invalid, or outside the core's plausible range) apart, so garbage never crowds
+out a good sample. The observer gets a bounded batch whatever the autopilot link delivers,
+and a sustained flood is said at most every `FLOOD_NOTICE_S` ("depth flood: N/s dropped",
+WARNING).
 
 The autopilot's pilot-input failsafe parameters (ArduSub FS_PILOT_INPUT, FS_PILOT_TIMEOUT),
 read by the runtime at start, are kept from their PARAM_VALUE answers (`autopilot_params`);
@@ -45,6 +47,7 @@ from config.load import atomic_write
 from config.settings import MavlinkSettings
 from protocol.mavlink import messages
 from service.core.safety import AutopilotView
+from service.core.tick import ALTITUDE_PLAUSIBLE, DEPTH_PLAUSIBLE
 from service.core.types import Measurement
 
 SURFACE_FILE = "surface.json"
@@ -198,8 +201,11 @@ class Inputs:
         self.stats = InputStats()
         self.depth_message = messages.DEPTH_MESSAGES[settings.depth_source]
         self.keep_per_tick = keep_per_tick(settings)
-        self._pending: dict[str, deque[Measurement]] = {
-            kind: deque(maxlen=self.keep_per_tick) for kind in ("depth", "altitude")}
+        # per kind, usable and unusable apart: a flood of garbage cannot crowd out the one
+        # good sample of a tick (the core still sees enough bad ones to flag them)
+        self._pending: dict[tuple[str, bool], deque[Measurement]] = {
+            (kind, good): deque(maxlen=self.keep_per_tick)
+            for kind in ("depth", "altitude") for good in (True, False)}
         self._flood: dict[str, tuple[float, int]] = {}  # kind → (window start, dropped)
         self._flood_said = -math.inf
         self.autopilot_params: dict[str, float] = {}  # PILOT_FAILSAFE_PARAMS as answered
@@ -228,8 +234,9 @@ class Inputs:
 
     def _queue(self, m: Measurement) -> None:
         """Buffer one measurement for the next tick, dropping (and counting) the oldest of
-        its kind when the tick's share is full."""
-        q = self._pending[m.kind]
+        its kind and usability when the tick's share is full."""
+        lo, hi = DEPTH_PLAUSIBLE if m.kind == "depth" else ALTITUDE_PLAUSIBLE
+        q = self._pending[m.kind, m.valid and math.isfinite(m.value) and lo <= m.value <= hi]
         if len(q) == q.maxlen:
             self._dropped(m.kind, m.t)
         q.append(m)
