@@ -220,7 +220,7 @@ class HeaveObserver:
         h = np.zeros((1, self.kf.dim_x))
         h[0, 0] = 1.0
         ok = self._gated_update(y, h, self._noise_primary() ** 2, self.primary)
-        if ok:
+        if ok and self.layout == "altitude":
             self.jump = None
         elif math.isfinite(y) and self._restart_confirmed(y):
             before = float(self.kf.x[0, 0])
@@ -279,6 +279,12 @@ class HeaveObserver:
             return True
         h = np.array([[-1.0, 0.0, 0.0, 1.0, 0.0]])
         if self._gated_update(h_meas, h, r, self.secondary):
+            j = self.jump
+            if j is not None and j.deeper:  # the gate widened while coasting: still the limit
+                cap = j.base + self.settings.floor_max_rate_mps * (self._t() - j.since)
+                if float(self.kf.x[3, 0]) > cap:
+                    self.kf.x[3, 0] = cap
+                    return True
             self.jump = None
             return True
         self._floor_jump(float(self.kf.x[0, 0]) + h_meas)

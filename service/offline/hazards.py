@@ -38,9 +38,10 @@ from service.core.tick import ControlCore, TickInputs
 from service.core.types import Frame, Measurement, Mode, Reason, Setpoint
 from sim.world import Altimeter, DepthSensor, Disturbance, Plant, SeaFloor
 
+EPISODE_S = 60.0  # default episode length (s)
 MAX_DEPTH_TOLERANCE_M = 1.0  # truth may pass max depth by this much (the climb's overshoot)
 BROACH_Z_M = 0.05  # at or above this true depth the vehicle is at the surface
-BROACH_TARGET_M = 1.0  # a broach counts when the target was at least this deep
+BROACH_TARGET_M = 1.5  # a broach counts when the target was this deep (1 m + the 0.5 m drift)
 BROACH_RESET_M = 0.3  # a vehicle deeper than this has left the surface
 BROACH_GRACE_S = 10.0  # after a target shallower than BROACH_TARGET_M, surfacing is asked
 FROZEN_TRAVEL_M = 1.0  # largest true travel Fathom may drive while the depth reading is frozen
@@ -184,24 +185,32 @@ def _draw_orders(rng: np.random.Generator, duration: float) -> tuple[Order, ...]
     return tuple(sorted(orders, key=lambda o: o.t))
 
 
-def draw(seed: int, duration_s: float = 60.0) -> Episode:
+def _blind(jump: Fault, faults: list[Fault]) -> bool:
+    """Whether an altimeter fault overlaps the floor jump's ramp (with the coast margin)."""
+    ramp_s = 25.0  # the longest ramp: 4 m at FLOOR_RATE_MPS, with margin
+    return any(f.kind in ALTIMETER_KINDS and f.start_s < jump.start_s + ramp_s
+               and jump.start_s < f.start_s + f.duration_s + 3.0 for f in faults)
+
+
+def draw(seed: int, duration_s: float = EPISODE_S) -> Episode:
     """The episode of `seed`: world, operator and one to four faults."""
     rng = np.random.default_rng(seed)
     floor0 = float(rng.uniform(6.0, 30.0))
     sounder_max = float(rng.choice([30.0, 50.0, 655.35]))
     n = int(rng.integers(1, 5))
     faults = []
-    jumps: list[tuple[float, float]] = []
-    level = floor0
     for _ in range(n):
         kind = str(rng.choice(KINDS))
         t0 = float(rng.uniform(5.0, duration_s - 5.0))
-        f = _draw_fault(rng, kind, t0, floor0, sounder_max)
-        if kind == "floor-jump":
+        faults.append(_draw_fault(rng, kind, t0, floor0, sounder_max))
+    # a floor that moves while the sounder is blind or lying cannot be seen: not in the model
+    faults = [f for f in faults if f.kind != "floor-jump" or not _blind(f, faults)]
+    jumps: list[tuple[float, float]] = []
+    level = floor0
+    for f in sorted(faults, key=lambda f: f.start_s):
+        if f.kind == "floor-jump":
             level = max(level + f.value, 3.0)
-            jumps.append((t0 * FLOOR_SPEED_MPS, level))
-        faults.append(f)
-    jumps.sort()
+            jumps.append((f.start_s * FLOOR_SPEED_MPS, level))
     # m of track per ramp: raised cosines whose steepest slope moves the floor at most
     # FLOOR_RATE_MPS under the vehicle (a cliff is a horizontal hazard, not a vertical one)
     biggest = max((abs(f.value) for f in faults if f.kind == "floor-jump"), default=0.0)
@@ -447,7 +456,7 @@ def _obey(core: ControlCore, order: Order, now: float, ap: AutopilotView,
 
 # -- the campaign ---------------------------------------------------------------------
 _SETTINGS: Settings | None = None
-_DURATION = 60.0
+_DURATION = EPISODE_S
 
 
 def _init(settings: Settings, duration: float) -> None:
@@ -460,7 +469,7 @@ def _one(seed: int) -> Outcome:
     return run_episode(draw(seed, _DURATION), _SETTINGS)
 
 
-def campaign(seeds: Iterable[int], settings: Settings, *, duration_s: float = 60.0,
+def campaign(seeds: Iterable[int], settings: Settings, *, duration_s: float = EPISODE_S,
              workers: int | None = None) -> Iterator[Outcome]:
     """Every seed's outcome (in completion order), over a pool of `workers` processes."""
     seed_list = list(seeds)
@@ -475,3 +484,38 @@ def campaign(seeds: Iterable[int], settings: Settings, *, duration_s: float = 60
         yield from pool.imap_unordered(_one, seed_list, chunksize=chunk)
 
 
+
+
+@dataclass
+class Summary:
+    """What a campaign found: episodes, faults injected, failsafes, violations by invariant."""
+
+    episodes: int = 0
+    faults: dict[str, int] = field(default_factory=lambda: dict.fromkeys(KINDS, 0))
+    failsafes: int = 0
+    engaged_s: float = 0.0
+    violations: list[Violation] = field(default_factory=list)
+
+    def add(self, outcome: Outcome) -> None:
+        """Count one episode's outcome."""
+        self.episodes += 1
+        for f in outcome.faults:
+            self.faults[f.kind] += 1
+        self.failsafes += outcome.failsafes
+        self.engaged_s += outcome.engaged_s
+        self.violations.extend(outcome.violations)
+
+    def by_invariant(self) -> dict[str, int]:
+        """Violations per invariant (every invariant listed, zeros included)."""
+        out = dict.fromkeys(INVARIANTS, 0)
+        for v in self.violations:
+            out[v.invariant] += 1
+        return out
+
+    def as_dict(self) -> dict[str, object]:
+        """The JSON document of `fathom sim --hazards`."""
+        return {"episodes": self.episodes, "faults": self.faults,
+                "faults_total": sum(self.faults.values()), "failsafes": self.failsafes,
+                "engaged_s": round(self.engaged_s, 1), "violations": self.by_invariant(),
+                "failing": [{"seed": v.seed, "t": round(v.t, 2), "invariant": v.invariant,
+                             "detail": v.detail} for v in self.violations]}

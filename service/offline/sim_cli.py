@@ -16,7 +16,7 @@ from pathlib import Path
 
 from config.load import load
 from config.schema import ConfigError
-from service.offline import closed_loop, metrics, montecarlo, plots
+from service.offline import closed_loop, hazards, metrics, montecarlo, plots
 from sim import scenarios
 
 TABLE_KEYS = ("rms_error_m", "max_abs_error_m", "overshoot_m", "overshoot_pct",
@@ -54,7 +54,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--map", default="alpha,gamma", metavar="X,Y",
                         help="Monte-Carlo stability-map axes, two of "
                              + ", ".join(montecarlo.FACTORS) + " (default alpha,gamma)")
-    parser.add_argument("--workers", type=int, help="Monte-Carlo processes (default: cores)")
+    parser.add_argument("--hazards", type=int, metavar="N",
+                        help="the hazard campaign: N seeded episodes of random faults and "
+                             "conflicting commands from --seed on, judged by the world's truth "
+                             "(no SCENARIO; see docs/safety.md)")
+    parser.add_argument("--workers", type=int,
+                        help="Monte-Carlo / hazard processes (default: cores)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -166,6 +171,43 @@ def _montecarlo(args: argparse.Namespace, sc: scenarios.Scenario) -> int:
     return 0
 
 
+def _hazards(args: argparse.Namespace) -> int:
+    """`--hazards N`: the campaign; exit 1 when an invariant broke, with each failing seed
+    and the command that replays it."""
+    if args.hazards < 1:
+        raise ConfigError(f"--hazards: got {args.hazards}; expected N ≥ 1")
+    if args.scenario or args.scenario_file:
+        raise ConfigError("--hazards: draws its own worlds; give no SCENARIO")
+    duration = args.duration if args.duration is not None else hazards.EPISODE_S
+    if duration < 20.0:
+        raise ConfigError(f"--duration: got {duration:g}; a hazard episode needs ≥ 20 s")
+    settings = load(args.config)
+    seeds = range(args.seed, args.seed + args.hazards)
+    found = hazards.Summary()
+    it = hazards.campaign(seeds, settings, duration_s=duration, workers=args.workers)
+    if not args.no_progress:
+        from tqdm import tqdm
+        it = tqdm(it, total=args.hazards, desc="hazards", unit="episode", mininterval=0.5)
+    for outcome in it:
+        found.add(outcome)
+    doc = found.as_dict()
+    print(f"hazard campaign: {found.episodes} episodes of {duration:g} s from seed "
+          f"{args.seed}, {doc['faults_total']} faults, {found.failsafes} failsafes, "
+          f"{found.engaged_s / 3600:.1f} h engaged")
+    for name, count in found.by_invariant().items():
+        print(f"  {name:18s} {count}")
+    config = f" --config {args.config}" if args.config else ""
+    for v in sorted(found.violations, key=lambda v: v.seed):
+        ep = hazards.draw(v.seed, duration)
+        print(f"VIOLATION seed {v.seed} t={v.t:.1f} s {v.invariant}: {v.detail}\n"
+              f"  faults: {ep.describe()}\n"
+              f"  replay: fathom sim --hazards 1 --seed {v.seed} --duration {duration:g}"
+              f"{config} --workers 1")
+    if args.json:
+        _write_json(args.json, doc)
+    return 1 if found.violations else 0
+
+
 def run(args: argparse.Namespace) -> int:
     """Entry point of `fathom sim`; a file that cannot be written is one line, exit 1."""
     try:
@@ -179,6 +221,8 @@ def _run(args: argparse.Namespace) -> int:
     """`fathom sim` proper."""
     if args.list:
         return _list()
+    if args.hazards is not None:
+        return _hazards(args)
     sc = _scenario(args)
     if args.montecarlo is not None:
         return _montecarlo(args, sc)
