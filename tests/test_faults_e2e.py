@@ -97,7 +97,9 @@ def test_depth_frozen_while_thrust_acts_fails_safe(rigs: dict[str, Rig]) -> None
     rig = rigs["depth_frozen"]
     rig.settled_before_fault()
     t = rig.assert_failsafe("depth_frozen", within=1.0 + 3.0 + 3.0)
-    assert t >= FAULT_AT + 3.0 - 0.5  # not before depth_frozen_s of identical readings
+    # not while it held on the identical readings (they agree with the heave model then):
+    # only once the move commanded at F + 1 s should have shown in them (or depth_frozen_s)
+    assert t > FAULT_AT + 1.0, f"depth_frozen at {t:.1f} s, before the move at F + 1 s"
 
 
 def test_depth_nan_is_rejected_then_stale_fails_safe(rigs: dict[str, Rig]) -> None:
