@@ -22,6 +22,7 @@ from config.load import load, with_overrides
 from protocol.mavlink.control_port import Refusal
 from protocol.mavlink.gcs_services import GcsServices, load_parameters, signing_guard
 from protocol.mavlink.link import open_link
+from protocol.mavlink.messages import statustext_frames
 from service.core.profile import ProfileRunner
 
 ACK = {"denied": 2, "temporarily_rejected": 1, "failed": 4, "unsupported": 3}
@@ -37,7 +38,8 @@ class StandIn(FakeControl):
     def status_text(self, text: str, severity: int) -> None:
         super().status_text(text, severity)
         if self.link is not None:
-            self.link.send(self.link.mav.statustext_encode(severity, text.encode()[:50]))
+            for frame in statustext_frames(self.link.mav, text, severity, 7):
+                self.link.send(frame)
 
     def engage(self) -> Refusal | None:
         self.engaged = True

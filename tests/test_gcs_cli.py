@@ -77,7 +77,7 @@ def test_profile_upload_show_and_a_refused_upload_keeps_the_profile(vehicle: int
     r = gcs(vehicle, "profile", "upload", str(bad))
     assert r.returncode == 1
     assert r.stdout.strip() == ("profile upload: INVALID_PARAM7: upload refused: item 2: "
-                                "depth 200 not in 0..20")
+                                "depth 200.00 m outside [0, 20] m")
     r = gcs(vehicle, "profile", "show")
     rows = r.stdout.strip().splitlines()
     assert len(rows) == 6 and rows[4].split()[-1] == "3"

@@ -148,3 +148,18 @@ def sensor_intervals_us(settings: MavlinkSettings) -> dict[int, int]:
     interval = round(1e6 / settings.sensor_rate_hz)
     names = [DEPTH_MESSAGES[settings.depth_source], "ATTITUDE", "DISTANCE_SENSOR"]
     return {MSG_ID[name]: interval for name in names}
+
+
+STATUSTEXT_LEN = 50  # bytes of one STATUSTEXT.text
+
+
+def statustext_frames(mav: Any, text: str, severity: int, text_id: int) -> list[Any]:
+    """STATUSTEXT messages for `text`: one when it fits, else MAVLink 2 chunks of 50 bytes
+    sharing `text_id` (1..65535), the last one shorter (an empty one when the text divides)."""
+    raw = text.encode("utf-8", "replace")
+    if len(raw) <= STATUSTEXT_LEN:
+        return [mav.statustext_encode(severity, raw, 0, 0)]
+    chunks = [raw[i:i + STATUSTEXT_LEN] for i in range(0, len(raw), STATUSTEXT_LEN)]
+    if len(chunks[-1]) == STATUSTEXT_LEN:
+        chunks.append(b"")
+    return [mav.statustext_encode(severity, c, text_id, seq) for seq, c in enumerate(chunks)]

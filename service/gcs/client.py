@@ -24,6 +24,8 @@ from protocol.mavlink.signing import SigningGuard
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER
 VEHICLE_COMPONENT_ID = 191
+STATUSTEXT_CHUNK = 50  # MAVLink 2 STATUSTEXT.text length: a shorter chunk ends a long text
+MAX_OPEN_TEXTS = 16  # long texts being reassembled at once
 MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
@@ -81,6 +83,7 @@ class PymavlinkClient:
         self._waiters: list[tuple[Callable[[Any], bool], asyncio.Future[Any]]] = []
         self._heartbeat_task: asyncio.Task[None] | None = None
         self._heard = asyncio.Event()
+        self._chunks: dict[int, dict[int, str]] = {}
 
     # -- session ---------------------------------------------------------------------------
     async def __aenter__(self) -> PymavlinkClient:
@@ -116,12 +119,30 @@ class PymavlinkClient:
         elif kind == "NAMED_VALUE_FLOAT":
             snap.values[msg.name] = msg.value
         elif kind == "STATUSTEXT":
-            snap.texts.append(msg.text)
+            text = self._assemble(msg)
+            if text is not None:
+                snap.texts.append(text)
         elif kind == "MISSION_CURRENT":
             snap.mission_current = msg
         for match, fut in list(self._waiters):
             if not fut.done() and match(msg):
                 fut.set_result(msg)
+
+    def _assemble(self, msg: Any) -> str | None:
+        """A whole STATUSTEXT: MAVLink 2 splits a long one into 50-character chunks with one
+        id, the last one shorter; None while its chunks are still arriving."""
+        text = str(msg.text)
+        text_id = int(getattr(msg, "id", 0) or 0)
+        if text_id == 0:
+            return text
+        parts = self._chunks.setdefault(text_id, {})
+        parts[int(getattr(msg, "chunk_seq", 0))] = text
+        if len(text) >= STATUSTEXT_CHUNK:
+            if len(self._chunks) > MAX_OPEN_TEXTS:  # chunks whose end never came
+                self._chunks.pop(next(iter(self._chunks)))
+            return None
+        del self._chunks[text_id]
+        return "".join(parts[k] for k in sorted(parts))
 
     def send(self, msg: Any) -> None:
         """Send one message on the session's link."""

@@ -222,14 +222,9 @@ class Runtime:
 
     @staticmethod
     def _statustext(link: Link, text: str, severity: int) -> None:
-        raw = text.encode("utf-8", "replace")
-        if len(raw) <= STATUSTEXT_LEN:
-            link.send(link.mav.statustext_encode(severity, raw, 0, 0))
-            return
-        chunk_id = (int(time.monotonic() * 1000) % 65535) + 1  # multi-part text: same id
-        for seq, i in enumerate(range(0, len(raw), STATUSTEXT_LEN)):
-            link.send(link.mav.statustext_encode(severity, raw[i:i + STATUSTEXT_LEN],
-                                                 chunk_id, seq))
+        text_id = (int(time.monotonic() * 1000) % 65535) + 1  # multi-part text: same id
+        for frame in messages.statustext_frames(link.mav, text, severity, text_id):
+            link.send(frame)
 
     # -- faults ----------------------------------------------------------------------------
     def fault(self, where: str, exc: BaseException | None) -> None:
