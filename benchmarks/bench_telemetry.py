@@ -19,6 +19,7 @@ import zenoh
 
 from config.load import with_overrides
 from config.settings import Settings
+from config.types import Measurement, Mode
 from protocol.telemetry import TelemetryPublisher
 from protocol.telemetry_schema import (
     RECORD_BYTES,
@@ -30,7 +31,6 @@ from protocol.telemetry_schema import (
 )
 from protocol.zenoh_session import session_config
 from service.core.tick import ControlCore, TickInputs
-from service.core.types import Measurement, Mode
 from service.runtime.telemetry_adapter import sample_from_record
 
 TCPIP_HEADER_BYTES = 52  # IPv4 20 + TCP 20 + timestamps 12, per segment

@@ -6,9 +6,9 @@ import statistics
 import time
 
 from config.settings import Settings
+from config.types import Measurement, Mode, Setpoint
 from config.vehicle import HeaveModel
 from service.core.tick import ControlCore, TickInputs
-from service.core.types import Measurement, Mode, Setpoint
 
 
 def measure(controller: str, ticks: int = 20000) -> list[float]:

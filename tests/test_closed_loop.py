@@ -12,8 +12,8 @@ from functools import cache
 import numpy as np
 import pytest
 
+from config.types import Mode
 from service.core.tick import ControlCore, TickInputs, TickOutput
-from service.core.types import Mode
 from service.offline import closed_loop, metrics
 from service.offline.closed_loop import Trace
 from sim import scenarios

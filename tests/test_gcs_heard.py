@@ -18,9 +18,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from test_runtime import FakeLink
 
 from config.load import load, with_overrides
+from config.types import Reason
 from protocol.mavlink.link import new_mavlink
 from protocol.mavlink.signing import enable_signing
-from service.core.types import Reason
 from service.runtime.app import Runtime
 
 KEY = bytes(range(7, 39))

@@ -11,9 +11,9 @@ from gcs_fakes import FakeControl, Wire
 
 from config.load import load, with_overrides
 from config.settings import Settings
+from config.types import Estimate, ReferenceState, TelemetryRecord
 from protocol.mavlink.gcs_services import GcsServices, load_parameters, signing_guard
 from service.core.profile import ProfileRunner
-from service.core.types import Estimate, ReferenceState, TelemetryRecord
 
 
 def _settings(tmp_path: Path, key: str = "") -> Settings:

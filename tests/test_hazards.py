@@ -12,8 +12,8 @@ import pytest
 
 from config.load import load, with_overrides
 from config.settings import Settings
+from config.types import Measurement, Mode, Reason, Setpoint
 from service.core.tick import ControlCore, TickInputs
-from service.core.types import Measurement, Mode, Reason, Setpoint
 from service.offline import hazards
 from sim.world import SeaFloor
 from tests.test_tick import Loop

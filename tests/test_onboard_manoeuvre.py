@@ -6,8 +6,8 @@ from test_tick import Loop, events
 
 from config.load import with_overrides
 from config.settings import Settings
+from config.types import Reason, Setpoint
 from service.core.excitation import ExcitationPlan
-from service.core.types import Reason, Setpoint
 
 
 def engaged_at(z0: float, settings: Settings | None = None,

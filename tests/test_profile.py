@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 
 from config.load import load
+from config.types import Estimate, ReferenceState, Setpoint, TelemetryRecord
 from service.core.profile import ProfileItem, ProfileRunner, RunState
 from service.core.reference import ReferenceGenerator
-from service.core.types import Estimate, ReferenceState, Setpoint, TelemetryRecord
 
 DT = 0.1
 

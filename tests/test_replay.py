@@ -11,9 +11,9 @@ import pytest
 
 from config.load import DEFAULT_CONFIG, update_file
 from config.settings import Settings
+from config.types import Measurement, Setpoint
 from service.cli import main
 from service.core.tick import ControlCore, TickInputs
-from service.core.types import Measurement, Setpoint
 from service.offline.replay import ReplayError, read_ticks, replay
 from service.runtime.ticklog import COLUMNS, row
 from sim.world import DepthSensor, Plant

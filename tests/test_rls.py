@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from config.settings import IdentificationSettings
+from config.types import Event
 from config.vehicle import HeaveModel, ThrusterCurve
 from service.core.excitation import ExcitationPlan
 from service.core.rls import OnlineIdentifier, RecursiveLeastSquares, theta_of
-from service.core.tick import Event
 from service.offline.synthetic import TrialSetup, simulate_trial
 from service.offline.trial import Trial, feed_online
 from sim.world import Disturbance
@@ -119,9 +119,9 @@ def test_tick_identifier_in_closed_loop_flags_a_buoyancy_change_and_never_adapts
     from dataclasses import replace
 
     from config.settings import Settings
+    from config.types import Measurement, Setpoint
     from service.core.rls import TickIdentifier
     from service.core.tick import ControlCore, TickInputs
-    from service.core.types import Measurement, Setpoint
     from sim.world import DepthSensor, Plant
 
     s = replace(Settings(), identification=IdentificationSettings(enabled=True))

@@ -11,10 +11,10 @@ from typing import Any
 import pytest
 
 from config.load import load, with_overrides
+from config.types import Reason
 from protocol.mavlink.link import LinkStats, new_mavlink
 from protocol.mavlink.messages import depth_to_pressure
 from protocol.mavlink.sinks import rpm_from_rc_override
-from service.core.types import Reason
 from service.runtime.app import Runtime
 
 SURFACE = 1013.25

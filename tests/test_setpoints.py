@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from gcs_fakes import FakeControl, Wire
 
+from config.types import Estimate, ReferenceState, TelemetryRecord
 from protocol.mavlink import setpoints as sp
 from protocol.mavlink.gcs_telemetry import GcsTelemetry
 from protocol.mavlink.setpoints import SetpointStream
-from service.core.types import Estimate, ReferenceState, TelemetryRecord
 
 ONLY_Z = 0b110111111011  # ignore everything but z
 

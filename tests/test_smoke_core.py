@@ -1,9 +1,9 @@
 """Closed-loop smoke test of the core on the nominal model (full suite: test_closed_loop*)."""
 
 from config.settings import Settings
+from config.types import Measurement, Mode, Setpoint
 from config.vehicle import HeaveModel
 from service.core.tick import ControlCore, TickInputs
-from service.core.types import Measurement, Mode, Setpoint
 
 
 def test_precise_controller_tracks_filtered_1m_step_within_2cm() -> None:

@@ -25,6 +25,7 @@ import pytest
 from config.load import digest, load, with_overrides
 from config.schema import ConfigError
 from config.settings import Settings
+from config.types import Measurement, Mode
 from protocol.telemetry import TelemetryPublisher
 from protocol.telemetry_schema import (
     RECORD_BUDGET_BYTES,
@@ -43,7 +44,6 @@ from protocol.zenoh_session import session_config
 from service.console.model import FleetView
 from service.console.render import braille_plot, plain, snapshot_lines
 from service.core.tick import ControlCore, TickInputs
-from service.core.types import Measurement, Mode
 from service.runtime.telemetry_adapter import sample_from_record
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -7,6 +7,7 @@ import pytest
 
 from config.load import with_overrides
 from config.settings import SafetySettings, Settings
+from config.types import Measurement, Mode, Reason, Setpoint
 from config.vehicle import HeaveModel, ThrusterCurve
 from service.core.safety import (
     AutopilotView,
@@ -16,7 +17,6 @@ from service.core.safety import (
     target_allowed,
 )
 from service.core.tick import ControlCore, TickInputs, TickOutput
-from service.core.types import Measurement, Mode, Reason, Setpoint
 
 MODEL = HeaveModel()
 

@@ -32,10 +32,10 @@ from hypothesis import strategies as st
 from tcp_proxy import TcpProxy as FuzzProxy
 
 from config.settings import MavlinkSettings, Settings
+from config.types import Measurement, Setpoint
 from protocol.mavlink import messages as mm
 from protocol.mavlink.link import new_mavlink
 from service.core.tick import ControlCore, TickInputs
-from service.core.types import Measurement, Setpoint
 
 FRAMES_PER_LINK = 50_000
 FUZZ_S = 15.0  # wall seconds the fuzz is spread over (both links at once)

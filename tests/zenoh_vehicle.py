@@ -20,11 +20,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from config.load import load, with_overrides
+from config.types import Measurement, Mode, Setpoint
 from config.vehicle import HeaveModel
 from protocol.telemetry import TelemetryPublisher
 from protocol.telemetry_schema import LINK_AUTOPILOT, LINK_DEPTH, LinkHealth
 from service.core.tick import ControlCore, TickInputs
-from service.core.types import Measurement, Mode, Setpoint
 from service.runtime.telemetry_adapter import sample_from_record
 
 TICK_S = 0.1

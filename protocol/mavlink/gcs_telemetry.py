@@ -15,7 +15,7 @@ NAMES = ("FTH_Z", "FTH_H", "FTH_R", "FTH_W", "FTH_U", "FTH_T", "FTH_DLT")
 
 
 def record_values(record: Any) -> dict[str, float]:
-    """The named values of one tick record (a `service.core.types.TelemetryRecord`)."""
+    """The named values of one tick record (a `config.types.TelemetryRecord`)."""
     est, ref = record.estimate, record.reference
     out: dict[str, float] = {}
     depth = record.depth if record.depth is not None else (est.z if est else None)

@@ -20,6 +20,7 @@ from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
+from config.types import Mode, Reason
 from protocol.telemetry_schema import (
     EventMessage,
     IdentificationMessage,
@@ -29,7 +30,6 @@ from protocol.telemetry_schema import (
     key,
     record_dict,
 )
-from service.core.types import Mode, Reason
 
 EVENTS_KEPT = 50  # delivered events kept per publisher run
 EVENTS_SHOWN = 10  # events in a snapshot, shared fairly among the runs

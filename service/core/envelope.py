@@ -34,8 +34,8 @@ import math
 from dataclasses import dataclass, field, replace
 
 from config.settings import SafetySettings
+from config.types import Estimate, Frame, Reason
 from config.vehicle import HeaveModel, ThrusterCurve
-from service.core.types import Estimate, Frame, Reason
 
 SPEED_TAU_S = 1.0  # time constant of the speed regulation used by surfacing and braking
 OVERSPEED_REARM = 0.8  # an overspeed notice re-arms below this share of the limit

@@ -20,8 +20,8 @@ import numpy.typing as npt
 from filterpy.kalman import KalmanFilter
 
 from config.settings import ObserverSettings
+from config.types import Estimate
 from config.vehicle import HeaveModel
-from service.core.types import Estimate
 
 Layout = Literal["depth", "altitude", "fused"]
 Matrix = npt.NDArray[np.float64]

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from enum import Enum
 from typing import Literal
 
-from service.core.types import Frame, Setpoint, TelemetryRecord
+from config.types import Frame, Setpoint, TelemetryRecord
 
 ON_TARGET = 1e-6  # m: the core's target is this item's value
 OFF_TARGET_TICKS = 3  # ticks with another target (or frame) in force before pausing

@@ -27,9 +27,9 @@ import numpy as np
 import numpy.typing as npt
 
 from config.settings import IdentificationSettings, Settings
+from config.types import Event, Measurement
 from config.vehicle import HeaveModel
-from service.core.tick import Event, TickOutput
-from service.core.types import Measurement
+from service.core.tick import TickOutput
 
 Vector = npt.NDArray[np.float64]
 Matrix = npt.NDArray[np.float64]

@@ -10,8 +10,8 @@ import math
 from dataclasses import dataclass
 
 from config.settings import SafetySettings
+from config.types import Estimate, Frame, Reason
 from config.vehicle import ThrusterCurve
-from service.core.types import Estimate, Frame, Reason
 
 # Reasons that, while engaged, take the thrusters to the safe state and disengage (latched).
 FAILSAFE = (Reason.DEPTH_STALE | Reason.OBSERVER_UNHEALTHY | Reason.AUTOPILOT_LOST

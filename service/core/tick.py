@@ -13,6 +13,18 @@ import math
 from dataclasses import dataclass, field
 
 from config.settings import Settings
+from config.types import (
+    Command,
+    Estimate,
+    Event,
+    Frame,
+    Measurement,
+    Mode,
+    Reason,
+    ReferenceState,
+    Setpoint,
+    TelemetryRecord,
+)
 from service.core.controllers import Controller, Feedback, make_controller
 from service.core.envelope import Directive, Envelope, View
 from service.core.excitation import Excitation, ExcitationPlan, band_refusal
@@ -26,33 +38,12 @@ from service.core.safety import (
     saturate_thrust,
     target_allowed,
 )
-from service.core.types import (
-    Command,
-    Estimate,
-    Frame,
-    Measurement,
-    Mode,
-    Reason,
-    ReferenceState,
-    Setpoint,
-    TelemetryRecord,
-)
 
 DEPTH_PLAUSIBLE = (-2.0, 11000.0)  # m: readings outside are sensor garbage
 ALTITUDE_PLAUSIBLE = (0.0, 1000.0)  # m
 NO_RETURN_FRACTION = 0.98  # altimeter readings this close to its range are no echo
 FROZEN_THRUST_FRACTION = 0.1  # thrust above this share of full scale "acts" on the depth
 AT_SURFACE_M = 0.05  # readings this shallow: a vehicle floating at the surface cannot rise
-
-
-@dataclass(frozen=True)
-class Event:
-    """Something the operator must be told (STATUSTEXT, Zenoh event, journal)."""
-
-    t: float
-    code: str  # engaged, disengaged, failsafe, mode, setpoint, fallback, observer_reset, …
-    text: str  # ≤ 50 characters fit one STATUSTEXT
-    severity: int = 6  # syslog / MAV_SEVERITY: 2 critical … 4 warning, 5 notice, 6 info
 
 
 @dataclass(frozen=True)

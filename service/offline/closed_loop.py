@@ -18,8 +18,8 @@ import numpy.typing as npt
 
 from config.load import with_overrides
 from config.settings import Settings
-from service.core.tick import ControlCore, Event, TickInputs
-from service.core.types import Measurement, Mode, Setpoint
+from config.types import Event, Measurement, Mode, Setpoint
+from service.core.tick import ControlCore, TickInputs
 from sim.scenarios import Scenario
 from sim.world import Plant, tilt_compensate
 

@@ -33,9 +33,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from config.settings import Settings
+from config.types import Frame, Measurement, Mode, Reason, Setpoint
 from service.core.safety import AutopilotView
 from service.core.tick import ControlCore, TickInputs
-from service.core.types import Frame, Measurement, Mode, Reason, Setpoint
 from sim.world import Altimeter, DepthSensor, Disturbance, Plant, SeaFloor
 
 EPISODE_S = 60.0  # default episode length (s)

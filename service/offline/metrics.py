@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from service.core.types import Reason
+from config.types import Reason
 from service.offline.closed_loop import Array, Trace
 
 DIVERGED_M = 1.0  # error to the filtered reference, in the last 20 %, that counts as lost

@@ -28,8 +28,8 @@ import numpy.typing as npt
 
 from config.load import load
 from config.settings import Settings
+from config.types import Measurement, Mode, Setpoint
 from service.core.tick import ControlCore, TickInputs
-from service.core.types import Measurement, Mode, Setpoint
 
 Vector = npt.NDArray[np.float64]
 

@@ -42,6 +42,7 @@ os.environ["MAVLINK20"] = "1"  # before any pymavlink dialect import (LIBRARIES.
 from config.load import DEFAULT_CONFIG, digest, load, with_overrides
 from config.schema import ConfigError
 from config.settings import Settings
+from config.types import Measurement, Reason
 from protocol.mavlink import messages
 from protocol.mavlink.commands import (
     MAV_CMD_PREFLIGHT_CALIBRATION,
@@ -56,7 +57,6 @@ from service.core.profile import ProfileRunner
 from service.core.rls import TickIdentifier
 from service.core.safety import AutopilotView
 from service.core.tick import ControlCore, TickInputs, TickOutput
-from service.core.types import Measurement, Reason
 from service.runtime import ticklog
 from service.runtime.inputs import (
     PILOT_FAILSAFE_PARAMS,

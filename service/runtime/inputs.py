@@ -45,10 +45,10 @@ from typing import Any
 
 from config.load import atomic_write
 from config.settings import MavlinkSettings
+from config.types import Measurement
 from protocol.mavlink import messages
 from service.core.safety import AutopilotView
 from service.core.tick import ALTITUDE_PLAUSIBLE, DEPTH_PLAUSIBLE
-from service.core.types import Measurement
 
 SURFACE_FILE = "surface.json"
 CALIBRATION_WINDOW_S = 1.0  # pressure samples averaged by a calibration

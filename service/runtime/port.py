@@ -12,11 +12,11 @@ from __future__ import annotations
 from typing import Literal, Protocol
 
 from config.settings import Settings
+from config.types import Mode, Reason, Setpoint
 from protocol.mavlink.control_port import ManoeuvreRequest, Refusal
 from service.core.excitation import ExcitationPlan, band_refusal
 from service.core.safety import AutopilotView, target_allowed
 from service.core.tick import ControlCore
-from service.core.types import Mode, Reason, Setpoint
 
 
 class Host(Protocol):

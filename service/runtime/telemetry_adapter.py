@@ -7,9 +7,9 @@ translation lives here, on the service side, and is the only place that knows bo
 
 from __future__ import annotations
 
+from config.types import TelemetryRecord
 from protocol.telemetry_schema import IdentificationMessage, LinkHealth, TelemetrySample
 from service.core.rls import OnlineEstimate
-from service.core.types import TelemetryRecord
 
 
 def sample_from_record(record: TelemetryRecord, link_health: LinkHealth) -> TelemetrySample:

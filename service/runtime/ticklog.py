@@ -30,8 +30,8 @@ from __future__ import annotations
 
 import time
 
+from config.types import Reason
 from service.core.tick import TickOutput
-from service.core.types import Reason
 
 COLUMNS = ("time_s", "depth_m", "rpm_pct", "wall_time_s", "late_s", "mode", "engaged",
            "active", "altitude_m", "z_est", "w_est", "delta_est", "z_std", "healthy",

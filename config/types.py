@@ -14,6 +14,29 @@ MeasurementKind = Literal["depth", "altitude"]
 Frame = Literal["depth", "altitude"]
 
 
+class Severity(IntEnum):
+    """MAV_SEVERITY, the syslog levels every operator text carries (STATUSTEXT, journal, Zenoh)."""
+
+    EMERGENCY = 0
+    ALERT = 1
+    CRITICAL = 2
+    ERROR = 3
+    WARNING = 4
+    NOTICE = 5
+    INFO = 6
+    DEBUG = 7
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something the operator must be told (STATUSTEXT, Zenoh event, journal)."""
+
+    t: float
+    code: str  # engaged, disengaged, failsafe, mode, setpoint, fallback, observer_reset, …
+    text: str  # ≤ 50 characters fit one STATUSTEXT
+    severity: int = Severity.INFO  # 2 critical … 4 warning, 5 notice, 6 info
+
+
 class Mode(IntEnum):
     """The Fathom mode; also HEARTBEAT.custom_mode and FTH_MODE (INTERFACES §2)."""
 
