@@ -14,7 +14,6 @@ import contextlib
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -26,6 +25,7 @@ from typing import Any
 
 os.environ["MAVLINK20"] = "1"  # before any pymavlink dialect import (LIBRARIES.md)
 
+from conftest import free_port
 from pymavlink import mavutil
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -36,13 +36,6 @@ MAV_CMD_DO_CHANGE_ALTITUDE = 186
 MAV_FRAME_LOCAL_NED, MAV_FRAME_GLOBAL_TERRAIN_ALT = 1, 10
 MAV_STATE_ACTIVE = 4
 NEUTRAL_PCT = 0.5  # |rpm %| at or below this is neutral
-
-
-def free_port() -> int:
-    """A TCP port free on loopback right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass

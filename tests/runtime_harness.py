@@ -9,7 +9,6 @@ import csv
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -20,29 +19,12 @@ from typing import Any
 
 os.environ["MAVLINK20"] = "1"
 
+from conftest import free_port, wait_for
 from pymavlink import mavutil
 
 ROOT = Path(__file__).resolve().parents[1]
 MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_GLOBAL_TERRAIN_ALT = 10
-
-
-def free_udp_port() -> int:
-    """A UDP port free right now on 127.0.0.1."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def wait_for(pred: Any, timeout: float, step: float = 0.1, what: str = "condition") -> Any:
-    """Poll `pred()` until truthy (returned) or fail after `timeout` s."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(step)
-    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
 
 
 class Proc:
@@ -72,13 +54,6 @@ class Proc:
                 self.popen.wait(timeout)
         self._fh.close()
         return self.popen.returncode
-
-
-def free_tcp_port() -> int:
-    """A TCP port free right now on 127.0.0.1 (for a server started after its client)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def start_sitl(tmp: Path, *extra: str, name: str = "sitl", port: int = 0
@@ -111,7 +86,7 @@ class Gcs:
     """A ground station on udpin:127.0.0.1:<port> (pymavlink), collecting what it hears."""
 
     def __init__(self, port: int | None = None, url: str | None = None) -> None:
-        self.port = port or free_udp_port()
+        self.port = port or free_port("udp")
         self.conn = mavutil.mavlink_connection(url or f"udpin:127.0.0.1:{self.port}",
                                                source_system=255, source_component=190)
         self.msgs: dict[str, list[tuple[float, Any]]] = defaultdict(list)

@@ -23,7 +23,8 @@ from typing import Any
 
 os.environ["MAVLINK20"] = "1"  # before any pymavlink dialect import (LIBRARIES.md)
 
-from fault_rig import MAV_FRAME_LOCAL_NED, Rig, Row, free_port
+from conftest import free_port
+from fault_rig import MAV_FRAME_LOCAL_NED, Rig, Row
 
 from protocol.mavlink.link import new_mavlink
 

@@ -6,23 +6,16 @@ from __future__ import annotations
 
 import os
 import shutil
-import socket
 import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from conftest import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.e2e
-
-
-def free_udp_port() -> int:
-    """A UDP port nobody uses right now on 127.0.0.1."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def gcs(port: int, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
@@ -50,7 +43,7 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
 
 @pytest.fixture
 def vehicle(tmp_path: Path) -> Iterator[int]:
-    port = free_udp_port()
+    port = free_port("udp")
     proc = _start(port, tmp_path)
     try:
         yield port
@@ -86,7 +79,7 @@ def test_profile_upload_show_and_a_refused_upload_keeps_the_profile(vehicle: int
 
 
 def test_an_absent_vehicle_is_a_one_line_error_with_exit_1() -> None:
-    port = free_udp_port()
+    port = free_port("udp")
     r = subprocess.run([sys.executable, "-m", "service", "gcs", "--url",
                         f"udpin:127.0.0.1:{port}", "--timeout", "1", "status"],
                        cwd=ROOT, capture_output=True, text=True, timeout=60)

@@ -17,11 +17,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from conftest import free_port
 from runtime_harness import (
     ROOT,
     Gcs,
     Proc,
-    free_udp_port,
     start_service,
     start_sitl,
     ticks,
@@ -67,7 +67,7 @@ class Rig:
 
 def _rig(tmp: Path, *sets: str) -> Rig:
     sitl, ap_port, _ = start_sitl(tmp, "--arm", "--failsafe-timeout", "0")
-    gcs_port = free_udp_port()
+    gcs_port = free_port("udp")
     state = tmp / "state"
     return Rig(tmp, sitl, ap_port, gcs_port, state,
                start_service(tmp, ap_port, gcs_port, state, NO_OVERRUN_FAILSAFE, *sets))

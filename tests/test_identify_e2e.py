@@ -6,25 +6,19 @@ autopilot reports it (SERVO_OUTPUT_RAW)."""
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from conftest import free_port
 
 from config.load import DEFAULT_CONFIG, update_file
 from config.vehicle import HeaveModel
 
 SPEED = 10.0  # SITL seconds per wall second (the SITL keeps its own fixed-step clock)
 TRIAL_S = 600.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @pytest.mark.e2e

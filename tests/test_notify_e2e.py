@@ -22,6 +22,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+from conftest import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 DEADLINE_S = 60.0
@@ -35,12 +36,6 @@ pytestmark = [
                        importlib.util.find_spec("sim.autopilot") is None,
                        reason="needs fathom run and fathom sitl"),
 ]
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:
@@ -127,7 +122,7 @@ def test_ready_watchdog_stall_reload_and_stop_over_the_notify_socket(
     state, logs = tmp_path / "state", tmp_path / "logs"
     config = tmp_path / "fathom.toml"
     base = (f'[mavlink]\nautopilot_url = "tcp:127.0.0.1:{sitl_port}"\n'
-            f'gcs_url = "udpin:127.0.0.1:{_free_udp_port()}"\n'
+            f'gcs_url = "udpin:127.0.0.1:{free_port("udp")}"\n'
             '[telemetry]\nenabled = false\n'
             '[service]\nstate_dir = ""\n')
     safety = "[safety]\nmax_depth_m = {}\n"

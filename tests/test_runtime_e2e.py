@@ -13,11 +13,11 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import free_port
 from runtime_harness import (
     MAV_FRAME_LOCAL_NED,
     Gcs,
     Proc,
-    free_tcp_port,
     sitl_command,
     start_service,
     start_sitl,
@@ -80,9 +80,9 @@ def test_depth_steps_kill_restart_reacquire(tmp_path: Path) -> None:
                  what="ACTIVE heartbeat")
 
         assert gcs.command(CHANGE_ALTITUDE, 1.5, MAV_FRAME_LOCAL_NED) == ACCEPTED
-        wait_for(lambda: _held(truth_path, 1.5), 60, 0.5, "1.5 m reached and held")
+        wait_for(lambda: _held(truth_path, 1.5), 60, step=0.5, what="1.5 m reached and held")
         assert gcs.command(CHANGE_ALTITUDE, -3.0, MAV_FRAME_GLOBAL_RELATIVE_ALT) == ACCEPTED
-        wait_for(lambda: _held(truth_path, 3.0), 60, 0.5, "3.0 m reached and held")
+        wait_for(lambda: _held(truth_path, 3.0), 60, step=0.5, what="3.0 m reached and held")
         assert any("engaged precise" in t for t in gcs.texts())
 
         # kill -9 mid-hold: nothing releases the channel; the SITL's own failsafe must
@@ -108,7 +108,7 @@ def test_depth_steps_kill_restart_reacquire(tmp_path: Path) -> None:
 
         _arm_and_engage(gcs, port)
         assert gcs.command(CHANGE_ALTITUDE, 3.0, MAV_FRAME_LOCAL_NED) == ACCEPTED
-        wait_for(lambda: _held(truth_path, 3.0), 60, 0.5, "3.0 m re-acquired")
+        wait_for(lambda: _held(truth_path, 3.0), 60, step=0.5, what="3.0 m re-acquired")
         engaged = [r for r in ticks(state)[rows_before:] if r["engaged"] == "1"]
         thrust = [float(r["thrust_n"]) for r in engaged[:30]]
         # Starts from the neutral the vehicle had; the only step allowed is the reference's
@@ -133,7 +133,7 @@ def test_autopilot_reboot_rates_requested_again(tmp_path: Path) -> None:
     try:
         # The service first (its tcp: link retries), then the SITL with the reboot fault at
         # 8 s of its own time — by then the service is connected and has asked for rates.
-        port = free_tcp_port()
+        port = free_port()
         svc = start_service(tmp_path, port, gcs.port, state)
         procs.append(svc)
         wait_for(gcs.heartbeat_191, 60, what="the service up")
@@ -142,7 +142,7 @@ def test_autopilot_reboot_rates_requested_again(tmp_path: Path) -> None:
         wait_for(lambda: any(t.startswith("ready") for t in gcs.texts()), 60,
                  what="the service ready")
         assert "rebooting" not in sitl.text(), "service too slow: ready after the fault"
-        wait_for(lambda: "booted" in sitl.text(), 60, 0.1, "the SITL reboot")
+        wait_for(lambda: "booted" in sitl.text(), 60, step=0.1, what="the SITL reboot")
         t_boot = time.time()
         wait_for(lambda: any("autopilot" in t and "rates" in t for t in gcs.texts()), 30,
                  what="the reboot STATUSTEXT")
@@ -157,7 +157,7 @@ def test_autopilot_reboot_rates_requested_again(tmp_path: Path) -> None:
             span = (max(press) - min(press)) if len(press) > 1 else 0.0
             return (len(press) - 1) / span if span > 1.0 else 0.0
 
-        rate = wait_for(sensor_rate_after_boot, 20, 0.5, "depth stream after the reboot")
+        rate = wait_for(sensor_rate_after_boot, 20, step=0.5, what="depth stream after the reboot")
         assert rate > 7.0  # 10 Hz asked; ArduSub's default after boot is 2 Hz
         assert svc.stop() == 0
     finally:

@@ -12,7 +12,6 @@ import itertools
 import json
 import math
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -21,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import free_port, wait_for
 
 from config.load import digest, load, with_overrides
 from config.schema import ConfigError
@@ -48,13 +48,6 @@ from service.runtime.telemetry_adapter import sample_from_record
 
 ROOT = Path(__file__).resolve().parent.parent
 VEHICLE = ROOT / "tests" / "zenoh_vehicle.py"
-
-
-def free_port() -> int:
-    """A TCP port nobody listens on right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _sample(t: float = 1.0, **kw: object) -> TelemetrySample:
@@ -187,15 +180,6 @@ def _read_jsonl(path: Path) -> list[dict[str, object]]:
     return out
 
 
-def _wait(pred: object, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():  # type: ignore[operator]
-            return
-        time.sleep(0.2)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
 @pytest.fixture
 def procs() -> Iterator[list[subprocess.Popen[bytes]]]:
     """Processes a test starts; all killed afterwards whatever happens."""
@@ -233,7 +217,7 @@ def test_console_receives_rate_events_status_and_follows_liveliness(
         [sys.executable, "-m", "service", "console", "--connect", f"tcp/127.0.0.1:{port}",
          "--headless", "--record", str(rec)], cwd=ROOT)
     procs.append(console)
-    _wait(lambda: sum(r["kind"] == "telemetry" for r in _read_jsonl(rec)) >= 30, 60,
+    wait_for(lambda: sum(r["kind"] == "telemetry" for r in _read_jsonl(rec)) >= 30, 60,
           "30 telemetry records")
     # the status queryable answers a second console's one-shot query
     once = subprocess.run(
@@ -247,14 +231,14 @@ def test_console_receives_rate_events_status_and_follows_liveliness(
     assert status["health"] == "ok" and status["counters"]["published"] > 0
     assert snap["state"] == "live" and snap["engaged"] is True
     _stop(v1)
-    _wait(lambda: any(r["kind"] == "alive" and r["data"] is False for r in _read_jsonl(rec)),
+    wait_for(lambda: any(r["kind"] == "alive" and r["data"] is False for r in _read_jsonl(rec)),
           60, "the liveliness token to go")
     v2 = subprocess.Popen(_vehicle(port, stats2), cwd=ROOT)
     procs.append(v2)
-    _wait(lambda: [r["data"] for r in _read_jsonl(rec) if r["kind"] == "alive"][-1] is True,
+    wait_for(lambda: [r["data"] for r in _read_jsonl(rec) if r["kind"] == "alive"][-1] is True,
           60, "the liveliness token to come back")
     n_before = sum(r["kind"] == "telemetry" for r in _read_jsonl(rec))
-    _wait(lambda: sum(r["kind"] == "telemetry" for r in _read_jsonl(rec)) > n_before + 5, 60,
+    wait_for(lambda: sum(r["kind"] == "telemetry" for r in _read_jsonl(rec)) > n_before + 5, 60,
           "telemetry after the restart")
     _stop(v2)
     time.sleep(1.0)

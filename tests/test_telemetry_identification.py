@@ -18,8 +18,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import free_port
 from runtime_harness import ROOT, Gcs, sitl_command, start_service, start_sitl, wait_for
-from test_telemetry import _read_jsonl, _sample, free_port
+from test_telemetry import _read_jsonl, _sample
 
 from config.load import with_overrides
 from config.settings import Settings

@@ -14,8 +14,8 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import free_port
 from runtime_harness import ROOT, Gcs, sitl_command, start_service, start_sitl, wait_for
-from test_telemetry import free_port
 
 
 @pytest.mark.e2e

@@ -22,8 +22,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from conftest import free_port
 from runtime_harness import ROOT, wait_for
-from test_telemetry import _sample, free_port
+from test_telemetry import _sample
 
 from config.load import with_overrides
 from config.settings import Settings

@@ -26,7 +26,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from fault_rig import MAV_FRAME_LOCAL_NED, MAV_STATE_ACTIVE, Rig, Row, free_port
+from conftest import free_port
+from fault_rig import MAV_FRAME_LOCAL_NED, MAV_STATE_ACTIVE, Rig, Row
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from tcp_proxy import TcpProxy as FuzzProxy
