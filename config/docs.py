@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import math
 import sys
 
 from config.schema import iter_fields
@@ -41,6 +43,26 @@ def _allowed(meta: dict[str, object], hint: object) -> str:
     return "list of strings"
 
 
+def toml_literal(value: object) -> str:
+    """`value` written as TOML, so a default copied from the page into a config file loads
+    back to the same value (a bool is `true`, not the string `"true"`)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)  # a TOML basic string for these texts
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(toml_literal(v) for v in value) + "]"
+    raise TypeError(f"no TOML literal for {value!r}")
+
+
 def render() -> str:
     """The whole reference page as Markdown."""
     out = [HEADER]
@@ -55,13 +77,10 @@ def render() -> str:
         value: object = defaults
         for part in path.split("."):
             value = getattr(value, part)
-        shown = list(value) if isinstance(value, tuple) else value
-        if isinstance(shown, bool):
-            shown = str(shown).lower()
         meta = dict(field.metadata)
         unit = meta.get("unit", "")
-        out.append(f"| `{key}` | `{shown!r}` | {_allowed(meta, hint)} | {unit} | "
-                   f"{meta.get('doc', '')} |".replace("`'", "`\"").replace("'`", "\"`"))
+        out.append(f"| `{key}` | `{toml_literal(value)}` | {_allowed(meta, hint)} | {unit} | "
+                   f"{meta.get('doc', '')} |")
     out += [RULES_HEADER, rules_markdown()]
     return "\n".join(out) + "\n"
 
