@@ -6,6 +6,7 @@ from typing import Any
 
 from gcs_fakes import FakeControl, Wire
 
+from config.types import Severity
 from protocol.mavlink import mission as m
 from protocol.mavlink.mission import MissionServer
 from service.core.profile import ProfileRunner, RunState
@@ -246,7 +247,7 @@ def test_an_item_gets_the_bounds_the_same_target_commanded_gets() -> None:
     assert ack.get_type() == "MISSION_ACK" and ack.type == m.MAV_MISSION_INVALID_PARAM7
     assert runner.items == before
     text, severity = control.texts[-1]
-    assert severity == m.MAV_SEVERITY_WARNING
+    assert severity == Severity.WARNING
     assert text.startswith("upload refused: item 2: altitude 3.4e+38 m")
     assert f"{MAX_ALTITUDE_M:g} m" in text
     safety = control.current.safety

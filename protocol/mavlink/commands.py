@@ -22,33 +22,32 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from config.types import Severity
 from protocol.mavlink.control_port import ManoeuvreRequest, Refusal, VehicleControl
+from protocol.mavlink.dialect import (
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_CHANGE_ALTITUDE,
+    MAV_CMD_DO_SET_MODE,
+    MAV_CMD_USER_1,
+    MAV_FRAME_GLOBAL,
+    MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    MAV_FRAME_LOCAL_NED,
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_DENIED,
+    MAV_RESULT_FAILED,
+    MAV_RESULT_TEMPORARILY_REJECTED,
+    MAV_RESULT_UNSUPPORTED,
+)
 
 log = logging.getLogger("fathom.commands")
 
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_DO_CHANGE_ALTITUDE = 186
-MAV_CMD_PREFLIGHT_CALIBRATION = 241
-MAV_CMD_MISSION_START = 300
-MAV_CMD_DO_PAUSE_CONTINUE = 193
-MAV_CMD_USER_1 = 31010  # Fathom: the identification manoeuvre (docs/ground-station.md)
 
-MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_TEMPORARILY_REJECTED = 1
-MAV_RESULT_DENIED = 2
-MAV_RESULT_UNSUPPORTED = 3
-MAV_RESULT_FAILED = 4
 RESULTS = {"denied": MAV_RESULT_DENIED, "temporarily_rejected": MAV_RESULT_TEMPORARILY_REJECTED,
            "failed": MAV_RESULT_FAILED, "unsupported": MAV_RESULT_UNSUPPORTED}
 
-MAV_FRAME_GLOBAL = 0
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
-MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-MAV_FRAME_GLOBAL_TERRAIN_ALT = 10
-MAV_FRAME_GLOBAL_TERRAIN_ALT_INT = 11
-MAV_SEVERITY_WARNING = 4
 
 MODES = (0, 1, 2, 3)  # Fathom custom modes (INTERFACES §2)
 
@@ -156,7 +155,7 @@ class CommandService:
             if said is None or now - said >= UNSUPPORTED_REPEAT_S:
                 self._unsupported_said[req.command] = now
                 self.control.status_text(f"command {req.command} unsupported",
-                                         MAV_SEVERITY_WARNING)
+                                         Severity.WARNING)
             return MAV_RESULT_UNSUPPORTED
         try:
             refusal = handler(req)
@@ -167,7 +166,7 @@ class CommandService:
             self.counts["accepted"] += 1
             return MAV_RESULT_ACCEPTED
         self.counts["failed" if refusal.kind == "failed" else "refused"] += 1
-        self.control.status_text(refusal.text[:50], MAV_SEVERITY_WARNING)
+        self.control.status_text(refusal.text[:50], Severity.WARNING)
         return RESULTS[refusal.kind]
 
     # -- the built-in commands -------------------------------------------------------------

@@ -13,6 +13,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from config.settings import Settings
+from config.types import Severity
 from protocol.mavlink.control_port import Refusal, VehicleControl
 from protocol.mavlink.gcs_telemetry import GcsTelemetry
 from protocol.mavlink.mission import MissionServer, ProfileControl
@@ -21,7 +22,6 @@ from protocol.mavlink.setpoints import SetpointStream
 from protocol.mavlink.signing import SigningGuard, key_file_is_private, load_key
 
 log = logging.getLogger("fathom.gcs")
-MAV_SEVERITY_WARNING = 4
 
 
 def signing_guard(settings: Settings) -> SigningGuard | None:
@@ -87,7 +87,7 @@ class GcsServices:
         if self.guard is not None:
             notice = self.guard.report(now)
             if notice is not None:
-                self._control.status_text(notice, MAV_SEVERITY_WARNING)
+                self._control.status_text(notice, Severity.WARNING)
         self.telemetry.rate_hz = self._control.settings().mavlink.telemetry_hz
         self.mission.poll(now)
         self.setpoints.poll(now)

@@ -32,9 +32,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-os.environ["MAVLINK20"] = "1"  # before any pymavlink dialect import (LIBRARIES.md)
-
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from protocol.mavlink.dialect import mavlink2
 
 log = logging.getLogger("fathom.link")
 

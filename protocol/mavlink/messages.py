@@ -10,14 +10,10 @@ the floor comes from a downward `DISTANCE_SENSOR` (orientation 25, cm), tilt-com
 from __future__ import annotations
 
 import math
-import os
 from typing import Any
 
-os.environ["MAVLINK20"] = "1"  # before any pymavlink dialect import (LIBRARIES.md)
-
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
-
 from config.settings import MavlinkSettings
+from protocol.mavlink.dialect import mavlink2
 
 ORIENTATION_DOWN = mavlink2.MAV_SENSOR_ROTATION_PITCH_270  # 25: a downward rangefinder
 NO_RETURN_FRACTION = 0.98  # a range this close to max_distance is the sounder's "no echo"

@@ -18,37 +18,36 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, Protocol
 
+from config.types import Severity
 from protocol.mavlink.control_port import Refusal, VehicleControl
+from protocol.mavlink.dialect import (
+    MAV_CMD_DO_PAUSE_CONTINUE,
+    MAV_CMD_DO_SET_MISSION_CURRENT,
+    MAV_CMD_MISSION_START,
+    MAV_CMD_NAV_LOITER_TIME,
+    MAV_CMD_NAV_WAYPOINT,
+    MAV_FRAME_GLOBAL,
+    MAV_FRAME_GLOBAL_INT,
+    MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    MAV_FRAME_LOCAL_NED,
+    MAV_MISSION_ACCEPTED,
+    MAV_MISSION_DENIED,
+    MAV_MISSION_ERROR,
+    MAV_MISSION_INVALID_PARAM1,
+    MAV_MISSION_INVALID_PARAM7,
+    MAV_MISSION_INVALID_SEQUENCE,
+    MAV_MISSION_OPERATION_CANCELLED,
+    MAV_MISSION_TYPE_MISSION,
+    MAV_MISSION_UNSUPPORTED,
+    MAV_MISSION_UNSUPPORTED_FRAME,
+)
 
-MAV_MISSION_TYPE_MISSION = 0
-MAV_MISSION_ACCEPTED = 0
-MAV_MISSION_ERROR = 1
-MAV_MISSION_UNSUPPORTED_FRAME = 2
-MAV_MISSION_UNSUPPORTED = 3
-MAV_MISSION_INVALID_PARAM1 = 6
-MAV_MISSION_INVALID_PARAM7 = 12
-MAV_MISSION_INVALID_SEQUENCE = 13
-MAV_MISSION_DENIED = 14
-MAV_MISSION_OPERATION_CANCELLED = 15
-
-MAV_CMD_NAV_WAYPOINT = 16
-MAV_CMD_NAV_LOITER_TIME = 19
-MAV_CMD_DO_PAUSE_CONTINUE = 193
-MAV_CMD_DO_SET_MISSION_CURRENT = 224
-MAV_CMD_MISSION_START = 300
-
-MAV_FRAME_GLOBAL = 0
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
-MAV_FRAME_GLOBAL_INT = 5
-MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-MAV_FRAME_GLOBAL_TERRAIN_ALT = 10
-MAV_FRAME_GLOBAL_TERRAIN_ALT_INT = 11
 HOME_FRAMES = (MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT)
 ITEM_COMMANDS = (MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LOITER_TIME)
 
-MAV_SEVERITY_WARNING = 4
-MAV_SEVERITY_INFO = 6
 
 ITEM_TIMEOUT_S = 1.5  # wait this long for a requested item before asking again
 ITEM_RETRIES = 4  # requests per item before the upload is abandoned
@@ -186,7 +185,7 @@ class MissionServer:
     def _ack(self, sysid: int, compid: int, result: int, mission_type: int = 0) -> None:
         self.send(self.mav.mission_ack_encode(sysid, compid, result, mission_type))
 
-    def _say(self, text: str, severity: int = MAV_SEVERITY_WARNING) -> None:
+    def _say(self, text: str, severity: int = Severity.WARNING) -> None:
         self.control.status_text(text, severity)  # a longer text goes out in chunks
 
     def _request(self, up: _Upload, now: float) -> None:
@@ -283,7 +282,7 @@ class MissionServer:
         self._reached_sent = 0
         self._last_current = None
         self._ack(up.sysid, up.compid, MAV_MISSION_ACCEPTED)
-        self._say(f"profile of {len(items)} items loaded", MAV_SEVERITY_INFO)
+        self._say(f"profile of {len(items)} items loaded", Severity.INFO)
 
     def _request_list(self, msg: Any, now: float) -> None:
         if not self._type_ok(msg):
@@ -325,7 +324,7 @@ class MissionServer:
         self.profile.load(())
         self._reached_sent = 0
         self._ack(msg.get_srcSystem(), msg.get_srcComponent(), MAV_MISSION_ACCEPTED)
-        self._say("profile cleared", MAV_SEVERITY_INFO)
+        self._say("profile cleared", Severity.INFO)
 
     def _set_current(self, msg: Any, now: float) -> None:
         index = max(msg.seq - self.offset, 0)
@@ -348,7 +347,7 @@ class MissionServer:
             why = self.profile.start(first)
             if why is None:
                 self._reached_sent = 0
-                self._say("profile started", MAV_SEVERITY_INFO)
+                self._say("profile started", Severity.INFO)
         elif command == MAV_CMD_DO_PAUSE_CONTINUE:
             p1 = params[0] if params else math.nan
             if p1 == 0:
@@ -360,7 +359,7 @@ class MissionServer:
             else:
                 return Refusal("denied", "pause/continue: param1 must be 0 or 1")
             if why is None:
-                self._say(text, MAV_SEVERITY_INFO)
+                self._say(text, Severity.INFO)
         elif command == MAV_CMD_DO_SET_MISSION_CURRENT:
             p1 = params[0] if params else math.nan
             if not math.isfinite(p1) or p1 < 0 or p1 != int(p1):
@@ -397,11 +396,11 @@ class MissionServer:
         prog = self.profile.progress()
         for index in prog.reached[self._reached_sent:]:
             self.send(self.mav.mission_item_reached_encode(self.offset + index))
-            self._say(f"profile item {self.offset + index} reached", MAV_SEVERITY_INFO)
+            self._say(f"profile item {self.offset + index} reached", Severity.INFO)
         self._reached_sent = len(prog.reached)
         if prog.state.value == "done" and self._last_current is not None \
                 and self._last_current[1] != "done":
-            self._say(f"profile complete: {prog.total} items", MAV_SEVERITY_INFO)
+            self._say(f"profile complete: {prog.total} items", Severity.INFO)
         note = getattr(prog, "note", "")
         if note and note != self._last_note:
             self._say(f"profile paused at item {self.offset + prog.current}: {note}")

@@ -31,13 +31,12 @@ from typing import Any
 from config.load import atomic_write, with_overrides
 from config.schema import ConfigError, validate_value
 from config.settings import ConflictError, Settings
+from config.types import Severity
 from protocol.mavlink.control_port import VehicleControl
+from protocol.mavlink.dialect import MAV_PARAM_TYPE_REAL32
 
 log = logging.getLogger("fathom.params")
 
-MAV_PARAM_TYPE_REAL32 = 9
-MAV_SEVERITY_WARNING = 4
-MAV_SEVERITY_NOTICE = 5
 NAME_LEN = 16
 FILE_VERSION = 1
 MODE_CHOICES = ("simple", "precise", "altitude")  # FTH_MODE 1, 2, 3 (Mode values)
@@ -383,18 +382,18 @@ class ParamService:
                 self._send_value(msg.param_index)
             else:
                 self.control.status_text(f"param index {msg.param_index} out of range",
-                                         MAV_SEVERITY_WARNING)
+                                         Severity.WARNING)
             return
         name = _name(msg.param_id)
         p = BY_NAME.get(name)
         if p is None:
-            self.control.status_text(f"unknown parameter {name}"[:50], MAV_SEVERITY_WARNING)
+            self.control.status_text(f"unknown parameter {name}"[:50], Severity.WARNING)
             return
         self._send_value(PARAMS.index(p))
 
     def _refuse(self, text: str, index: int | None) -> None:
         self.refused += 1
-        self.control.status_text(text[:50], MAV_SEVERITY_WARNING)
+        self.control.status_text(text[:50], Severity.WARNING)
         if index is not None:
             self._send_value(index)
 
@@ -462,7 +461,7 @@ class ParamService:
             return
         self.persisted = s.table
         self.accepted += 1
-        self.control.status_text(f"{name} = {param_value(new, p):g}"[:50], MAV_SEVERITY_NOTICE)
+        self.control.status_text(f"{name} = {param_value(new, p):g}"[:50], Severity.NOTICE)
         self._send_value(s.index)
         self._next()
 
@@ -478,7 +477,7 @@ class ParamService:
     def _restored(self, why: str | None) -> None:
         if why is not None:  # the file now holds a set the vehicle refused: say so
             self.control.status_text(f"params file not restored: {why}"[:50],
-                                     MAV_SEVERITY_WARNING)
+                                     Severity.WARNING)
         self._next()
 
 

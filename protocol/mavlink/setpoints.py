@@ -11,16 +11,20 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from config.types import Severity
 from protocol.mavlink.control_port import VehicleControl
+from protocol.mavlink.dialect import (
+    MAV_FRAME_LOCAL_NED,
+    POSITION_TARGET_TYPEMASK_AZ_IGNORE,
+    POSITION_TARGET_TYPEMASK_FORCE_SET,
+    POSITION_TARGET_TYPEMASK_VZ_IGNORE,
+    POSITION_TARGET_TYPEMASK_Z_IGNORE,
+)
 
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_LOCAL_OFFSET_NED = 7  # not taken: guidance sends absolute depths
-IGNORE_Z = 1 << 2
-IGNORE_VZ = 1 << 5
-IGNORE_AZ = 1 << 8
-FORCE_SET = 1 << 9  # afz would be a force, not an acceleration: not taken as feed-forward
-MAV_SEVERITY_WARNING = 4
-MAV_SEVERITY_INFO = 6
+IGNORE_Z = POSITION_TARGET_TYPEMASK_Z_IGNORE
+IGNORE_VZ = POSITION_TARGET_TYPEMASK_VZ_IGNORE
+IGNORE_AZ = POSITION_TARGET_TYPEMASK_AZ_IGNORE
+FORCE_SET = POSITION_TARGET_TYPEMASK_FORCE_SET  # afz would be a force: not a feed-forward
 REFUSAL_REPEAT_S = 5.0  # the same refusal is said at most this often (streams run at 10 Hz+)
 
 
@@ -40,7 +44,7 @@ class SetpointStream:
     def _say_limited(self, text: str, now: float) -> None:
         if now - self._said.get(text, -math.inf) >= REFUSAL_REPEAT_S:
             self._said[text] = now
-            self.control.status_text(text[:50], MAV_SEVERITY_WARNING)
+            self.control.status_text(text[:50], Severity.WARNING)
 
     def handle(self, msg: Any, now: float) -> bool:
         """Take one SET_POSITION_TARGET_LOCAL_NED for us; True when it was one."""
@@ -69,7 +73,7 @@ class SetpointStream:
         self.last_z, self.last_t = float(msg.z), now
         if self.stale:
             self.stale = False
-            self.control.status_text("setpoint stream resumed", MAV_SEVERITY_INFO)
+            self.control.status_text("setpoint stream resumed", Severity.INFO)
         return True
 
     def poll(self, now: float) -> None:
@@ -81,4 +85,4 @@ class SetpointStream:
         self.stale = True
         self.control.set_target("depth", self.last_z)
         self.control.status_text(f"setpoint stream stale: holding {self.last_z:.2f} m",
-                                 MAV_SEVERITY_WARNING)
+                                 Severity.WARNING)

@@ -18,14 +18,10 @@ ArduSub takes both only from its GCS system id, so each message is sent with
 from __future__ import annotations
 
 import math
-import os
 from typing import Any, Protocol
 
-os.environ["MAVLINK20"] = "1"  # before any pymavlink dialect import (LIBRARIES.md)
-
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
-
 from config.settings import MavlinkSettings
+from protocol.mavlink.dialect import mavlink2
 
 UINT16_MAX = 65535          # RC override: leave the channel untouched (channels 1–8)
 RELEASE_EXT = 65534         # RC override: release channels 9–18 (0 means untouched there)
