@@ -10,8 +10,34 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from functools import cached_property
+from typing import TypeVar
+
+import numpy as np
+import numpy.typing as npt
 
 from config.schema import num
+
+Speed = TypeVar("Speed", float, npt.NDArray[np.float64])  # one vehicle, or many at once
+
+
+def heave_rk4_step(alpha: float, beta: float, z: Speed, w: Speed, h: float, f0: Speed,
+                   f_half: Speed, f1: Speed) -> tuple[Speed, Speed]:
+    """One RK4 step h of z¨ = α ż + β ż|ż| + f: the one heave integrator of the project.
+
+    `f` is the rest of the acceleration (γ (T + F) + δ) at the stage times 0, h/2 and h, so a
+    lagged thrust is sampled at its stages and a constant one passes the same value thrice.
+    Works on floats (the world) and on numpy arrays of many vehicles (the identification's
+    simulator) alike; returns (z, ż) after the step.
+    """
+    a1 = alpha * w + beta * w * abs(w) + f0
+    w2 = w + 0.5 * h * a1
+    a2 = alpha * w2 + beta * w2 * abs(w2) + f_half
+    w3 = w + 0.5 * h * a2
+    a3 = alpha * w3 + beta * w3 * abs(w3) + f_half
+    w4 = w + h * a3
+    a4 = alpha * w4 + beta * w4 * abs(w4) + f1
+    return (z + h * (w + 2.0 * w2 + 2.0 * w3 + w4) / 6.0,
+            w + h * (a1 + 2.0 * a2 + 2.0 * a3 + a4) / 6.0)
 
 
 @dataclass(frozen=True)

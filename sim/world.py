@@ -17,7 +17,7 @@ from typing import Generic, Literal, TypeVar
 
 import numpy as np
 
-from config.vehicle import HeaveModel, ThrusterCurve
+from config.vehicle import HeaveModel, ThrusterCurve, heave_rk4_step
 
 MAX_STEP_S = 0.01  # the plant integrates with RK4 at ≥ 100 Hz whatever step the caller asks
 FloorKind = Literal["flat", "steps", "slope", "rough"]
@@ -214,15 +214,7 @@ class Plant:
             else:
                 thr = tc
                 k1 = k2 = k4 = k + g * tc
-            a1 = a * w + b * w * abs(w) + k1
-            w2 = w + 0.5 * h * a1
-            a2 = a * w2 + b * w2 * abs(w2) + k2
-            w3 = w + 0.5 * h * a2
-            a3 = a * w3 + b * w3 * abs(w3) + k2
-            w4 = w + h * a3
-            a4 = a * w4 + b * w4 * abs(w4) + k4
-            z += h * (w + 2.0 * w2 + 2.0 * w3 + w4) / 6.0
-            w += h * (a1 + 2.0 * a2 + 2.0 * a3 + a4) / 6.0
+            z, w = heave_rk4_step(a, b, z, w, h, k1, k2, k4)
             if z <= 0.0:  # the surface: the vehicle floats there
                 z = 0.0
                 w = max(w, 0.0)

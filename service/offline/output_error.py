@@ -22,6 +22,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import least_squares as nonlinear_least_squares
 
+from config.vehicle import heave_rk4_step
+
 Vector = npt.NDArray[np.float64]
 Matrix = npt.NDArray[np.float64]
 
@@ -110,25 +112,14 @@ def simulate_windows(theta: Vector, z0: Vector, w0: Vector, thrust: Matrix,
     out = np.empty((s, n))
     z, w = z0.astype(float), w0.astype(float)
     h = step / SUBSTEPS
-
-    def acc(v: Vector, force: Vector) -> Vector:
-        return a * v + b * v * np.abs(v) + force
-
     for k in range(n):
         out[:, k] = z
         for i in range(SUBSTEPS):
             force = g * thrust[:, k, i] + d
-            k1 = acc(w, force)
-            w2 = w + 0.5 * h * k1
-            k2 = acc(w2, force)
-            w3 = w + 0.5 * h * k2
-            k3 = acc(w3, force)
-            w4 = w + h * k3
-            k4 = acc(w4, force)
-            z = z + h * (w + 2.0 * w2 + 2.0 * w3 + w4) / 6.0
+            z, w = heave_rk4_step(a, b, z, w, h, force, force, force)
             # a trial θ of the optimiser can make explicit RK4 unstable (drag ≫ 1/h): bound
             # the speed so the step costs a large residual, not an overflow
-            w = np.clip(w + h * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0, -SPEED_CLIP, SPEED_CLIP)
+            w = np.clip(w, -SPEED_CLIP, SPEED_CLIP)
     return out
 
 

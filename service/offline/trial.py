@@ -17,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.signal import savgol_filter
 
-from config.vehicle import HeaveModel, ThrusterCurve
+from config.vehicle import HeaveModel, ThrusterCurve, heave_rk4_step
 from service.core.rls import (
     SYMBOLS,
     Fit,
@@ -335,14 +335,9 @@ def simulate(model: HeaveModel, grid: Vector, thrust: Vector, z0: float, w0: flo
     h = step / substeps
     for i in range(grid.size):
         out[i] = z
-        f = float(thrust[i])
+        f = model.gamma * float(thrust[i]) + model.delta
         for _ in range(substeps):
-            k1 = model.acceleration(w, f)
-            k2 = model.acceleration(w + 0.5 * h * k1, f)
-            k3 = model.acceleration(w + 0.5 * h * k2, f)
-            k4 = model.acceleration(w + h * k3, f)
-            z += h * (w + (w + 0.5 * h * k1) * 2 + (w + 0.5 * h * k2) * 2 + (w + h * k3)) / 6
-            w += h * (k1 + 2 * k2 + 2 * k3 + k4) / 6
+            z, w = heave_rk4_step(model.alpha, model.beta, z, w, h, f, f, f)
             if z < 0.0:
                 z, w = 0.0, max(w, 0.0)
     return out
