@@ -30,7 +30,6 @@ import asyncio
 import contextlib
 import csv
 import math
-import os
 import signal
 import sys
 from dataclasses import dataclass, replace
@@ -38,13 +37,10 @@ from typing import IO, Any
 
 import numpy as np
 
-os.environ["MAVLINK20"] = "1"  # before any pymavlink dialect import (LIBRARIES.md)
-
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
-
 from config.load import load, with_overrides
 from config.schema import ConfigError
 from config.settings import Settings
+from protocol.mavlink.dialect import mavlink2
 from protocol.mavlink.link import new_mavlink, open_link, parse_url
 from protocol.mavlink.messages import STANDARD_SURFACE_HPA, depth_to_pressure
 from protocol.mavlink.sinks import rpm_from_manual_control, rpm_from_rc_override
@@ -62,7 +58,7 @@ PWM_NEUTRAL, PWM_SPAN = 1500, 400          # ArduSub RC3: 1100..1900 µs
 MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 7: "CIRCLE",
          9: "SURFACE", 16: "POSHOLD", 19: "MANUAL", 20: "MOTOR_DETECT", 21: "SURFTRAK"}
 PILOT_MODES = {0, 1, 19}                   # modes where pilot throttle drives the thrusters
-MANUAL = 19
+MANUAL = mavlink2.SUB_MODE_MANUAL
 BASE_MODE = (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
              | mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)  # 81, as ArduSub reports
 VERSION_TEXT = "ArduSub V4.5.7 (fathom-sitl)"

@@ -19,7 +19,6 @@ import argparse
 import asyncio
 import contextlib
 import math
-import os
 import signal
 import sys
 import time
@@ -27,12 +26,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-os.environ["MAVLINK20"] = "1"  # before any pymavlink dialect import (LIBRARIES.md)
-
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
-
 from config.schema import ConfigError
 from config.settings import Settings
+from protocol.mavlink.dialect import mavlink2
 from protocol.mavlink.link import Link, open_link
 from protocol.mavlink.messages import (
     DEPTH_MESSAGES,
