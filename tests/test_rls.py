@@ -9,7 +9,9 @@ from config.settings import IdentificationSettings
 from config.types import Event
 from config.vehicle import HeaveModel, ThrusterCurve
 from service.core.excitation import ExcitationPlan
-from service.core.rls import OnlineIdentifier, RecursiveLeastSquares, theta_of
+from service.core.ident.online import OnlineIdentifier
+from service.core.ident.regression import theta_of
+from service.core.ident.rls import RecursiveLeastSquares
 from service.offline.synthetic import TrialSetup, simulate_trial
 from service.offline.trial import Trial, feed_online
 from sim.world import Disturbance
@@ -120,7 +122,7 @@ def test_tick_identifier_in_closed_loop_flags_a_buoyancy_change_and_never_adapts
 
     from config.settings import Settings
     from config.types import Measurement, Setpoint
-    from service.core.rls import TickIdentifier
+    from service.core.ident.online import TickIdentifier
     from service.core.tick import ControlCore, TickInputs
     from sim.world import DepthSensor, Plant
 
