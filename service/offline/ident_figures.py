@@ -15,7 +15,7 @@ from config.settings import IdentificationSettings
 from config.vehicle import HeaveModel, ThrusterCurve
 from service.core.excitation import ExcitationPlan
 from service.core.rls import PARAMS, SYMBOLS, OnlineIdentifier, theta_of
-from service.offline.identify import plot as plot_fit
+from service.offline.plots import plot_identification, plot_rls
 from service.offline.synthetic import TrialSetup, simulate_trial
 from service.offline.trial import Options, feed_online, identify_trial
 from sim.world import Disturbance
@@ -43,9 +43,6 @@ def accuracy_table(seeds: int = 8, duration_s: float = 600.0, noise_m: float = 0
 
 def rls_figure(path: Path) -> str:
     """Online estimates (±2σ) against the truth, with a buoyancy change at 400 s."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     shift_n, shift_t = 3.0, 400.0
     tr = simulate_trial(TrialSetup(model=TRUE, plan=ExcitationPlan(duration_s=800.0),
                                    disturbance=Disturbance(bias_n=shift_n, bias_t=shift_t),
@@ -63,26 +60,11 @@ def rls_figure(path: Path) -> str:
             sd.append(up.estimate.stderr)
     t_arr, th_arr, sd_arr = np.array(ts), np.array(th), np.array(sd)
     truth = theta_of(TRUE)
-    fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
-    for i, ax in enumerate(axes):
-        ax.fill_between(t_arr, th_arr[:, i] - 2 * sd_arr[:, i], th_arr[:, i] + 2 * sd_arr[:, i],
-                        color="C0", alpha=0.2, lw=0)
-        ax.plot(t_arr, th_arr[:, i], color="C0", lw=1, label="RLS estimate ± 2σ")
-        true_i = np.full(t_arr.size, truth[i])
-        if i == 3:
-            true_i[t_arr >= shift_t] += TRUE.gamma * shift_n
-        ax.plot(t_arr, true_i, color="k", lw=1, ls="--", label="plant")
-        ax.axhline(truth[i], color="C3", lw=0.8, ls=":", label="configured")
-        ax.set_ylabel(f"{SYMBOLS[i]}")
-        for e in events:
-            ax.axvline(e.t, color="C1", lw=1)
-    axes[0].legend(loc="upper right", fontsize=8, ncol=3)
-    axes[-1].set_xlabel("time (s)")
-    fig.suptitle("online RLS (λ = 0.998, 5 Hz rows) on a PRBS trial: configured = plant "
-                 "until +3 N of weight at 400 s; orange: the drift event", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    plant = np.tile(truth, (t_arr.size, 1))
+    plant[t_arr >= shift_t, 3] += TRUE.gamma * shift_n
+    plot_rls(t_arr, th_arr, sd_arr, truth, plant, SYMBOLS, [e.t for e in events], path,
+             "online RLS (λ = 0.998, 5 Hz rows) on a PRBS trial: configured = plant "
+             "until +3 N of weight at 400 s; orange: the drift event")
     return "; ".join(f"{e.t:.0f} s {e.code}: {e.text}" for e in events)
 
 
@@ -125,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     ident = identify_trial(tr, CURVE, Options())
     cost = time.perf_counter() - t0
-    plot_fit(ident, 30.0, str(outdir / "ident-fit.png"))
+    plot_identification(ident, 30.0, outdir / "ident-fit.png")
     fit = ident.fit
     print("simulated 10 min trial:", ", ".join(
         f"{p}={fit.theta[i]:.5g}±{fit.stderr[i]:.2g} (true {theta_of(TRUE)[i]:.5g})"

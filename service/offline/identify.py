@@ -16,8 +16,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from config.load import load, update_file, with_overrides
 from config.schema import ConfigError
 from config.settings import Settings
@@ -25,7 +23,8 @@ from config.vehicle import HeaveModel
 from protocol.mavlink.commands import MANOEUVRE_DEFAULTS
 from service.core.rls import PARAMS, SYMBOLS, Fit, model_of
 from service.offline.logs import THRUST_SOURCES, LogError, TlogOptions, read_log
-from service.offline.trial import Identification, Options, identify_trial, simulate
+from service.offline.plots import plot_identification
+from service.offline.trial import Identification, Options, identify_trial
 
 UNITS = ("1/s", "1/m", "1/kg", "m/s²")
 # the manoeuvre's defaults are the wire's (MAV_CMD_USER_1 with zeros flies the same run)
@@ -185,44 +184,6 @@ def report(ident: Identification, configured: HeaveModel, source: str) -> str:
     return "\n".join(lines)
 
 
-def plot(ident: Identification, mass: float, path: str, title: str = "") -> None:
-    """Measured vs modelled acceleration, and a free run of the model vs the measured depth."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    model = ident.fit.model(mass)
-    fig, axes = plt.subplots(3, 1, figsize=(11, 9), sharex=True)
-    ax = axes[0]
-    ax.plot(ident.row_t, ident.accel, ".", ms=2, color="0.5", label="measured z¨ (SG)")
-    ax.plot(ident.row_t, ident.modelled_accel(), lw=1, color="C0", label="identified model")
-    ax.set_ylabel("z¨ (m/s²)")
-    ax.legend(loc="upper right", fontsize=8)
-    ax = axes[1]
-    for k, (a, b) in enumerate(ident.segments):
-        z = ident.depth[a:b]
-        if b - a < 2:
-            continue
-        w0 = float(np.gradient(z[:5], ident.step).mean()) if z.size >= 5 else 0.0
-        zs = simulate(model, ident.grid[a:b], ident.thrust[a:b], float(z[0]), w0)
-        ax.plot(ident.grid[a:b], z, color="0.4", lw=1, label="measured" if k == 0 else None)
-        ax.plot(ident.grid[a:b], zs, color="C1", lw=1,
-                label="free-run simulation" if k == 0 else None)
-    ax.invert_yaxis()
-    ax.set_ylabel("depth (m)")
-    ax.legend(loc="upper right", fontsize=8)
-    ax = axes[2]
-    ax.plot(ident.grid, ident.thrust, color="C2", lw=1)
-    ax.set_ylabel("thrust (N)")
-    ax.set_xlabel("time (s)")
-    th, se = ident.fit.theta, ident.fit.stderr
-    fig.suptitle(title or (f"α={th[0]:.4g}±{se[0]:.2g}  β={th[1]:.4g}±{se[1]:.2g}  "
-                           f"γ={th[2]:.4g}±{se[2]:.2g}  δ={th[3]:.4g}±{se[3]:.2g}"), fontsize=10)
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
 def write_model(path: str, model: HeaveModel) -> None:
     """Put the identified model into `[vehicle.model]` of a config file (atomic, validated)."""
     update_file(path, {f"vehicle.model.{name}": float(getattr(model, name))
@@ -260,7 +221,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(table, indent=2) + "\n", encoding="utf-8")
     if args.plot:
-        plot(ident, configured.mass, args.plot)
+        plot_identification(ident, configured.mass, args.plot)
         print(f"plot: {args.plot}")
     if args.write_config:
         model = model_of(ident.fit.theta, configured.mass)

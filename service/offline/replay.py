@@ -30,6 +30,7 @@ from config.load import load
 from config.settings import Settings
 from config.types import Measurement, Mode, Setpoint
 from service.core.tick import ControlCore, TickInputs
+from service.offline.plots import plot_replay
 
 Vector = npt.NDArray[np.float64]
 
@@ -207,40 +208,6 @@ def replay(rows: list[TickRow], settings: Settings) -> Replay:
                   tuple(refusals))
 
 
-def plot(result: Replay, path: str, title: str = "") -> None:
-    """Recorded vs replayed command, their difference, and depth with both estimates."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    t = result.t - result.t[0]
-    fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
-    ax = axes[0]
-    ax.plot(t, result.recorded, color="0.3", lw=1, label="recorded rpm %")
-    ax.plot(t, result.replayed, color="C0", lw=1, label="replayed rpm %")
-    ax.set_ylabel("rpm %")
-    ax.legend(loc="upper right", fontsize=8)
-    ax = axes[1]
-    both = result.recorded_active & result.replayed_active
-    ax.plot(t[both], (result.replayed - result.recorded)[both], ".", ms=2, color="C3")
-    ax.set_ylabel("replayed − recorded (%)")
-    ax = axes[2]
-    ax.plot(t, result.depth, ".", ms=2, color="0.5", label="depth measured")
-    ax.plot(t, result.z_recorded, color="0.2", lw=1, label="estimate recorded")
-    ax.plot(t, result.z_replayed, color="C1", lw=1, ls="--", label="estimate replayed")
-    ax.invert_yaxis()
-    ax.set_ylabel("depth (m)")
-    ax.set_xlabel("time (s)")
-    ax.legend(loc="upper right", fontsize=8)
-    s = result.stats()
-    fig.suptitle(title or (f"replay: rpm difference rms {s.get('rpm_diff_rms_pct', 0):.2f} %, "
-                           f"max {s.get('rpm_diff_max_pct', 0):.2f} % over "
-                           f"{s['ticks_compared']} ticks"), fontsize=10)
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of `fathom replay`."""
     parser.add_argument("logs", nargs="+", metavar="LOG",
@@ -277,6 +244,6 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(s, indent=2) + "\n", encoding="utf-8")
     if args.plot:
-        plot(result, args.plot)
+        plot_replay(result, args.plot)
         print(f"plot: {args.plot}")
     return 0
