@@ -21,6 +21,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from config.types import Reason
 from service.offline.closed_loop import Array, Trace
@@ -29,6 +30,7 @@ DIVERGED_M = 1.0  # error to the filtered reference, in the last 20 %, that coun
 SETTLE_BAND = 0.05  # 5 % of the step
 RECOVERY_BAND_M = 0.05  # disturbance recovery: back within 5 cm of the reference
 MIN_STEP_M = 0.05  # smaller target changes are not steps
+TAIL_FRACTION = 0.2  # the steady state: the last 20 % of the scored (engaged) span
 
 
 @dataclass(frozen=True)
@@ -75,7 +77,11 @@ def _window(t: Array, a: float, b: float) -> Array:
 
 def settling_time(trace: Trace, step: Step) -> float | None:
     """Time from `step` until |error| stays within 5 % of its size (None: never)."""
-    t, y = trace["t"], trace["value"]
+    return settling_time_of(trace["t"], trace["value"], step)
+
+
+def settling_time_of(t: Array, y: Array, step: Step) -> float | None:
+    """`settling_time` on plain arrays (time, controlled value): any recorded flight."""
     m = _window(t, step.t, step.end_t)
     band = SETTLE_BAND * abs(step.target - step.start)
     outside = np.abs(y[m] - step.target) > band
@@ -90,12 +96,27 @@ def settling_time(trace: Trace, step: Step) -> float | None:
 
 def overshoot(trace: Trace, step: Step) -> float:
     """Largest excursion past the step's target (m, ≥ 0)."""
-    t, y = trace["t"], trace["value"]
+    return overshoot_of(trace["t"], trace["value"], step)
+
+
+def overshoot_of(t: Array, y: Array, step: Step) -> float:
+    """`overshoot` on plain arrays (time, controlled value): any recorded flight."""
     m = _window(t, step.t, step.end_t)
     if not m.any():
         return 0.0
     sign = 1.0 if step.target > step.start else -1.0
     return max(0.0, float(np.max(sign * (y[m] - step.target))))
+
+
+def steady_tail(t: Array, scored: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
+    """Mask of the scored ticks in the last TAIL_FRACTION of the scored span: where the
+    steady peak-to-peak and the divergence are judged."""
+    idx = np.nonzero(scored)[0]
+    tail = np.zeros_like(scored)
+    if idx.size:
+        t_end, t_start = t[idx[-1]], t[idx[0]]
+        tail = scored & (t >= t_end - TAIL_FRACTION * (t_end - t_start))
+    return np.asarray(tail, dtype=bool)
 
 
 def recovery(trace: Trace, onset: float) -> tuple[float, float | None]:
@@ -122,12 +143,7 @@ def compute(trace: Trace) -> dict[str, object]:
     err = trace["value"] - trace["reference"]
     scored = engaged & np.isfinite(err)
     track = trace["value"] - trace["filtered_reference"]
-    idx = np.nonzero(scored)[0]
-    tail = np.zeros_like(scored)
-    if idx.size:
-        t_end, t_start = t[idx[-1]], t[idx[0]]
-        tail = scored & (t >= t_end - 0.2 * (t_end - t_start))
-    tail_track = track[tail]
+    tail_track = track[steady_tail(t, scored)]
     e = err[scored]
     st = steps(trace)
     os_m = [overshoot(trace, s) for s in st]
