@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import csv
+import itertools
 import math
 import os
 import shutil
@@ -32,11 +33,7 @@ import threading
 import time
 from pathlib import Path
 
-os.environ["MAVLINK20"] = "1"  # before any pymavlink dialect import (LIBRARIES.md)
-
-import itertools
-
-from pymavlink import mavutil
+from protocol.mavlink.dialect import mavutil
 
 ROOT = Path(__file__).resolve().parent.parent
 RATE_PER_LINK = 10_000  # messages per second on each link

@@ -27,8 +27,6 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-os.environ["MAVLINK20"] = "1"
-
 from protocol.mavlink.link import open_link  # noqa: E402
 from protocol.mavlink.messages import depth_to_pressure  # noqa: E402
 

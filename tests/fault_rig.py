@@ -23,18 +23,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-os.environ["MAVLINK20"] = "1"  # before any pymavlink dialect import (LIBRARIES.md)
-
 from conftest import free_port
-from pymavlink import mavutil
+
+from protocol.mavlink.dialect import (
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_CHANGE_ALTITUDE,
+    MAV_FRAME_LOCAL_NED,
+    MAV_STATE_ACTIVE,
+    mavutil,
+)
+from protocol.mavlink.dialect import (  # re-exported to the e2e tests
+    MAV_FRAME_GLOBAL_TERRAIN_ALT as MAV_FRAME_GLOBAL_TERRAIN_ALT,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 FAULT_AT = 20.0  # SITL seconds: every rig is engaged and settled well before this
 RUN_FOR = FAULT_AT + 14.0  # SITL seconds each rig lives
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_DO_CHANGE_ALTITUDE = 186
-MAV_FRAME_LOCAL_NED, MAV_FRAME_GLOBAL_TERRAIN_ALT = 1, 10
-MAV_STATE_ACTIVE = 4
 NEUTRAL_PCT = 0.5  # |rpm %| at or below this is neutral
 
 

@@ -3,18 +3,13 @@ Settings and a GCS-side pymavlink encoder whose messages are decoded like on the
 
 from __future__ import annotations
 
-import os
-
-os.environ["MAVLINK20"] = "1"
-
 from dataclasses import dataclass, field
 from typing import Any
-
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from config.load import load
 from config.settings import Settings
 from protocol.mavlink.control_port import Refusal
+from protocol.mavlink.dialect import mavlink2 as mavlink
 from service.core.safety import target_allowed
 
 

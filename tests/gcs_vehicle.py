@@ -8,14 +8,11 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import os
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-os.environ["MAVLINK20"] = "1"
-
 from gcs_fakes import FakeControl
 
 from config.load import load, with_overrides

@@ -17,14 +17,20 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-os.environ["MAVLINK20"] = "1"
-
 from conftest import free_port, wait_for
-from pymavlink import mavutil
+
+from protocol.mavlink.dialect import (
+    MAV_AUTOPILOT_INVALID,
+    MAV_STATE_ACTIVE,
+    MAV_TYPE_GCS,
+    mavutil,
+)
+from protocol.mavlink.dialect import (  # re-exported to the e2e tests
+    MAV_FRAME_GLOBAL_TERRAIN_ALT as MAV_FRAME_GLOBAL_TERRAIN_ALT,
+)
+from protocol.mavlink.dialect import MAV_FRAME_LOCAL_NED as MAV_FRAME_LOCAL_NED
 
 ROOT = Path(__file__).resolve().parents[1]
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_GLOBAL_TERRAIN_ALT = 10
 
 
 class Proc:
@@ -100,7 +106,8 @@ class Gcs:
         while not self._stop.is_set():
             if time.monotonic() >= next_hb and getattr(self.conn, "clients", None):
                 next_hb = time.monotonic() + 1.0
-                self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)  # MAV_TYPE_GCS, autopilot invalid
+                self.conn.mav.heartbeat_send(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0,
+                                             MAV_STATE_ACTIVE)
             try:
                 msg = self.conn.recv_match(blocking=True, timeout=0.2)
             except (OSError, ValueError):

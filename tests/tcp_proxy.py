@@ -13,15 +13,12 @@ with its autopilot link through one.
 from __future__ import annotations
 
 import contextlib
-import os
 import socket
 import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
-
-os.environ["MAVLINK20"] = "1"  # before any pymavlink dialect import (LIBRARIES.md)
 
 from conftest import free_port
 from fault_rig import MAV_FRAME_LOCAL_NED, Rig, Row

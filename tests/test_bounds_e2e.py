@@ -16,16 +16,20 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from runtime_harness import MAV_FRAME_GLOBAL_TERRAIN_ALT, Gcs, start_service, start_sitl, wait_for
+from runtime_harness import Gcs, start_service, start_sitl, wait_for
+
+from protocol.mavlink.dialect import (
+    MAV_CMD_DO_CHANGE_ALTITUDE,
+    MAV_CMD_NAV_LOITER_TIME,
+    MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    MAV_FRAME_LOCAL_NED,
+    MAV_MISSION_INVALID_PARAM7,
+    MAV_RESULT_DENIED,
+)
 
 pytestmark = pytest.mark.e2e
 
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_GLOBAL_TERRAIN_ALT_INT = 11
-MAV_CMD_NAV_LOITER_TIME = 19
-MAV_CMD_DO_CHANGE_ALTITUDE = 186
-MAV_MISSION_INVALID_PARAM7 = 12
-MAV_RESULT_DENIED = 2
 
 
 @pytest.fixture

@@ -23,14 +23,16 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from conftest import RealTime
 from fault_rig import MAV_STATE_ACTIVE, Rig
 from tcp_proxy import TcpProxy, proxied_rig
+
+from protocol.mavlink.dialect import mavlink2
 
 FLOOD_HZ = 5_000
 FLOOD_S = 12.0  # wall seconds of flood
 SETTLE_S = 8.0  # SITL seconds before the flood
 TARGET_M = 4.0
-SCALED_PRESSURE2 = 137
 BATCH = 50  # frames per write to the service
 
 
@@ -57,7 +59,7 @@ def pour(proxy: TcpProxy, stop: threading.Event, sent: list[int]) -> None:
     """Repeat the SITL's newest depth frame FLOOD_HZ times a second until stopped."""
     start = time.monotonic()
     while not stop.is_set():
-        frame = proxy.last_down.get(SCALED_PRESSURE2)
+        frame = proxy.last_down.get(mavlink2.MAVLINK_MSG_ID_SCALED_PRESSURE2)
         if frame is not None:
             proxy.inject(frame * BATCH)
             sent[0] += BATCH
@@ -70,7 +72,7 @@ def pour(proxy: TcpProxy, stop: threading.Event, sent: list[int]) -> None:
 
 @pytest.mark.e2e
 def test_5000_valid_depth_messages_per_second_do_not_starve_the_tick(
-        flooded: tuple[Rig, TcpProxy, Path]) -> None:
+        flooded: tuple[Rig, TcpProxy, Path], realtime: RealTime) -> None:
     rig, proxy, recordings = flooded
     assert rig.engaged_at is not None, rig.log("service")[-2000:]
     stop, sent = threading.Event(), [0]
@@ -91,8 +93,9 @@ def test_5000_valid_depth_messages_per_second_do_not_starve_the_tick(
     gaps = [b - a for a, b in itertools.pairwise(times)]
     # 10 Hz: ~10 ticks per second of the service's own clock. Before the fix ~8 Hz with
     # 318 ms gaps; the bound is generous for a loaded 2-core machine.
-    assert len(times) - 1 >= 9.0 * span, f"{len(times)} ticks in {span:.1f} s"
-    assert max(gaps) < 0.3, f"tick gap {max(gaps) * 1e3:.0f} ms"
+    assert times and span > 0.5 * FLOOD_S, f"{len(times)} ticks recorded during the flood"
+    realtime.check(len(times) - 1 >= 9.0 * span, f"{len(times)} ticks in {span:.1f} s")
+    realtime.check(max(gaps) < 0.3, f"tick gap {max(gaps) * 1e3:.0f} ms")
 
     flood_said = rig.said("depth flood", after=t_flood)
     assert flood_said, [x[2] for x in rig.texts]

@@ -7,18 +7,14 @@ another vehicle's heartbeat or any other message from another system does not.
 
 from __future__ import annotations
 
-import os
-
-os.environ["MAVLINK20"] = "1"
-
 from pathlib import Path
 from typing import Any
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from test_runtime import FakeLink
 
 from config.load import load, with_overrides
 from config.types import Reason
+from protocol.mavlink.dialect import mavlink2 as mavlink
 from protocol.mavlink.link import new_mavlink
 from protocol.mavlink.signing import enable_signing
 from service.runtime.app import Runtime

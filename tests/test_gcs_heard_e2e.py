@@ -10,25 +10,22 @@ vehicle do not count as the ground station. Its heartbeats back, the link is bac
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
-os.environ["MAVLINK20"] = "1"
-
 import pytest
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from runtime_harness import Gcs, start_service, start_sitl, wait_for
 
+from protocol.mavlink.dialect import MAV_FRAME_LOCAL_NED
+from protocol.mavlink.dialect import mavlink2 as mavlink
 from protocol.mavlink.signing import enable_signing
 
 pytestmark = pytest.mark.e2e
 
 KEY = bytes(range(40, 72))
 TIMEOUT_S = 3.0
-MAV_FRAME_LOCAL_NED = 1
 
 
 class Talkers:

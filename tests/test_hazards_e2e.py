@@ -20,7 +20,9 @@ import time
 from collections.abc import Iterator
 
 import pytest
-from fault_rig import FAULT_AT, MAV_FRAME_GLOBAL_TERRAIN_ALT, MAV_FRAME_LOCAL_NED, Rig, Row
+from fault_rig import FAULT_AT, MAV_FRAME_LOCAL_NED, Rig, Row
+
+from protocol.mavlink.dialect import MAV_FRAME_GLOBAL_TERRAIN_ALT
 
 pytestmark = pytest.mark.e2e
 

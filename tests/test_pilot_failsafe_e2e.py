@@ -11,7 +11,6 @@ FS_PILOT_INPUT = 2 (disarm) with FS_PILOT_TIMEOUT = S, `--input-hold S` is RC_OV
 from __future__ import annotations
 
 import contextlib
-import os
 import signal
 import time
 from collections.abc import Iterator
@@ -20,9 +19,7 @@ from pathlib import Path
 import pytest
 from fault_rig import NEUTRAL_PCT, Rig, Row
 
-os.environ["MAVLINK20"] = "1"  # before any pymavlink dialect import (LIBRARIES.md)
-
-from pymavlink import mavutil
+from protocol.mavlink.dialect import mavutil
 
 START_S = 90.0  # wall s for a rig to come up on a loaded machine
 CHECKED = "autopilot pilot-input failsafe"  # the service's log line when the check passed

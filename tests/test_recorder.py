@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import os
 import signal
 import subprocess
 import sys
@@ -12,11 +11,7 @@ import threading
 import time
 from pathlib import Path
 
-os.environ["MAVLINK20"] = "1"
-
-from pymavlink import mavutil
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
-
+from protocol.mavlink.dialect import mavlink2, mavutil
 from protocol.recorder import TICKS, TLOG, FlightRecorder, read_tlog, session_files
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -2,16 +2,12 @@
 
 from __future__ import annotations
 
-import os
-
-os.environ["MAVLINK20"] = "1"
-
 from pathlib import Path
 
 import pytest
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from config.schema import ConfigError
+from protocol.mavlink.dialect import mavlink2 as mavlink
 from protocol.mavlink.signing import SigningGuard, enable_signing, load_key
 
 KEY = bytes(range(32))

@@ -11,24 +11,24 @@ signed ones are obeyed and ACKed signed.
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 from typing import Any
 
-os.environ["MAVLINK20"] = "1"
-
 import pytest
-from pymavlink import mavutil
 from runtime_harness import Gcs, start_service, start_sitl, wait_for
+
+from protocol.mavlink.dialect import (
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_CHANGE_ALTITUDE,
+    MAV_CMD_PREFLIGHT_CALIBRATION,
+    MAV_FRAME_LOCAL_NED,
+    mavutil,
+)
 
 pytestmark = pytest.mark.e2e
 
 KEY = bytes(range(100, 132))
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_DO_CHANGE_ALTITUDE = 186
-MAV_CMD_PREFLIGHT_CALIBRATION = 241
-MAV_FRAME_LOCAL_NED = 1
 
 
 class Side:
