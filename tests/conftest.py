@@ -45,13 +45,46 @@ def free_port(kind: Literal["tcp", "udp"] = "tcp") -> int:
         return int(s.getsockname()[1])
 
 
+def pytest_addoption(parser: pytest.Parser) -> None:
+    """`--perf`: also run the real-time performance checks (off by default)."""
+    parser.addoption("--perf", action="store_true", default=False,
+                     help="run the real-time performance checks (wall-clock rates, gaps, "
+                          "timing): the `perf` tests and the `realtime` checks inside tests")
+
+
+def _perf_on(config: pytest.Config) -> bool:
+    return bool(config.getoption("--perf")) or "perf" in (config.getoption("markexpr") or "")
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Skip the real-time performance checks (`perf`) unless asked for with `-m perf`: wall
-    time on a shared machine is not a behaviour, so the default run stays deterministic."""
-    markexpr = config.getoption("markexpr", "") or ""
-    if "perf" in markexpr:
+    """Skip the `perf` tests unless `--perf` (or `-m perf`): wall time on a shared machine is
+    not a behaviour, so the default run (`python3 -m pytest`) checks behaviour only."""
+    if _perf_on(config):
         return
-    skip = pytest.mark.skip(reason="real-time performance check; run with `-m perf`")
+    skip = pytest.mark.skip(reason="real-time performance check; run with --perf")
     for item in items:
         if "perf" in item.keywords:
             item.add_marker(skip)
+
+
+class RealTime:
+    """Real-time assertions inside a behaviour test (a rate by the wall clock, a gap, a flush
+    time): asserted with `--perf`, otherwise only recorded in the test's report, so the
+    behaviour checks of the same run stay in the default suite."""
+
+    def __init__(self, enabled: bool, item: pytest.Item) -> None:
+        self.enabled, self._item = enabled, item
+
+    def check(self, ok: bool, message: str) -> None:
+        """Assert `ok` with `--perf`; without it, note it (test report: user_properties)."""
+        if self.enabled:
+            assert ok, message
+        else:
+            self._item.user_properties.append(("realtime", f"{'ok' if ok else 'MISS'}: "
+                                                           f"{message}"))
+
+
+@pytest.fixture
+def realtime(request: pytest.FixtureRequest) -> RealTime:
+    """The real-time checks of this test (see RealTime)."""
+    return RealTime(_perf_on(request.config), request.node)

@@ -8,8 +8,9 @@ import subprocess
 import sys
 import textwrap
 import threading
-import time
 from pathlib import Path
+
+from conftest import wait_for
 
 from protocol.mavlink.dialect import mavlink2, mavutil
 from protocol.recorder import TICKS, TLOG, FlightRecorder, read_tlog, session_files
@@ -94,14 +95,24 @@ def test_full_queue_drops_and_counts_instead_of_blocking(tmp_path: Path) -> None
     rec._queue.maxsize = 5  # a slow disk and a short queue
     frames = _frames(106)
     rec.message(frames[0])
-    deadline = time.monotonic() + 30
-    while not rec._queue.empty() and time.monotonic() < deadline:
-        time.sleep(0.01)  # the writer took the first frame and is stuck writing it
+    # the writer took the first frame and is stuck writing it
+    wait_for(rec._queue.empty, 30, "the writer to take the first frame", step=0.01)
     for f in frames[1:]:
         rec.message(f)  # never blocks: 5 queued, the rest dropped
     assert rec.stats.dropped == 100
     release.set()
     rec.close()
+
+
+def _tlog_count(directory: Path) -> int:
+    """Whole frames in the crash session's tlog as it is on disk now."""
+    files = session_files(directory, "crash", TLOG)
+    return len(list(read_tlog(files[0]))) if files else 0
+
+
+def _tick_lines(directory: Path) -> int:
+    files = session_files(directory, "crash", TICKS)
+    return len(files[0].read_text().splitlines()) if files else 0
 
 
 def test_a_killed_writer_leaves_readable_files(tmp_path: Path) -> None:
@@ -127,7 +138,9 @@ def test_a_killed_writer_leaves_readable_files(tmp_path: Path) -> None:
     try:
         assert proc.stdout is not None
         assert proc.stdout.readline().strip() == "ok"
-        time.sleep(1.5)  # at least two flush intervals
+        # the periodic flush (not an exit) puts the first 200 of each on disk
+        wait_for(lambda: _tlog_count(tmp_path) >= 200 and _tick_lines(tmp_path) > 200, 30,
+                 "200 frames and ticks flushed to disk", step=0.05)
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(30)

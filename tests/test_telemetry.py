@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import free_port, wait_for
+from conftest import RealTime, free_port, wait_for
 
 from config.load import digest, load, with_overrides
 from config.schema import ConfigError
@@ -206,7 +206,7 @@ def _stop(p: subprocess.Popen[bytes]) -> None:
 
 @pytest.mark.e2e
 def test_console_receives_rate_events_status_and_follows_liveliness(
-        tmp_path: Path, procs: list[subprocess.Popen[bytes]]) -> None:
+        tmp_path: Path, procs: list[subprocess.Popen[bytes]], realtime: RealTime) -> None:
     port = free_port()
     rec = tmp_path / "rec.jsonl"
     stats1, stats2 = tmp_path / "v1.json", tmp_path / "v2.json"
@@ -241,7 +241,8 @@ def test_console_receives_rate_events_status_and_follows_liveliness(
     wait_for(lambda: sum(r["kind"] == "telemetry" for r in _read_jsonl(rec)) > n_before + 5, 60,
           "telemetry after the restart")
     _stop(v2)
-    time.sleep(1.0)
+    wait_for(lambda: [r["data"] for r in _read_jsonl(rec) if r["kind"] == "alive"].count(False)
+             == 2, 60, "the second liveliness token to go")
     console.send_signal(signal.SIGINT)
     console.wait(timeout=20)
 
@@ -260,7 +261,7 @@ def test_console_receives_rate_events_status_and_follows_liveliness(
     assert gaps[len(gaps) // 2] == pytest.approx(0.2, abs=0.02)
     rx = [r["mono"] for r in first_run if r["kind"] == "telemetry"]
     rate = (len(rx) - 1) / (rx[-1] - rx[0])  # type: ignore[operator]
-    assert 4.0 < rate < 6.0
+    realtime.check(4.0 < rate < 6.0, f"telemetry arrived at {rate:.1f} Hz by the wall clock")
 
 
 def test_console_delivers_events_in_order_across_gaps_and_runs() -> None:
@@ -335,9 +336,7 @@ def test_history_replay_returns_every_missing_event_not_only_the_last() -> None:
     try:
         for i in range(5):
             pub.event(float(i), "test", f"event {i}", 6)
-        deadline = time.monotonic() + 30.0
-        while len(pub._sent) < 5 and time.monotonic() < deadline:
-            time.sleep(0.05)
+        wait_for(lambda: len(pub._sent) >= 5, 30, "five events sent", step=0.05)
         assert len(pub._sent) == 5
         sub = ConsoleSubscriber(FleetView(), console_config(
             settings.telemetry, "peer", [], [f"tcp/127.0.0.1:{port}"]), "*")

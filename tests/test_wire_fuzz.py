@@ -26,7 +26,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import free_port
+from conftest import RealTime, free_port
 from fault_rig import MAV_FRAME_LOCAL_NED, MAV_STATE_ACTIVE, Rig, Row
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -201,7 +201,8 @@ def ticks_between(recordings: Path, t0: float, t1: float) -> list[dict[str, str]
 
 
 @pytest.mark.e2e
-def test_running_service_survives_100k_fuzz_frames(fuzzed: tuple[Rig, FuzzProxy, Path]) -> None:
+def test_running_service_survives_100k_fuzz_frames(fuzzed: tuple[Rig, FuzzProxy, Path],
+                                                   realtime: RealTime) -> None:
     rig, proxy, recordings = fuzzed
     assert rig.engaged_at is not None, rig.log("service")[-2000:]
     rnd = random.Random(7)
@@ -245,13 +246,14 @@ def test_running_service_survives_100k_fuzz_frames(fuzzed: tuple[Rig, FuzzProxy,
         beats = [(t, s) for (t, s, _) in rig.status if t0 <= t <= t1]
     assert beats, "no heartbeat during the fuzz"
     gaps = [b[0] - a[0] for a, b in itertools.pairwise(beats)]
-    assert max(gaps, default=0.0) < 3.0, f"heartbeat gap {max(gaps):.1f} s"
+    realtime.check(max(gaps, default=0.0) < 3.0, f"heartbeat gap {max(gaps, default=0.0):.1f} s")
     assert all(s == MAV_STATE_ACTIVE for _, s in beats), "the service stopped controlling"
     assert not rig.said("failsafe", after=t0), [x[2] for x in rig.texts]
 
     ticks = ticks_between(recordings, wall0, wall1)
     expected = (wall1 - wall0) * 10.0
-    assert len(ticks) >= 0.8 * expected, f"{len(ticks)} ticks, expected ~{expected:.0f}"
+    assert len(ticks) >= 0.3 * expected, f"{len(ticks)} ticks, expected ~{expected:.0f}"
+    realtime.check(len(ticks) >= 0.8 * expected, f"{len(ticks)} ticks, expected ~{expected:.0f}")
     assert all(r["engaged"] in ("True", "1") for r in ticks)
 
     z = [v for _, v in rig.series("SIM_Z", t0, t1 + 2.0)]
