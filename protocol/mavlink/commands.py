@@ -48,6 +48,7 @@ from protocol.mavlink.dialect import (
     MAV_RESULT_TEMPORARILY_REJECTED as MAV_RESULT_TEMPORARILY_REJECTED,
 )
 from protocol.mavlink.dialect import MAV_RESULT_UNSUPPORTED as MAV_RESULT_UNSUPPORTED
+from protocol.mavlink.identity import fit
 
 log = logging.getLogger("fathom.commands")
 
@@ -173,7 +174,7 @@ class CommandService:
             self.counts["accepted"] += 1
             return MAV_RESULT_ACCEPTED
         self.counts["failed" if refusal.kind == "failed" else "refused"] += 1
-        self.control.status_text(refusal.text[:50], Severity.WARNING)
+        self.control.status_text(fit(refusal.text), Severity.WARNING)
         return RESULTS[refusal.kind]
 
     # -- the built-in commands -------------------------------------------------------------
@@ -227,7 +228,7 @@ def manoeuvre_request(req: CommandRequest) -> ManoeuvreRequest | Refusal:
                                              MANOEUVRE_LIMITS, MANOEUVRE_NAMES, strict=True):
         v = default if raw == 0 else raw
         if not (math.isfinite(v) and lo <= v <= hi):
-            return Refusal("denied", f"manoeuvre: {name} {raw:g} not in {lo:g}..{hi:g}"[:50])
+            return Refusal("denied", fit(f"manoeuvre: {name} {raw:g} not in {lo:g}..{hi:g}"))
         values.append(v)
     duration, top, bottom, level_lo, level_hi, seed = values
     if not top < bottom or not level_lo <= level_hi:

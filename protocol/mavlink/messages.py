@@ -14,6 +14,10 @@ from typing import Any
 
 from config.settings import MavlinkSettings
 from protocol.mavlink.dialect import mavlink2
+from protocol.mavlink.identity import (  # moved to identity; the old names still work
+    STATUSTEXT_LEN as STATUSTEXT_LEN,
+)
+from protocol.mavlink.identity import statustext_frames as statustext_frames
 
 ORIENTATION_DOWN = mavlink2.MAV_SENSOR_ROTATION_PITCH_270  # 25: a downward rangefinder
 NO_RETURN_FRACTION = 0.98  # a range this close to max_distance is the sounder's "no echo"
@@ -144,18 +148,3 @@ def sensor_intervals_us(settings: MavlinkSettings) -> dict[int, int]:
     interval = round(1e6 / settings.sensor_rate_hz)
     names = [DEPTH_MESSAGES[settings.depth_source], "ATTITUDE", "DISTANCE_SENSOR"]
     return {MSG_ID[name]: interval for name in names}
-
-
-STATUSTEXT_LEN = 50  # bytes of one STATUSTEXT.text
-
-
-def statustext_frames(mav: Any, text: str, severity: int, text_id: int) -> list[Any]:
-    """STATUSTEXT messages for `text`: one when it fits, else MAVLink 2 chunks of 50 bytes
-    sharing `text_id` (1..65535), the last one shorter (an empty one when the text divides)."""
-    raw = text.encode("utf-8", "replace")
-    if len(raw) <= STATUSTEXT_LEN:
-        return [mav.statustext_encode(severity, raw, 0, 0)]
-    chunks = [raw[i:i + STATUSTEXT_LEN] for i in range(0, len(raw), STATUSTEXT_LEN)]
-    if len(chunks[-1]) == STATUSTEXT_LEN:
-        chunks.append(b"")
-    return [mav.statustext_encode(severity, c, text_id, seq) for seq, c in enumerate(chunks)]

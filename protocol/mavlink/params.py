@@ -34,6 +34,7 @@ from config.settings import ConflictError, Settings
 from config.types import Severity
 from protocol.mavlink.control_port import VehicleControl
 from protocol.mavlink.dialect import MAV_PARAM_TYPE_REAL32
+from protocol.mavlink.identity import fit
 
 log = logging.getLogger("fathom.params")
 
@@ -387,13 +388,13 @@ class ParamService:
         name = _name(msg.param_id)
         p = BY_NAME.get(name)
         if p is None:
-            self.control.status_text(f"unknown parameter {name}"[:50], Severity.WARNING)
+            self.control.status_text(fit(f"unknown parameter {name}"), Severity.WARNING)
             return
         self._send_value(PARAMS.index(p))
 
     def _refuse(self, text: str, index: int | None) -> None:
         self.refused += 1
-        self.control.status_text(text[:50], Severity.WARNING)
+        self.control.status_text(fit(text), Severity.WARNING)
         if index is not None:
             self._send_value(index)
 
@@ -461,7 +462,7 @@ class ParamService:
             return
         self.persisted = s.table
         self.accepted += 1
-        self.control.status_text(f"{name} = {param_value(new, p):g}"[:50], Severity.NOTICE)
+        self.control.status_text(fit(f"{name} = {param_value(new, p):g}"), Severity.NOTICE)
         self._send_value(s.index)
         self._next()
 
@@ -476,7 +477,7 @@ class ParamService:
 
     def _restored(self, why: str | None) -> None:
         if why is not None:  # the file now holds a set the vehicle refused: say so
-            self.control.status_text(f"params file not restored: {why}"[:50],
+            self.control.status_text(fit(f"params file not restored: {why}"),
                                      Severity.WARNING)
         self._next()
 
@@ -494,7 +495,7 @@ def refusal_text(p: ParamDef, value: float) -> str:
         allowed = f"integer {f.metadata['lo']:g}..{f.metadata['hi']:g}"
     else:
         allowed = f"{f.metadata['lo']:g}..{f.metadata['hi']:g}"
-    return f"{p.name}={value:g} refused: {allowed}"[:50]
+    return fit(f"{p.name}={value:g} refused: {allowed}")
 
 
 def conflict_text(p: ParamDef, value: float, err: ConflictError) -> str:
@@ -506,7 +507,7 @@ def conflict_text(p: ParamDef, value: float, err: ConflictError) -> str:
                                if k != p.key), (c.keys[0], c.values[0]))
     other_name = BY_KEY[other].name if other in BY_KEY else other.rsplit(".", 1)[-1]
     allowed = c.allowed_for(p.key).replace("≤ ", "<=").replace("≥ ", ">=")
-    return f"{p.name}={value:g}: need {allowed}, {other_name}={other_value:g}"[:50]
+    return fit(f"{p.name}={value:g}: need {allowed}, {other_name}={other_value:g}")
 
 
 def markdown_table() -> str:

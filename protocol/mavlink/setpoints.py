@@ -20,6 +20,7 @@ from protocol.mavlink.dialect import (
     POSITION_TARGET_TYPEMASK_VZ_IGNORE,
     POSITION_TARGET_TYPEMASK_Z_IGNORE,
 )
+from protocol.mavlink.identity import fit
 
 IGNORE_Z = POSITION_TARGET_TYPEMASK_Z_IGNORE
 IGNORE_VZ = POSITION_TARGET_TYPEMASK_VZ_IGNORE
@@ -44,7 +45,7 @@ class SetpointStream:
     def _say_limited(self, text: str, now: float) -> None:
         if now - self._said.get(text, -math.inf) >= REFUSAL_REPEAT_S:
             self._said[text] = now
-            self.control.status_text(text[:50], Severity.WARNING)
+            self.control.status_text(fit(text), Severity.WARNING)
 
     def handle(self, msg: Any, now: float) -> bool:
         """Take one SET_POSITION_TARGET_LOCAL_NED for us; True when it was one."""
