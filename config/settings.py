@@ -160,8 +160,10 @@ class SafetySettings:
                                 "m")
     altitude_hysteresis_m: float = num(0.5, 0.0, 100.0, "bottom-clearance hold releases only "
                                                         "this far above min_altitude_m", "m")
-    max_vertical_speed_mps: float = num(1.0, 0.05, 10.0, "estimated |ż| above this is a "
-                                                         "fault", "m/s")
+    max_vertical_speed_mps: float = num(1.0, 0.05, 10.0, "estimated |ż| above this is braked "
+                                                         "back to it (the thrust is bounded "
+                                                         "and a WARNING said; no failsafe)",
+                                        "m/s")
     depth_timeout_s: float = num(1.0, 0.05, 60.0, "depth older than this is stale", "s")
     depth_frozen_s: float = num(10.0, 0.5, 3600.0, "identical depth readings for this long "
                                                    "while thrust acts mean a frozen sensor",
@@ -175,8 +177,11 @@ class SafetySettings:
                                                      "is lost (heartbeats come at 1 Hz: one "
                                                      "period and half of one for jitter at "
                                                      "least)", "s")
-    gcs_timeout_s: float = num(30.0, 1.5, 3600.0, "ground-station heartbeat older than this "
-                                                  "is lost (heartbeats come at 1 Hz)", "s")
+    gcs_timeout_s: float = num(30.0, 1.5, 3600.0, "GCS heartbeat (type GCS, from "
+                                                  "mavlink.gcs_system_id) older than this, once "
+                                                  "one was heard: the ground station is lost; "
+                                                  "no other message counts (heartbeats come at "
+                                                  "1 Hz)", "s")
     gcs_lost_action: str = choice("continue", ("continue", "hold", "surface"),
                                   "what to do when the ground station is lost")
     overrun_limit: int = integer(10, 1, 1000, "tick periods missed by consecutive late ticks "
