@@ -32,6 +32,7 @@ import csv
 import math
 import signal
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import IO, Any
 
@@ -102,16 +103,23 @@ class SitlOptions:
     truth_hz: float = 5.0          # NAMED_VALUE_FLOAT SIM_* rate; 0 disables
 
 
+def _print_line(line: str) -> None:
+    """A log line of the SITL on stdout, flushed (the tests and the operator read it live)."""
+    print(line, flush=True)
+
+
 class SitlAutopilot:
-    """The ArduSub-like autopilot and its world, advanced in SITL time; no I/O.
+    """The ArduSub-like autopilot and its world, advanced in SITL time; no I/O of its own.
 
     `handle(msg)` takes a received message, `advance(dt)` steps the world and the streams;
     both queue outgoing messages, collected with `outgoing()`. The runner (`serve`) moves
-    them over a `Link` with real-time pacing.
+    them over a `Link` with real-time pacing. Its log lines (armed, rebooting, booted) go to
+    `say`, which `fathom sitl` leaves at the default: print to stdout, flushed.
     """
 
     def __init__(self, settings: Settings, scenario: Scenario, faults: FaultSet,
-                 options: SitlOptions) -> None:
+                 options: SitlOptions, say: Callable[[str], None] | None = None) -> None:
+        self.say: Callable[[str], None] = say or _print_line
         self.settings = settings
         self.scenario = scenario
         self.faults = faults
@@ -184,8 +192,7 @@ class SitlAutopilot:
             self.pilot_u = 0.0
         self._status("Arming motors" if armed else "Disarming motors",
                      mavlink2.MAV_SEVERITY_INFO)
-        print(f"fathom sitl: t={self.t:.2f} {'armed' if armed else 'disarmed'} ({why})",
-              flush=True)
+        self.say(f"fathom sitl: t={self.t:.2f} {'armed' if armed else 'disarmed'} ({why})")
 
     def outgoing(self) -> list[Any]:
         """Messages queued since the last call (nothing is queued while it is down)."""
@@ -351,7 +358,7 @@ class SitlAutopilot:
         self.armed = False
         self.last_input_t = None
         self.pilot_u = 0.0
-        print(f"fathom sitl: t={self.t:.2f} rebooting for {seconds:g} s ({why})", flush=True)
+        self.say(f"fathom sitl: t={self.t:.2f} rebooting for {seconds:g} s ({why})")
 
     def _boot(self) -> None:
         self.up = True
@@ -361,7 +368,7 @@ class SitlAutopilot:
         self.failsafe = False
         self._reset_streams()
         self._status(VERSION_TEXT, mavlink2.MAV_SEVERITY_INFO)
-        print(f"fathom sitl: t={self.t:.2f} booted (rates reset to defaults)", flush=True)
+        self.say(f"fathom sitl: t={self.t:.2f} booted (rates reset to defaults)")
 
     # --- stepping -----------------------------------------------------------------------
     def _thrust_command(self) -> float:

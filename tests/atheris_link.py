@@ -68,7 +68,7 @@ with atheris.instrument_imports() if atheris else contextlib.nullcontext():
 SETTINGS = Settings()
 STATE = Path(tempfile.mkdtemp(prefix="atheris_fathom_"))
 AUTOPILOT = SitlAutopilot(SETTINGS, _default_world(), FaultSet(),
-                          SitlOptions(armed=True, truth_hz=0))
+                          SitlOptions(armed=True, truth_hz=0), say=lambda line: None)
 
 
 def _decoders() -> list[Any]:
