@@ -1,33 +1,91 @@
 """The `fathom` command line (INTERFACES §1): one subcommand per module, imported on demand.
 
-Each subcommand module defines `add_arguments(parser)` and `run(args) -> int`. Exit codes:
-0 ok, 1 runtime failure, 2 usage or configuration error (one line, no traceback).
+Each subcommand module defines `add_arguments(parser)` and `run(args) -> int` (a
+`Subcommand`); each is reached through a small function that imports it statically inside
+(lazy: `fathom --help` stays fast, and every edge is visible to mypy, ruff and the import
+test). Exit codes: 0 ok, 1 runtime failure, 2 usage or configuration error (one line, no
+traceback).
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Protocol
 
 from config.schema import ConfigError
 
-# name → (module, one-line help)
-COMMANDS: dict[str, tuple[str, str]] = {
-    "run": ("service.runtime.app", "the onboard service (the daemon systemd starts)"),
-    "demo": ("service.runtime.demo",
+
+class Subcommand(Protocol):
+    """What a subcommand module provides."""
+
+    def add_arguments(self, parser: argparse.ArgumentParser, /) -> None:
+        """Its options."""
+
+    def run(self, args: argparse.Namespace, /) -> int:
+        """Do it; the exit code."""
+
+
+def _run() -> Subcommand:
+    from service.runtime import cli
+    return cli
+
+
+def _demo() -> Subcommand:
+    from service.demo import cli
+    return cli
+
+
+def _sitl() -> Subcommand:
+    from sim import autopilot
+    return autopilot
+
+
+def _sim() -> Subcommand:
+    from service.offline import sim_cli
+    return sim_cli
+
+
+def _gains() -> Subcommand:
+    from service.offline import design
+    return design
+
+
+def _identify() -> Subcommand:
+    from service.offline import identify
+    return identify
+
+
+def _replay() -> Subcommand:
+    from service.offline import replay
+    return replay
+
+
+def _gcs() -> Subcommand:
+    from service.gcs import cli
+    return cli
+
+
+def _console() -> Subcommand:
+    from service.console import cli
+    return cli
+
+
+# name → (its module, imported on demand; one-line help)
+COMMANDS: dict[str, tuple[Callable[[], Subcommand], str]] = {
+    "run": (_run, "the onboard service (the daemon systemd starts)"),
+    "demo": (_demo,
              "SITL vehicle + service + console view on the default profile; summary and plot"),
-    "sitl": ("sim.autopilot", "the simulated vehicle behind a MAVLink endpoint (ArduSub-like)"),
-    "sim": ("service.offline.sim_cli", "in-process closed-loop simulation with metrics"),
-    "gains": ("service.offline.design", "LQR gain design: gains, closed-loop poles, margins"),
-    "identify": ("service.offline.identify",
+    "sitl": (_sitl, "the simulated vehicle behind a MAVLink endpoint (ArduSub-like)"),
+    "sim": (_sim, "in-process closed-loop simulation with metrics"),
+    "gains": (_gains, "LQR gain design: gains, closed-loop poles, margins"),
+    "identify": (_identify,
                  "least-squares model identification from a trial log (.tlog or CSV)"),
-    "replay": ("service.offline.replay",
-               "re-run observer and controller over a recorded flight"),
-    "gcs": ("service.gcs.cli", "operator commands over MAVLink from shore"),
-    "console": ("service.console.cli", "live view of the vehicles' telemetry over Zenoh"),
+    "replay": (_replay, "re-run observer and controller over a recorded flight"),
+    "gcs": (_gcs, "operator commands over MAVLink from shore"),
+    "console": (_console, "live view of the vehicles' telemetry over Zenoh"),
 }
 
 
@@ -46,7 +104,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
         if name == command:
-            importlib.import_module(module).add_arguments(p)
+            module().add_arguments(p)
     return parser
 
 
@@ -62,7 +120,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    module = importlib.import_module(COMMANDS[args.command][0])
+    module = COMMANDS[args.command][0]()
     try:
         return int(module.run(args))
     except ConfigError as exc:

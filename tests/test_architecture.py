@@ -158,12 +158,7 @@ def _edge(imp: Import) -> tuple[str, str]:
 
 
 # Edges still being moved by the redesign (issue #13): (file, imported module) → reason.
-PENDING: dict[tuple[str, str], str] = {
-    ("service/cli.py", "importlib"):
-        "the fathom CLI loads its subcommands by name (runtime engineer: static imports)",
-    ("service/runtime/app.py", "importlib"):
-        "Runtime._optional loads its own plug-ins by name (runtime engineer: typed plug-ins)",
-}
+PENDING: dict[tuple[str, str], str] = {}
 
 
 def _fmt(found: list[tuple[Import, str]]) -> str:

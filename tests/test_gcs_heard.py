@@ -58,30 +58,30 @@ def _others(mav_gcs: Any = GCS) -> list[Any]:
 def test_only_a_gcs_heartbeat_counts_as_heard(tmp_path: Path) -> None:
     rt = _runtime(tmp_path)
     for msg, sender in zip(_others(), (RADIO, OTHER, GCS), strict=True):
-        rt._on_gcs(_wire(msg, sender))
-    assert rt.gcs_last_heard is None
-    rt._on_gcs(_wire(GCS.heartbeat_encode(6, 8, 0, 0, 4), GCS))
-    assert rt.gcs_last_heard == 100.0
-    assert rt._gcs_fault(103.5) == int(Reason.GCS_LOST)
+        rt.dispatch.on_gcs(_wire(msg, sender))
+    assert rt.dispatch.gcs_last_heard is None
+    rt.dispatch.on_gcs(_wire(GCS.heartbeat_encode(6, 8, 0, 0, 4), GCS))
+    assert rt.dispatch.gcs_last_heard == 100.0
+    assert rt.dispatch.gcs_fault(103.5) == int(Reason.GCS_LOST)
 
 
 def test_a_configured_gcs_system_id_must_match(tmp_path: Path) -> None:
     rt = _runtime(tmp_path, **{"mavlink.gcs_system_id": 250})
-    rt._on_gcs(_wire(GCS.heartbeat_encode(6, 8, 0, 0, 4), GCS))  # a GCS, but system 255
-    assert rt.gcs_last_heard is None
+    rt.dispatch.on_gcs(_wire(GCS.heartbeat_encode(6, 8, 0, 0, 4), GCS))  # a GCS, but system 255
+    assert rt.dispatch.gcs_last_heard is None
     ours = _sender(250, 190)
-    rt._on_gcs(_wire(ours.heartbeat_encode(6, 8, 0, 0, 4), ours))
-    assert rt.gcs_last_heard == 100.0
+    rt.dispatch.on_gcs(_wire(ours.heartbeat_encode(6, 8, 0, 0, 4), ours))
+    assert rt.dispatch.gcs_last_heard == 100.0
 
 
 def test_a_ground_station_behind_the_autopilot_counts_by_the_same_rule(tmp_path: Path
                                                                         ) -> None:
     rt = _runtime(tmp_path)
     for msg, sender in zip(_others(), (RADIO, OTHER, GCS), strict=True):
-        rt._on_autopilot(_wire(msg, sender))
-    assert rt.gcs_last_heard is None
-    rt._on_autopilot(_wire(GCS.heartbeat_encode(6, 8, 0, 0, 4), GCS))
-    assert rt.gcs_last_heard == 100.0
+        rt.dispatch.on_autopilot(_wire(msg, sender))
+    assert rt.dispatch.gcs_last_heard is None
+    rt.dispatch.on_autopilot(_wire(GCS.heartbeat_encode(6, 8, 0, 0, 4), GCS))
+    assert rt.dispatch.gcs_last_heard == 100.0
 
 
 def test_with_signing_only_a_validly_signed_gcs_heartbeat_counts(tmp_path: Path) -> None:
@@ -93,15 +93,15 @@ def test_with_signing_only_a_validly_signed_gcs_heartbeat_counts(tmp_path: Path)
     rt.guard.attach(decoder)  # what the GCS link's decoder does
     signed_gcs = _sender(255, 190, KEY)
     # RADIO_STATUS passes the decoder unsigned; a fleet mate's heartbeat is signed
-    rt._on_gcs(_wire(RADIO.radio_status_encode(200, 190, 50, 40, 30, 0, 0), RADIO, decoder))
+    rt.dispatch.on_gcs(_wire(RADIO.radio_status_encode(200, 190, 50, 40, 30, 0, 0), RADIO, decoder))
     fleet = _sender(2, 1, KEY)
-    rt._on_gcs(_wire(fleet.heartbeat_encode(12, 3, 81, 19, 4), fleet, decoder))
+    rt.dispatch.on_gcs(_wire(fleet.heartbeat_encode(12, 3, 81, 19, 4), fleet, decoder))
     # behind the autopilot, nothing is checked by a decoder: an unsigned GCS heartbeat
-    rt._on_autopilot(_wire(GCS.heartbeat_encode(6, 8, 0, 0, 4), GCS))
-    assert rt.gcs_last_heard is None
+    rt.dispatch.on_autopilot(_wire(GCS.heartbeat_encode(6, 8, 0, 0, 4), GCS))
+    assert rt.dispatch.gcs_last_heard is None
     hb = signed_gcs.heartbeat_encode(6, 8, 0, 0, 4)
-    rt._on_autopilot(_wire(hb, signed_gcs))
-    assert rt.gcs_last_heard == 100.0
-    rt.gcs_last_heard = None
-    rt._on_gcs(_wire(signed_gcs.heartbeat_encode(6, 8, 0, 0, 4), signed_gcs, decoder))
-    assert rt.gcs_last_heard == 100.0
+    rt.dispatch.on_autopilot(_wire(hb, signed_gcs))
+    assert rt.dispatch.gcs_last_heard == 100.0
+    rt.dispatch.gcs_last_heard = None
+    rt.dispatch.on_gcs(_wire(signed_gcs.heartbeat_encode(6, 8, 0, 0, 4), signed_gcs, decoder))
+    assert rt.dispatch.gcs_last_heard == 100.0

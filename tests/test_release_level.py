@@ -8,7 +8,7 @@ from pathlib import Path
 
 from test_runtime import Loop
 
-from service.runtime.app import RELEASE_REASSERTS, RELEASE_REPEATS
+from service.runtime.thrusters import RELEASE_REASSERTS, RELEASE_REPEATS
 
 
 def releases(loop: Loop, since: int) -> int:
@@ -34,7 +34,7 @@ def test_a_release_into_a_dead_link_is_sent_again_when_the_autopilot_is_back(
     assert not loop.rt.core.engaged
     assert releases(loop, mark) >= 1
     loop.ap.connected = True  # reconnected: the link's on_connect hook
-    loop.rt._release_again()
+    loop.rt.thrusters.release_again()
     loop.depth_fault = None
     mark = len(loop.ap.of("RC_CHANNELS_OVERRIDE"))
     loop.run(1.0)
@@ -50,6 +50,6 @@ def test_the_release_is_bounded_and_restarts_after_a_heartbeat_gap(tmp_path: Pat
     mark = len(loop.ap.of("RC_CHANNELS_OVERRIDE"))
     loop.run(10.0)
     assert releases(loop, mark) == 0  # then silent: the pilot's failsafe is not masked
-    loop.rt._autopilot_back()  # the autopilot heard again after a gap or a reboot
+    loop.rt.autopilot_back()  # the autopilot heard again after a gap or a reboot
     loop.run(10.0)
     assert releases(loop, mark) == RELEASE_REPEATS + RELEASE_REASSERTS

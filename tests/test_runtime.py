@@ -65,7 +65,7 @@ class Loop:
 
     def _feed(self, msg: Any) -> None:
         msg.pack(self.apmav)
-        self.rt._on_autopilot(msg)
+        self.rt.dispatch.on_autopilot(msg)
 
     def step(self) -> None:
         """One 0.1 s tick: plant, sensor messages, tick, read back the sink."""
@@ -199,7 +199,7 @@ def test_a_failing_tick_hook_is_a_failsafe_until_acknowledged(held: Loop) -> Non
     held.run(0.2)
     held.rt.tick_hooks.pop()
     held.run(1.0)
-    assert held.rt.faults & Reason.TASK_FAILED
+    assert held.rt.supervisor.faults & Reason.TASK_FAILED
     assert not held.rt.core.engaged
     assert held.log[-1][1] is None  # released
     assert any(t.startswith("FAILSAFE task broken failed") for t in held.texts())
@@ -246,8 +246,8 @@ def test_commands_on_either_link_and_plugged_handlers(tmp_path: Path) -> None:
         return msg
 
     # a ground station behind the autopilot's router: the ACK goes back on that link
-    loop.rt._on_autopilot(from_gcs(gcs_mav.command_long_encode(1, 191, 176, 0, 1, 1, 0, 0, 0,
-                                                               0, 0)))
+    loop.rt.dispatch.on_autopilot(from_gcs(gcs_mav.command_long_encode(1, 191, 176, 0, 1, 1, 0,
+                                                                        0, 0, 0, 0)))
     [ack] = loop.ap.of("COMMAND_ACK")
     assert ack.command == 176 and ack.result == 0 and int(loop.rt.core.mode) == 1
     seen: list[str] = []
@@ -261,10 +261,11 @@ def test_commands_on_either_link_and_plugged_handlers(tmp_path: Path) -> None:
 
     loop.rt.on_message("PARAM_SET", param_set)
     loop.rt.on_message("PARAM_REQUEST_LIST", broken)
-    loop.rt._on_gcs(from_gcs(gcs_mav.param_set_encode(1, 191, b"FTH_X", 1.0, 9)))
-    loop.rt._on_gcs(from_gcs(gcs_mav.param_request_list_encode(1, 191)))
+    loop.rt.dispatch.on_gcs(from_gcs(gcs_mav.param_set_encode(1, 191, b"FTH_X", 1.0, 9)))
+    loop.rt.dispatch.on_gcs(from_gcs(gcs_mav.param_request_list_encode(1, 191)))
     assert seen == ["PARAM_SET"]
-    assert loop.rt.handler_errors == 1 and not loop.rt.faults  # counted, no failsafe
-    assert loop.rt.gcs_last_heard is None  # only a GCS heartbeat says it is there
-    loop.rt._on_gcs(from_gcs(gcs_mav.heartbeat_encode(6, 8, 0, 0, 4)))
-    assert loop.rt.gcs_last_heard == loop.t
+    assert loop.rt.dispatch.handler_errors == 1  # counted,
+    assert not loop.rt.supervisor.faults  # no failsafe
+    assert loop.rt.dispatch.gcs_last_heard is None  # only a GCS heartbeat says it is there
+    loop.rt.dispatch.on_gcs(from_gcs(gcs_mav.heartbeat_encode(6, 8, 0, 0, 4)))
+    assert loop.rt.dispatch.gcs_last_heard == loop.t

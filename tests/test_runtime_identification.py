@@ -15,6 +15,7 @@ from protocol.mavlink.link import LinkStats, new_mavlink
 from protocol.mavlink.messages import depth_to_pressure
 from protocol.mavlink.sinks import rpm_from_rc_override
 from service.runtime.app import Runtime
+from service.runtime.identification import Identification
 from sim.world import DepthSensor, Plant
 
 SURFACE = 1013.25
@@ -50,7 +51,7 @@ def fly(tmp: Path, extra: dict[str, object], seconds: float = 420.0,
     ap, gcs = FakeLink(), FakeLink()
     rt.autopilot, rt.gcs = ap, gcs  # type: ignore[assignment]
     rt.calibration.set(SURFACE, "test")
-    rt._install_identification()
+    rt.install(Identification())  # as `start` does, without the links
     apmav = new_mavlink(1, 1)
     plant = Plant(settings.vehicle.model, settings.vehicle.thrusters, z0=2.0)
     sensor = DepthSensor(rate_hz=5.0, noise_m=0.03, quantum_m=0.005)
@@ -60,7 +61,7 @@ def fly(tmp: Path, extra: dict[str, object], seconds: float = 420.0,
 
     def feed(msg: Any) -> None:
         msg.pack(apmav)
-        rt._on_autopilot(msg)
+        rt.dispatch.on_autopilot(msg)
 
     for k in range(round(seconds * 10)):
         plant.step(0.1, u)
