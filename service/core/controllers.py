@@ -18,7 +18,10 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 from config.settings import PreciseGains, SimpleGains
-from config.vehicle import HeaveModel
+from config.types import Reason
+from config.vehicle import HeaveModel, ThrusterCurve
+from service.core.envelope import Directive
+from service.core.excitation import Excitation
 
 
 @dataclass(frozen=True)
@@ -31,6 +34,7 @@ class Feedback:
     y: float  # estimated depth z, or altitude h
     y_dot: float  # estimated ż, or ḣ
     delta_hat: float  # observer's buoyancy estimate δ̂ (m/s²)
+    t: float = 0.0  # the tick's time (s): open-loop controllers are functions of it
 
 
 class Controller(ABC):
@@ -38,6 +42,8 @@ class Controller(ABC):
 
     name: str
     frame: str
+    tracks_reference = True  # closed loop: the reference generator feeds it
+    reasons = 0  # Reason bits every command of this controller carries
 
     def __init__(self, model: HeaveModel, transfer_s: float = 2.0) -> None:
         self.model = model
@@ -60,6 +66,11 @@ class Controller(ABC):
     def thrust(self, fb: Feedback) -> float:
         """Thrust wanted now (N)."""
         return self.law(fb, self.integral) + self.offset
+
+    def hands_back(self, t: float, env: Directive) -> tuple[str, int] | None:
+        """Whether this controller yields to the law beneath it now: (why, severity) for
+        the operator, or None (a closed-loop law never does)."""
+        return None
 
     def advance(self, fb: Feedback, t_wanted: float, t_applied: float, dt: float) -> None:
         """Integrate over dt once the applied (saturated, governed) thrust is known."""
@@ -169,3 +180,60 @@ def make_controller(name: str, model: HeaveModel, gains: SimpleGains | PreciseGa
     if name == "altitude" and isinstance(gains, PreciseGains):
         return PreciseAltitudeController(model, gains, transfer_s)
     raise ValueError(f"controller {name!r} with {type(gains).__name__}: no such controller")
+
+
+class ManoeuvreController(Controller):
+    """The identification manoeuvre as one more controller: open-loop thrust from the
+    excitation (rpm % through the thruster curve), while the closed-loop law it replaces is
+    kept aligned to the applied thrust, so the hold after it is bumpless."""
+
+    name = "manoeuvre"
+    frame = "depth"
+    tracks_reference = False
+    reasons = int(Reason.MANOEUVRE)
+
+    def __init__(self, inner: Controller, excitation: Excitation, t0: float,
+                 thrusters: ThrusterCurve) -> None:
+        super().__init__(inner.model, inner.transfer_s)
+        self.inner = inner
+        self.excitation = excitation
+        self.t0 = t0
+        self.thrusters = thrusters
+
+    def elapsed(self, t: float) -> float:
+        """Seconds flown at time t."""
+        return t - self.t0
+
+    def hands_back(self, t: float, env: Directive) -> tuple[str, int] | None:
+        """The envelope takes the thrusters or the target, or the excitation is over."""
+        if env.thrust is not None:
+            return "aborted: envelope breach", 4
+        if env.target is not None:  # e.g. bottom clearance: the envelope takes over
+            return "aborted: envelope holds clearance", 4
+        if self.excitation.done(t - self.t0):
+            return "complete", 5
+        return None
+
+    def thrust(self, fb: Feedback) -> float:
+        """The excitation's thrust at fb.t, its band guard fed the depth fb.y."""
+        return self.thrusters.thrust(self.excitation.command(fb.t - self.t0, fb.y))
+
+    def advance(self, fb: Feedback, t_wanted: float, t_applied: float, dt: float) -> None:
+        """The law beneath follows the applied thrust (bumpless hand-back)."""
+        self.inner.align(fb, t_applied)
+
+    def align(self, fb: Feedback, thrust: float) -> None:
+        """Alignment is the law's beneath."""
+        self.inner.align(fb, thrust)
+
+    def law(self, fb: Feedback, integral: float) -> float:
+        """Not a law of (reference, estimate): `thrust` is the excitation."""
+        return self.inner.law(fb, integral)
+
+    def integral_rate(self, fb: Feedback, t_wanted: float, t_applied: float) -> float:
+        """No integral of its own."""
+        return 0.0
+
+    def integral_seed(self, fb: Feedback) -> float:
+        """No integral of its own."""
+        return 0.0
