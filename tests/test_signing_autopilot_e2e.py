@@ -152,14 +152,15 @@ def test_commands_through_the_autopilot_link_need_a_signature(tmp_path: Path) ->
             "refused", "an unsigned PREFLIGHT_CALIBRATION through the autopilot was obeyed"
         assert not surface.exists()
 
-        # the friend's signed calibration is obeyed and persisted
+        # the friend's signed calibration is served — and, 12 m down, refused on its merits:
+        # ~2220 hPa is no surface pressure (500..1200 hPa), so nothing is persisted either
         def friend_acked_241() -> list[int]:
             if not friend.acked(MAV_CMD_PREFLIGHT_CALIBRATION):
                 friend.command(MAV_CMD_PREFLIGHT_CALIBRATION, 0, 0, 1)
                 time.sleep(0.5)
             return friend.acked(MAV_CMD_PREFLIGHT_CALIBRATION)
-        assert _until(friend_acked_241, sides, 20, "the signed calibration's ACK")[0] == 0
-        assert surface.exists()
+        assert _until(friend_acked_241, sides, 20, "the signed calibration's ACK")[0] == 1
+        assert not surface.exists()
     finally:
         for s in sides:
             s.conn.close()
