@@ -386,3 +386,54 @@ def test_engaging_deeper_than_max_depth_surfaces_at_once() -> None:
     assert not reasons(p.run(0.2)) & Reason.MAX_DEPTH_BREACH  # disengaging clears the envelope
     assert p.core.engage(p.t) is None  # a fresh engage evaluates it afresh
     assert reasons(p.run(0.2)) & Reason.MAX_DEPTH_BREACH
+
+
+def test_engage_while_the_ground_station_is_lost_is_refused_and_nothing_rearms() -> None:
+    """Issue #13's named bug: an engage (the acknowledgement while engaged) judged with no
+    runtime faults was accepted while GCS_LOST held, and the latch re-armed on the next tick
+    with a fresh hold point. Now every request sees the faults the tick sees."""
+    p = Plant({"safety.gcs_lost_action": "hold"})
+    p.engage(6.0)
+    p.run(8.0)
+    p.faults = Reason.GCS_LOST
+    p.run(1.0)
+    hold = p.core.envelope._gcs.hold
+    start = len(p.outputs)
+    refusal = p.core.engage(p.t)  # the old callers' form: no faults argument
+    assert refusal is not None and "gcs_lost" in refusal
+    assert p.core.acknowledge(p.t) == "ground station still lost"
+    assert p.core.engage(p.t, faults=int(Reason.GCS_LOST)) is not None
+    p.run(5.0)
+    assert "gcs_lost" not in p.codes(start) and "ack" not in p.codes(start)  # nothing re-arms
+    assert p.core.envelope._gcs.hold == hold and p.core.engaged
+    assert reasons(p.outputs[-1]) & Reason.GCS_LOST
+    p.faults = 0
+    p.run(1.0)
+    assert p.core.engage(p.t) is None  # back: the one acknowledgement is accepted
+
+
+def test_a_fresh_engage_while_the_ground_station_is_lost_is_refused() -> None:
+    p = Plant()
+    p.run(1.0)
+    p.faults = Reason.GCS_LOST
+    p.run(0.5)
+    refusal = p.core.engage(p.t)
+    assert refusal is not None and "gcs_lost" in refusal and not p.core.engaged
+    p.faults = 0
+    p.run(0.5)
+    assert p.core.engage(p.t) is None
+
+
+def test_the_core_state_forks_and_compares() -> None:
+    """A fork runs on bit-identically to the original and is independent of it."""
+    p = Plant()
+    p.engage(4.0)
+    p.run(5.0)
+    fork = p.core.fork()
+    assert fork.state == p.core.state and fork.state is not p.core.state
+    meas = (Measurement(p.t, "depth", p.z), Measurement(p.t, "altitude", 30.0 - p.z))
+    a = p.core.tick(TickInputs(p.t, meas))
+    b = fork.tick(TickInputs(p.t, meas))
+    assert a == b and fork.state == p.core.state
+    fork.disengage(p.t)
+    assert fork.state != p.core.state and p.core.engaged
