@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from config.load import load
+from config.load import load, with_overrides
 from config.settings import Settings
 from service.offline.design import bryson, design
 
@@ -14,11 +14,24 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_thesis_precise_gains_give_the_thesis_poles() -> None:
-    d = design(Settings(), "precise")
-    poles = d.configured_poles
+    """The thesis's law leaves δ to the integral (no δ̂, so no leak): its poles."""
+    thesis = with_overrides(Settings(), {"controllers.precise.use_delta_estimate": False})
+    poles = design(thesis, "precise").configured_poles
     assert any(abs(p - (-0.96)) < 0.01 for p in poles)
     assert any(abs(p - complex(-0.14, 0.12)) < 0.01 for p in poles)
     assert any(abs(p - complex(-0.14, -0.12)) < 0.01 for p in poles)
+
+
+def test_poles_include_the_configured_integral_leak() -> None:
+    """Shipped: δ̂ cancelled and the integral leaking at 0.1/s, (s + λ)(s² + kd s + kp) + ki."""
+    poles = design(Settings(), "precise").configured_poles
+    assert np.allclose(poles, [-0.96558, complex(-0.18656, -0.17403),
+                               complex(-0.18656, 0.17403)], atol=1e-4)
+    g = Settings().controllers.precise
+    char = np.polyadd(np.polymul([1.0, g.integral_leak], [1.0, g.kd, g.kp]), [g.ki])
+    assert np.allclose(sorted(np.roots(char), key=lambda p: (p.real, p.imag)), poles)
+    no_leak = with_overrides(Settings(), {"controllers.precise.integral_leak": 0.0})
+    assert any(abs(p - (-0.9602)) < 1e-4 for p in design(no_leak, "precise").configured_poles)
 
 
 def test_designed_gains_solve_the_riccati_problem() -> None:
@@ -45,7 +58,7 @@ def test_cli_prints_and_writes_designed_gains(tmp_path: Path) -> None:
                            "precise", "--write", str(cfg)], capture_output=True, text=True,
                           cwd=ROOT, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    assert "-0.9602" in proc.stdout and "-0.1393" in proc.stdout
+    assert "-0.9656" in proc.stdout and "-0.1866" in proc.stdout
     written = load(cfg)
     d = design(Settings(), "precise")
     assert written.controllers.precise.kp == d.designed["kp"]

@@ -5,6 +5,8 @@ controller's loop margins.
 The simple controller is designed on the linearised heave model with states [∫z, z, ż]; the
 precise-following controllers on the triple integrator [∫e, e, ė] that feedback
 linearisation leaves. `T = −K x` (simple) and `a = −K x` (precise) give K = [ki, kp, kd].
+The poles shown are those of the loop the controller runs: with δ̂ cancelled, the precise
+controllers' integral leaks at `integral_leak` (İ = ki e − λ I), so the loop's ∫e row is −λ.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from config.load import load, update_file
-from config.settings import CONTROLLERS, LqrWeights, Settings
+from config.settings import CONTROLLERS, LqrWeights, PreciseGains, Settings
 from config.vehicle import HeaveModel
 
 Matrix = npt.NDArray[np.float64]
@@ -56,6 +58,17 @@ def plant_matrices(controller: str, model: HeaveModel) -> tuple[Matrix, Matrix]:
     return a, np.array([[0.0], [0.0], [1.0]])
 
 
+def loop_matrix(controller: str, settings: Settings) -> Matrix:
+    """A of the closed loop's open part as configured: the design model, with the precise
+    controllers' integral leak (while δ̂ is used) on the ∫e state."""
+    a, _b = plant_matrices(controller, settings.vehicle.model)
+    gains = settings.gains(controller)
+    if isinstance(gains, PreciseGains) and gains.use_delta_estimate:
+        a = a.copy()
+        a[0, 0] = -gains.integral_leak
+    return a
+
+
 def bryson(w: LqrWeights) -> tuple[Matrix, Matrix]:
     """Q = diag(wᵢ / max_errᵢ²), R = 1 / max_command² (Bryson's rule with weights)."""
     q = np.diag([w.weight_integral / w.max_integral**2,
@@ -80,10 +93,12 @@ def design(settings: Settings, controller: str) -> Design:
     gains = settings.gains(controller)
     a, b = plant_matrices(controller, settings.vehicle.model)
     q, r = bryson(gains.lqr)
-    k, _s, poles = control.lqr(a, b, q, r)
+    k, _s, _lqr_poles = control.lqr(a, b, q, r)
     k = np.asarray(k, dtype=float)
     k_cfg = np.array([[gains.ki, gains.kp, gains.kd]])
-    cfg_poles = np.linalg.eigvals(a - b @ k_cfg)
+    loop = loop_matrix(controller, settings)
+    poles = np.linalg.eigvals(loop - b @ k)
+    cfg_poles = np.linalg.eigvals(loop - b @ k_cfg)
     return Design(
         controller=controller,
         designed={"ki": float(k[0, 0]), "kp": float(k[0, 1]), "kd": float(k[0, 2])},
