@@ -72,11 +72,14 @@ class Snapshot:
 
 
 class PymavlinkClient:
-    """One ground-station session with component 191 of system `system_id`."""
+    """One ground-station session with component `component_id` (Fathom's 191 unless told:
+    `fathom demo` also arms the SITL autopilot, component 1) of system `system_id`."""
 
     def __init__(self, url: str, system_id: int = 1, signing_key: bytes | None = None,
-                 timeout_s: float = 5.0) -> None:
+                 timeout_s: float = 5.0, component_id: int = VEHICLE_COMPONENT_ID,
+                 heartbeat: bool = True) -> None:
         self.url, self.system_id, self.timeout_s = url, system_id, timeout_s
+        self.component_id, self.heartbeat = component_id, heartbeat
         self.signing_key = signing_key
         self.link: Link | None = None
         self.snapshot = Snapshot()
@@ -92,7 +95,8 @@ class PymavlinkClient:
             self.url, source_system=GCS_SYSTEM_ID, source_component=GCS_COMPONENT_ID,
             on_message=self._on_message, signing_key=self.signing_key,
             allow_unsigned=guard.allow_unsigned if guard is not None else None)
-        self._heartbeat_task = asyncio.create_task(self._heartbeats())
+        if self.heartbeat:  # a ground station heartbeats; a pilot's side link need not
+            self._heartbeat_task = asyncio.create_task(self._heartbeats())
         return self
 
     async def __aexit__(self, *exc: object) -> None:
@@ -109,7 +113,7 @@ class PymavlinkClient:
 
     def _on_message(self, msg: Any) -> None:
         if msg.get_srcSystem() != self.system_id \
-                or msg.get_srcComponent() != VEHICLE_COMPONENT_ID:
+                or msg.get_srcComponent() != self.component_id:
             return
         kind = msg.get_type()
         snap = self.snapshot
@@ -156,11 +160,12 @@ class PymavlinkClient:
         return self.link.mav
 
     async def wait_vehicle(self) -> Any:
-        """The first heartbeat of component 191, or VehicleAbsent."""
+        """The first heartbeat of the component, or VehicleAbsent."""
         try:
             await asyncio.wait_for(self._heard.wait(), self.timeout_s)
         except TimeoutError:
-            raise VehicleAbsent(f"no heartbeat from {self.system_id}/191 on {self.url} "
+            raise VehicleAbsent(f"no heartbeat from {self.system_id}/{self.component_id} on "
+                                f"{self.url} "
                                 f"within {self.timeout_s:g} s") from None
         return self.snapshot.heartbeat
 
@@ -190,7 +195,7 @@ class PymavlinkClient:
 
         def send() -> None:
             nonlocal confirmation
-            self.send(self.mav.command_long_encode(self.system_id, VEHICLE_COMPONENT_ID,
+            self.send(self.mav.command_long_encode(self.system_id, self.component_id,
                                                    command, confirmation, *p))
             confirmation = min(confirmation + 1, 255)
 
@@ -231,7 +236,7 @@ class PymavlinkClient:
             return bool(len(got) >= m.param_count)
 
         await self.expect(collect, 3.0, lambda: self.send(
-            self.mav.param_request_list_encode(self.system_id, VEHICLE_COMPONENT_ID)), tries=2)
+            self.mav.param_request_list_encode(self.system_id, self.component_id)), tries=2)
         missing = [i for i in range(count[0]) if i not in got] if count else []
         for index in missing:  # lost on the way: read them one by one
             m = await self.expect(self._param_index_is(index), 1.0,
@@ -244,7 +249,7 @@ class PymavlinkClient:
         m = await self.expect(
             lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, 1.5,
             lambda: self.send(self.mav.param_request_read_encode(
-                self.system_id, VEHICLE_COMPONENT_ID, name.encode("ascii"), -1)), tries=3)
+                self.system_id, self.component_id, name.encode("ascii"), -1)), tries=3)
         return float(m.param_value)
 
     async def param_set(self, name: str, value: float) -> tuple[float, str]:
@@ -253,7 +258,7 @@ class PymavlinkClient:
         m = await self.expect(
             lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, 1.5,
             lambda: self.send(self.mav.param_set_encode(
-                self.system_id, VEHICLE_COMPONENT_ID, name.encode("ascii"), value, 9)),
+                self.system_id, self.component_id, name.encode("ascii"), value, 9)),
             tries=3)
         await asyncio.sleep(0.2)
         new = [t for t in self.snapshot.texts[texts_before:] if name in t]
@@ -272,7 +277,7 @@ class PymavlinkClient:
         def send_count() -> None:
             nonlocal sent_count
             sent_count = True
-            self.send(self.mav.mission_count_encode(self.system_id, VEHICLE_COMPONENT_ID,
+            self.send(self.mav.mission_count_encode(self.system_id, self.component_id,
                                                     len(items), 0))
 
         reply = await self.expect(is_reply, 2.0, send_count, tries=3)
@@ -286,7 +291,7 @@ class PymavlinkClient:
 
             def send_item(it: WireItem = it) -> None:
                 self.send(self.mav.mission_item_int_encode(
-                    self.system_id, VEHICLE_COMPONENT_ID, it.seq, it.frame, it.command, 0,
+                    self.system_id, self.component_id, it.seq, it.frame, it.command, 0,
                     it.autocontinue, it.param1, 0, 0, 0, it.x, it.y, it.z, 0))
 
             reply = await self.expect(is_reply, 5.0, send_item, tries=1)
@@ -303,7 +308,7 @@ class PymavlinkClient:
     def _read_index(self, index: int) -> Callable[[], None]:
         """Sends PARAM_REQUEST_READ for one index."""
         return lambda: self.send(self.mav.param_request_read_encode(
-            self.system_id, VEHICLE_COMPONENT_ID, b"", index))
+            self.system_id, self.component_id, b"", index))
 
     @staticmethod
     def _mission_item_is(seq: int) -> Callable[[Any], bool]:
@@ -313,19 +318,19 @@ class PymavlinkClient:
     def _request_item(self, seq: int) -> Callable[[], None]:
         """Sends MISSION_REQUEST_INT for one seq."""
         return lambda: self.send(self.mav.mission_request_int_encode(
-            self.system_id, VEHICLE_COMPONENT_ID, seq, 0))
+            self.system_id, self.component_id, seq, 0))
 
     async def download(self) -> list[Any]:
         """The mission items 191 holds."""
         count = await self.expect(
             lambda m: m.get_type() == "MISSION_COUNT", 1.5,
             lambda: self.send(self.mav.mission_request_list_encode(
-                self.system_id, VEHICLE_COMPONENT_ID, 0)), tries=3)
+                self.system_id, self.component_id, 0)), tries=3)
         items = []
         for seq in range(count.count):
             items.append(await self.expect(self._mission_item_is(seq), 1.5,
                                            self._request_item(seq), tries=3))
-        self.send(self.mav.mission_ack_encode(self.system_id, VEHICLE_COMPONENT_ID, 0, 0))
+        self.send(self.mav.mission_ack_encode(self.system_id, self.component_id, 0, 0))
         return items
 
 

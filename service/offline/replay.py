@@ -55,6 +55,11 @@ class TickRow:
     thrust_n: float  # the thrust the recorded command gave (0 when released)
     z_est: float | None
     delta_est: float | None
+    # for plots and summaries of a recorded flight (`fathom demo`); replay needs none of them
+    wall_time: float | None = None
+    reference: float | None = None  # the filtered reference r
+    altitude_est: float | None = None
+    floor_est: float | None = None
 
 
 def _num(text: str | None) -> float | None:
@@ -87,7 +92,8 @@ def tick_log_for(path: Path) -> Path:
 
 
 def read_ticks(paths: list[Path]) -> list[TickRow]:
-    """Tick rows from one or more tick CSVs (rotated files in order)."""
+    """Tick rows from one or more tick CSVs (rotated files in order): the one reader of the
+    recorder's tick log, for replay and for `fathom demo`'s summary and plot."""
     rows: list[TickRow] = []
     for p in paths:
         csv_path = tick_log_for(p)
@@ -112,7 +118,9 @@ def read_ticks(paths: list[Path]) -> list[TickRow]:
                     rpm_pct=_num(r.get("rpm_pct")) or 0.0,
                     thrust_n=(_num(r.get("thrust_n")) or 0.0) if _flag(r.get("active")) else 0.0,
                     z_est=_num(r.get("z_est")),
-                    delta_est=_num(r.get("delta_est"))))
+                    delta_est=_num(r.get("delta_est")), wall_time=_num(r.get("wall_time_s")),
+                    reference=_num(r.get("r")), altitude_est=_num(r.get("altitude_est")),
+                    floor_est=_num(r.get("floor_est"))))
     if len(rows) < 2:
         raise ReplayError("the log holds fewer than two ticks")
     return rows

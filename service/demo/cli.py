@@ -1,0 +1,67 @@
+"""`fathom demo` (INTERFACES §1): the main job on the built-in default — fly, summarize, plot.
+
+The flight is `flight.py`; the table is `summary.py` on the recorder's tick log; the PNG is
+`service.offline.plots.plot_flight`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+import sys
+from pathlib import Path
+
+from config.schema import ConfigError
+from service.demo.flight import fly
+from service.demo.summary import add_truth, rows_of, summarize
+from service.offline.plots import plot_flight
+from service.offline.replay import ReplayError, read_ticks
+
+DEFAULT_DURATION_S = 90.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `fathom demo`."""
+    parser.add_argument("--config", metavar="FILE", help="vehicle config for both the SITL "
+                        "plant and the service (default: the shipped medusa profile)")
+    parser.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
+                        help=f"profile length in seconds (default {DEFAULT_DURATION_S:g})")
+    parser.add_argument("--out", default="fathom-demo", metavar="DIR",
+                        help="where logs, recordings and the plot go (default ./fathom-demo; "
+                        "its recordings/ are replaced by each run)")
+    parser.add_argument("--plot", metavar="FILE.png",
+                        help="plot path (default DIR/demo.png)")
+    parser.add_argument("--no-telemetry", action="store_true",
+                        help="no Zenoh telemetry, so no console view (MAVLink live line only)")
+    parser.add_argument("--quiet", action="store_true", help="no live line")
+
+
+def run(args: argparse.Namespace) -> int:
+    """`fathom demo`: fly, summarize, plot."""
+    if not (math.isfinite(args.duration) and 20.0 <= args.duration <= 3600.0):
+        raise ConfigError(f"--duration: got {args.duration!r}; expected 20..3600 s")
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    for old in (out / "recordings").glob("*"):
+        old.unlink()
+    (out / "state" / "surface.json").unlink(missing_ok=True)
+    try:
+        flown = asyncio.run(fly(args, out))
+        rows = rows_of(read_ticks(flown.ticks), flown.wall_start)
+    except (RuntimeError, ReplayError) as exc:
+        sys.stderr.write(f"fathom demo: {exc}\n")
+        return 1
+    except KeyboardInterrupt:
+        sys.stderr.write("fathom demo: interrupted\n")
+        return 130
+    truth = add_truth(rows, out, flown.wall_start)
+    print(f"\ntracking of the {'true (SITL)' if truth else 'measured'} depth and altitude:")
+    print()
+    print("\n".join(summarize(rows, flown.points, truth)))
+    png = plot_flight(rows, [(t0, f"{frame} {target:g} m") for t0, frame, target in flown.points],
+                      Path(args.plot) if args.plot else out / "demo.png",
+                      "fathom demo: SITL (terrain-steps floor) + fathom run over MAVLink")
+    print(f"\nplot: {png}\nrecordings: {out / 'recordings'} (tlog + tick CSV)\n"
+          f"logs: {out / 'service.log'}, {out / 'sitl.log'}")
+    return 0
