@@ -28,8 +28,8 @@ def test_z_becomes_the_depth_target_with_feed_forward_per_type_mask() -> None:
     assert stream.handle(_target(wire, 3.6, force, vz=0.2, afz=5.0), 0.2)
     assert control.targets[0] == ("depth", 3.0, None, None)
     frame, z, vz, az = control.targets[1]
-    assert (frame, z, round(vz, 5), round(az, 5)) == ("depth", 3.5, 0.2, 0.01)
-    assert control.targets[2][3] is None  # a force is no acceleration feed-forward
+    assert (frame, z, round(vz, 5), az) == ("depth", 3.5, 0.2, None)  # afz is ignored
+    assert control.targets[2][3] is None  # a force neither
 
 
 def test_other_components_frames_and_z_less_setpoints_are_not_taken() -> None:

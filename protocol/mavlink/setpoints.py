@@ -1,9 +1,11 @@
 """Streaming setpoints for external guidance: SET_POSITION_TARGET_LOCAL_NED addressed to 191.
 
-z is the depth target (LOCAL_NED: positive down); vz and afz go along as feed-forward when
-the type_mask does not ignore them. A stream that falls silent for
-`[mavlink].setpoint_timeout_s` is stale: the last depth is held without feed-forward and the
-operator is told once (and again once the stream resumes).
+z is the depth target (LOCAL_NED: positive down); vz goes along as feed-forward when the
+type_mask does not ignore it. afz is not taken: the reference generator shapes its own
+acceleration (continuous r̈ within [reference] limits), and no controller has a place for a
+second acceleration feed-forward, so it is ignored rather than stored unread. A stream that
+falls silent for `[mavlink].setpoint_timeout_s` is stale: the last depth is held without
+feed-forward and the operator is told once (and again once the stream resumes).
 """
 
 from __future__ import annotations
@@ -63,9 +65,7 @@ class SetpointStream:
             self._say_limited("setpoint without z ignored", now)
             return True
         vz = None if mask & IGNORE_VZ or not math.isfinite(msg.vz) else float(msg.vz)
-        az = None if mask & (IGNORE_AZ | FORCE_SET) or not math.isfinite(msg.afz) \
-            else float(msg.afz)
-        refusal = self.control.set_target("depth", float(msg.z), vz, az)
+        refusal = self.control.set_target("depth", float(msg.z), vz)  # afz: ignored, see top
         if refusal is not None:
             self.refused += 1
             self._say_limited(f"setpoint refused: {refusal.text}", now)
