@@ -1,9 +1,9 @@
-"""The autopilot's messages as the control core's inputs (INTERFACES §2 "From the autopilot").
+"""The autopilot's measurements buffered for the tick, and the surface calibration.
 
-`Inputs.handle(msg, now)` turns each sensor message into a `Measurement` buffered for the next
-tick (`take()`), keeps roll/pitch for tilt compensation, the autopilot's HEARTBEAT as an
-`AutopilotView`, and watches for an autopilot reboot (heartbeat gap, `time_boot_ms` going
-backwards) so the runtime asks for its message rates again.
+Decoding is protocol's (`protocol.mavlink.autopilot.AutopilotDecoder`: measurements, the
+autopilot view, reboot detection, the pilot-failsafe parameters); `Inputs.handle(msg, now)`
+hands each message to it and only moves the resulting `Measurement`s into a buffer for the
+next tick (`take()`).
 
 A flood cannot starve the tick: at most `keep_per_tick` measurements of each kind wait for
 the next tick (the newest; older ones are dropped and counted in `InputStats`), usable and
@@ -11,10 +11,6 @@ unusable ones (invalid, or outside the core's plausible range) apart, so garbage
 out a good sample. The observer gets a bounded batch whatever the autopilot link delivers,
 and a sustained flood is said at most every `FLOOD_NOTICE_S` ("depth flood: N/s dropped",
 WARNING).
-
-The autopilot's pilot-input failsafe parameters (ArduSub FS_PILOT_INPUT, FS_PILOT_TIMEOUT),
-read by the runtime at start, are kept from their PARAM_VALUE answers (`autopilot_params`);
-`pilot_failsafe_problem` says whether they would leave the thrusters on after Fathom died.
 
 Surface calibration (depth from pressure): the surface pressure lives in
 `<state_dir>/surface.json`, written atomically, loaded at start and never re-zeroed by a
@@ -45,8 +41,19 @@ from typing import Any
 
 from config.load import atomic_write
 from config.settings import MavlinkSettings
-from config.types import Measurement
+from config.types import Measurement, Severity
 from protocol.mavlink import messages
+from protocol.mavlink.autopilot import (  # decoding is protocol's; the old names still work here
+    ATTITUDE_STALE_S as ATTITUDE_STALE_S,
+)
+from protocol.mavlink.autopilot import BOOT_BACKWARDS_MS as BOOT_BACKWARDS_MS
+from protocol.mavlink.autopilot import FS_PILOT_INPUT_DISABLED as FS_PILOT_INPUT_DISABLED
+from protocol.mavlink.autopilot import PILOT_FAILSAFE_PARAMS as PILOT_FAILSAFE_PARAMS
+from protocol.mavlink.autopilot import PILOT_TIMEOUT_MAX_S as PILOT_TIMEOUT_MAX_S
+from protocol.mavlink.autopilot import REBOOT_GAP_S as REBOOT_GAP_S
+from protocol.mavlink.autopilot import SENSOR_MESSAGES as SENSOR_MESSAGES
+from protocol.mavlink.autopilot import AutopilotDecoder, InputStats, Notice
+from protocol.mavlink.autopilot import pilot_failsafe_problem as pilot_failsafe_problem
 from service.core.safety import AutopilotView
 from service.core.tick import ALTITUDE_PLAUSIBLE, DEPTH_PLAUSIBLE
 
@@ -59,19 +66,11 @@ AUTO_MAX_SHIFT_M = 0.5  # an automatic calibration may move our zero by at most 
 AUTO_MIN_CHANGE_HPA = 0.2  # smaller corrections are not worth a write (≈ 2 mm)
 AUTO_MIN_INTERVAL_S = 60.0  # at most one automatic calibration per minute
 AUTO_AFTER_REBOOT_S = 15.0  # no automatic calibration this soon after an autopilot reboot
-REBOOT_GAP_S = 2.5  # autopilot heartbeat (1 Hz) silent this long: treat it as a reboot
-BOOT_BACKWARDS_MS = 1000  # time_boot_ms going back by more than this: the autopilot restarted
-ATTITUDE_STALE_S = 1.0  # older roll/pitch are not used for tilt compensation
 KEEP_MIN = 4  # measurements of one kind kept per tick, at least
 KEEP_HEADROOM = 2.0  # ... and this many times the asked sensor rate's share of a tick
 FLOOD_NOTICE_S = 10.0  # a flood is said at most this often
 FLOOD_WINDOW_S = 1.0  # the dropped rate is measured over at least this
 PRESSURE_SPACING_S = 0.005  # calibration pressure samples: at most 200 Hz kept
-PILOT_FAILSAFE_PARAMS = ("FS_PILOT_INPUT", "FS_PILOT_TIMEOUT")
-PILOT_TIMEOUT_MAX_S = 3.0  # ArduSub's default FS_PILOT_TIMEOUT, the top of its documented range
-FS_PILOT_INPUT_DISABLED = 0.0
-SENSOR_MESSAGES = ("SCALED_PRESSURE2", "VFR_HUD", "GLOBAL_POSITION_INT", "DISTANCE_SENSOR",
-                   "ATTITUDE")
 
 
 def default_state_dir(configured: str) -> Path:
@@ -151,37 +150,6 @@ class SurfaceCalibration:
         return None
 
 
-@dataclass
-class InputStats:
-    """Counters for status and tests."""
-
-    depth: int = 0
-    depth_invalid: int = 0
-    altitude: int = 0
-    altitude_invalid: int = 0
-    attitude: int = 0
-    heartbeats: int = 0
-    reboots: int = 0
-    calibrations: int = 0
-    depth_dropped: int = 0  # beyond keep_per_tick within one tick (a flood)
-    altitude_dropped: int = 0
-
-
-Notice = Callable[[str, int], None]  # (text, MAV_SEVERITY) → the operator
-
-
-def pilot_failsafe_problem(params: dict[str, float]) -> tuple[str, int] | None:
-    """(text, MAV_SEVERITY) when the autopilot's pilot-input failsafe would leave our last
-    command on the thrusters after Fathom died — disabled (CRITICAL) or slower than
-    `PILOT_TIMEOUT_MAX_S` (WARNING); None when it stops them in time or is unknown."""
-    action, timeout = params.get("FS_PILOT_INPUT"), params.get("FS_PILOT_TIMEOUT")
-    if action == FS_PILOT_INPUT_DISABLED:
-        return "autopilot FS_PILOT_INPUT=0: thrust stays if we die", 2
-    if timeout is not None and not timeout <= PILOT_TIMEOUT_MAX_S:
-        return f"autopilot FS_PILOT_TIMEOUT {timeout:g} s > {PILOT_TIMEOUT_MAX_S:g} s", 4
-    return None
-
-
 def keep_per_tick(settings: MavlinkSettings) -> int:
     """Measurements of one kind a tick takes at most: twice what the asked sensor rate
     delivers per tick, at least `KEEP_MIN` (10 Hz sensors, 10 Hz tick: 4)."""
@@ -190,16 +158,20 @@ def keep_per_tick(settings: MavlinkSettings) -> int:
 
 
 class Inputs:
-    """Autopilot messages → measurements, attitude, autopilot view, reboot and calibration."""
+    """The tick's measurement buffer over protocol's decoder, and the surface calibration."""
 
     def __init__(self, settings: MavlinkSettings, calibration: SurfaceCalibration,
                  notice: Notice, on_reboot: Callable[[], None]) -> None:
         self.settings = settings
         self.calibration = calibration
         self.notice = notice
-        self.on_reboot = on_reboot
         self.stats = InputStats()
-        self.depth_message = messages.DEPTH_MESSAGES[settings.depth_source]
+        self.decoder = AutopilotDecoder(settings, lambda: self.calibration.hpa, notice,
+                                        on_reboot, self.stats)
+        self.decoder.on_reboot = self._forget_surface
+        self.decoder.on_pressure = self._pressure_sample
+        self.decoder.on_autopilot_depth = self._autopilot_depth
+        self.depth_message = self.decoder.depth_message
         self.keep_per_tick = keep_per_tick(settings)
         # per kind, usable and unusable apart: a flood of garbage cannot crowd out the one
         # good sample of a tick (the core still sees enough bad ones to flag them)
@@ -208,22 +180,55 @@ class Inputs:
             for kind in ("depth", "altitude") for good in (True, False)}
         self._flood: dict[str, tuple[float, int]] = {}  # kind → (window start, dropped)
         self._flood_said = -math.inf
-        self.autopilot_params: dict[str, float] = {}  # PILOT_FAILSAFE_PARAMS as answered
-        self._roll_pitch: tuple[float, float] | None = None
-        self._attitude_t = -math.inf
-        self.last_heartbeat_t: float | None = None
-        self.armed = False
-        self.mode: int | None = None
-        self._boot_ms: dict[str, int] = {}
         self._pressure: deque[tuple[float, float]] = deque(maxlen=2000)
-        self.last_depth_t: float | None = None
-        self.last_altitude_valid_t: float | None = None
         self._surface_since: float | None = None
         self._last_auto = -math.inf
-        self._reboot_t = -math.inf
         self.engaged: Callable[[], bool] = lambda: False
 
+    # -- the decoder's view, as before ---------------------------------------------------------
+    @property
+    def autopilot_params(self) -> dict[str, float]:
+        """The autopilot's PILOT_FAILSAFE_PARAMS as answered."""
+        return self.decoder.autopilot_params
+
+    @property
+    def last_heartbeat_t(self) -> float | None:
+        """When the autopilot's heartbeat was last heard (None: never)."""
+        return self.decoder.last_heartbeat_t
+
+    @property
+    def armed(self) -> bool:
+        """The autopilot's armed flag from its last heartbeat."""
+        return self.decoder.armed
+
+    @property
+    def mode(self) -> int | None:
+        """The autopilot's custom mode from its last heartbeat."""
+        return self.decoder.mode
+
+    @property
+    def last_depth_t(self) -> float | None:
+        """When the last valid depth sample came."""
+        return self.decoder.last_depth_t
+
+    @property
+    def last_altitude_valid_t(self) -> float | None:
+        """When the last valid altitude sample came."""
+        return self.decoder.last_altitude_valid_t
+
+    def autopilot(self) -> AutopilotView:
+        """What the core needs to know of the autopilot."""
+        d = self.decoder
+        return AutopilotView(d.last_heartbeat_t, d.armed, d.mode)
+
     # -- the tick's side ---------------------------------------------------------------------
+    def handle(self, msg: Any, now: float) -> None:
+        """Take one message from the autopilot link: its measurement, if any, waits for the
+        next tick."""
+        m = self.decoder.decode(msg, now)
+        if m is not None:
+            self._queue(m)
+
     def take(self) -> tuple[Measurement, ...]:
         """The measurements since the last call (the next tick's): per kind at most
         `keep_per_tick`, the newest."""
@@ -251,107 +256,16 @@ class Inputs:
         self._flood[kind] = (now, 0)
         if now - self._flood_said >= FLOOD_NOTICE_S:
             self._flood_said = now
-            self.notice(f"{kind} flood: {n / (now - start):.0f}/s dropped", 4)
+            self.notice(f"{kind} flood: {n / (now - start):.0f}/s dropped", Severity.WARNING)
 
-    def autopilot(self) -> AutopilotView:
-        """What the core needs to know of the autopilot."""
-        return AutopilotView(self.last_heartbeat_t, self.armed, self.mode)
-
-    # -- messages ----------------------------------------------------------------------------
-    def _from_autopilot(self, msg: Any) -> bool:
-        s = self.settings
-        return bool(msg.get_srcSystem() == s.system_id
-                    and msg.get_srcComponent() == s.autopilot_component_id)
-
-    def handle(self, msg: Any, now: float) -> None:
-        """Take one message from the autopilot link (others are ignored here)."""
-        kind = msg.get_type()
-        if kind == "HEARTBEAT":
-            if messages.is_autopilot_heartbeat(msg, self.settings):
-                self._heartbeat(msg, now)
-            return
-        if kind == "PARAM_VALUE":
-            name = str(msg.param_id)
-            if name in PILOT_FAILSAFE_PARAMS and self._from_autopilot(msg):
-                self.autopilot_params[name] = float(msg.param_value)
-            return
-        if kind not in SENSOR_MESSAGES or not self._from_autopilot(msg):
-            return
-        self._watch_boot(kind, msg, now)
-        if kind == "ATTITUDE":
-            rp = messages.attitude_from(msg)
-            if rp is not None:
-                self._roll_pitch, self._attitude_t = rp, now
-                self.stats.attitude += 1
-            return
-        if kind == "DISTANCE_SENSOR":
-            self._distance(msg, now)
-            return
-        if kind == "VFR_HUD" and self.depth_message != "VFR_HUD":
-            self._autopilot_depth(messages.depth_from_vfr_hud(msg), now)
-        if kind == self.depth_message:
-            self._depth(msg, now)
-
-    def _heartbeat(self, msg: Any, now: float) -> None:
-        self.stats.heartbeats += 1
-        first = self.last_heartbeat_t is None
-        gap = math.inf if first else now - (self.last_heartbeat_t or now)
-        self.last_heartbeat_t = now
-        self.armed = messages.is_armed(msg)
-        self.mode = int(msg.custom_mode)
-        if first:
-            self.on_reboot()  # the first sight of the autopilot: ask for our rates
-        elif gap > REBOOT_GAP_S:
-            self._rebooted(now, f"autopilot back after {gap:.1f} s: rates requested")
-
-    def _watch_boot(self, kind: str, msg: Any, now: float) -> None:
-        boot = getattr(msg, "time_boot_ms", None)
-        if not isinstance(boot, int):
-            return
-        last = self._boot_ms.get(kind)
-        self._boot_ms[kind] = boot
-        if last is not None and boot + BOOT_BACKWARDS_MS < last:
-            self._boot_ms = {kind: boot}
-            self._rebooted(now, "autopilot rebooted (boot time): rates requested")
-
-    def _rebooted(self, now: float, text: str) -> None:
-        if now - self._reboot_t < REBOOT_GAP_S:
-            return  # one reboot, seen by several messages
-        self._reboot_t = now
-        self.stats.reboots += 1
+    def _forget_surface(self) -> None:
+        """A reboot: what the old boot said of the surface no longer counts."""
         self._surface_since = None
-        self.notice(text, 4)
-        self.on_reboot()
 
-    def _depth(self, msg: Any, now: float) -> None:
-        if msg.get_type() == "SCALED_PRESSURE2":
-            press = getattr(msg, "press_abs", math.nan)
-            if isinstance(press, int | float) and math.isfinite(press) and press > 0 and \
-                    (not self._pressure or now - self._pressure[-1][0] >= PRESSURE_SPACING_S):
-                self._pressure.append((now, float(press)))
-        depth = messages.depth_from(msg, self.settings, self.calibration.hpa)
-        if depth is None:
-            self.stats.depth_invalid += 1
-            self._queue(Measurement(now, "depth", math.nan, valid=False))
-            return
-        self.stats.depth += 1
-        self.last_depth_t = now
-        self._queue(Measurement(now, "depth", depth))
-
-    def _distance(self, msg: Any, now: float) -> None:
-        if getattr(msg, "orientation", None) != messages.ORIENTATION_DOWN:
-            return  # another rangefinder (forward sonar…): not ours
-        roll, pitch = (0.0, 0.0)
-        if self._roll_pitch is not None and now - self._attitude_t <= ATTITUDE_STALE_S:
-            roll, pitch = self._roll_pitch
-        h = messages.altitude_from_distance_sensor(msg, roll, pitch)
-        if h is None:
-            self.stats.altitude_invalid += 1
-            self._queue(Measurement(now, "altitude", math.nan, valid=False))
-            return
-        self.stats.altitude += 1
-        self.last_altitude_valid_t = now
-        self._queue(Measurement(now, "altitude", h))
+    def _pressure_sample(self, now: float, press: float) -> None:
+        """Keep a pressure sample for calibrations (at most every `PRESSURE_SPACING_S`)."""
+        if not self._pressure or now - self._pressure[-1][0] >= PRESSURE_SPACING_S:
+            self._pressure.append((now, press))
 
     # -- surface calibration ---------------------------------------------------------------
     def pressure_mean(self, now: float, window: float = CALIBRATION_WINDOW_S
@@ -377,10 +291,10 @@ class Inputs:
             return why
         self.stats.calibrations += 1
         self._pressure.clear()
-        self.notice(f"surface {mean[0]:.1f} hPa ({source}, was {old:.1f})", 5)
+        self.notice(f"surface {mean[0]:.1f} hPa ({source}, was {old:.1f})", Severity.NOTICE)
         return None
 
-    def _autopilot_depth(self, depth: float | None, now: float) -> None:
+    def _autopilot_depth(self, now: float, depth: float | None) -> None:
         """The autopilot's own depth (VFR_HUD) while ours comes from pressure."""
         if self.depth_message != "SCALED_PRESSURE2":
             return
@@ -392,7 +306,7 @@ class Inputs:
             return
         if now - self._surface_since < AUTO_SURFACE_HOLD_S or \
                 now - self._last_auto < AUTO_MIN_INTERVAL_S or \
-                now - self._reboot_t < AUTO_AFTER_REBOOT_S:
+                now - self.decoder.reboot_t < AUTO_AFTER_REBOOT_S:
             return
         mean = self.pressure_mean(now, AUTO_SURFACE_HOLD_S)
         if mean is None or mean[1] > AUTO_STEADY_HPA:
@@ -402,14 +316,14 @@ class Inputs:
         ours = messages.pressure_to_depth(mean[0], cal.hpa, s.water_density, s.gravity)
         self._last_auto = now
         if cal.calibrated and abs(ours) > AUTO_MAX_SHIFT_M:
-            self.notice(f"autopilot says surface, we read {ours:.2f} m: kept", 4)
+            self.notice(f"autopilot says surface, we read {ours:.2f} m: kept", Severity.WARNING)
             return
         if cal.calibrated and abs(mean[0] - cal.hpa) < AUTO_MIN_CHANGE_HPA:
             return
         old = cal.hpa
         why = cal.set(mean[0], "autopilot at surface")
         if why is not None:
-            self.notice(f"autopilot says surface: {why}", 4)
+            self.notice(f"autopilot says surface: {why}", Severity.WARNING)
             return
         self.stats.calibrations += 1
-        self.notice(f"surface {mean[0]:.1f} hPa (autopilot, was {old:.1f})", 5)
+        self.notice(f"surface {mean[0]:.1f} hPa (autopilot, was {old:.1f})", Severity.NOTICE)

@@ -1,0 +1,211 @@
+"""The autopilot link decoded: sensor messages → `Measurement`s, and the autopilot view.
+
+`AutopilotDecoder.decode(msg, now)` turns one message of the autopilot link into at most one
+measurement (INTERFACES §2 "From the autopilot"): depth from the configured `depth_source`
+message, altitude from a downward DISTANCE_SENSOR tilt-compensated with the latest fresh
+ATTITUDE, both with `valid=False` when the reading is not usable. Along the way it keeps what
+the core and the runtime need to know of the autopilot — last heartbeat, armed, mode (the
+`AutopilotView` fields), the pilot-input failsafe parameters it answered — and watches for a
+reboot (a heartbeat gap, `time_boot_ms` going backwards), after which the sensor rates must
+be asked again (`rate_requests`). No buffering, no clock, no socket: the caller passes `now`
+and moves the measurements on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from config.settings import MavlinkSettings
+from config.types import Measurement, Severity
+from protocol.mavlink import messages
+from protocol.mavlink.dialect import MAV_CMD_SET_MESSAGE_INTERVAL
+
+REBOOT_GAP_S = 2.5  # autopilot heartbeat (1 Hz) silent this long: treat it as a reboot
+BOOT_BACKWARDS_MS = 1000  # time_boot_ms going back by more than this: the autopilot restarted
+ATTITUDE_STALE_S = 1.0  # older roll/pitch are not used for tilt compensation
+PILOT_FAILSAFE_PARAMS = ("FS_PILOT_INPUT", "FS_PILOT_TIMEOUT")
+PILOT_TIMEOUT_MAX_S = 3.0  # ArduSub's default FS_PILOT_TIMEOUT, the top of its documented range
+FS_PILOT_INPUT_DISABLED = 0.0
+SENSOR_MESSAGES = ("SCALED_PRESSURE2", "VFR_HUD", "GLOBAL_POSITION_INT", "DISTANCE_SENSOR",
+                   "ATTITUDE")
+
+Notice = Callable[[str, int], None]  # (text, Severity) → the operator
+
+
+@dataclass
+class InputStats:
+    """Counters for status and tests (the buffer's and the calibration's included)."""
+
+    depth: int = 0
+    depth_invalid: int = 0
+    altitude: int = 0
+    altitude_invalid: int = 0
+    attitude: int = 0
+    heartbeats: int = 0
+    reboots: int = 0
+    calibrations: int = 0
+    depth_dropped: int = 0  # beyond keep_per_tick within one tick (a flood)
+    altitude_dropped: int = 0
+
+
+def pilot_failsafe_problem(params: dict[str, float]) -> tuple[str, int] | None:
+    """(text, severity) when the autopilot's pilot-input failsafe would leave our last
+    command on the thrusters after Fathom died — disabled (CRITICAL) or slower than
+    `PILOT_TIMEOUT_MAX_S` (WARNING); None when it stops them in time or is unknown."""
+    action, timeout = params.get("FS_PILOT_INPUT"), params.get("FS_PILOT_TIMEOUT")
+    if action == FS_PILOT_INPUT_DISABLED:
+        return "autopilot FS_PILOT_INPUT=0: thrust stays if we die", Severity.CRITICAL
+    if timeout is not None and not timeout <= PILOT_TIMEOUT_MAX_S:
+        return f"autopilot FS_PILOT_TIMEOUT {timeout:g} s > {PILOT_TIMEOUT_MAX_S:g} s", \
+            Severity.WARNING
+    return None
+
+
+def rate_requests(mav: Any, settings: MavlinkSettings) -> list[Any]:
+    """The COMMAND_LONG SET_MESSAGE_INTERVAL messages that ask the autopilot for the sensor
+    streams the tick needs (`messages.sensor_intervals_us`), encoded with `mav`."""
+    return [mav.command_long_encode(settings.system_id, settings.autopilot_component_id,
+                                    MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, interval_us,
+                                    0, 0, 0, 0, 0)
+            for msg_id, interval_us in messages.sensor_intervals_us(settings).items()]
+
+
+def is_rate_ack(msg: Any, settings: MavlinkSettings) -> bool:
+    """A COMMAND_ACK of a SET_MESSAGE_INTERVAL from the configured autopilot component."""
+    return bool(msg.get_type() == "COMMAND_ACK"
+                and msg.command == MAV_CMD_SET_MESSAGE_INTERVAL
+                and msg.get_srcComponent() == settings.autopilot_component_id)
+
+
+class AutopilotDecoder:
+    """Autopilot messages → measurements; heartbeat view, attitude, reboots, failsafe params.
+
+    `on_back()` is called when the autopilot must be asked for its rates again: at its first
+    heartbeat and after a reboot. `on_reboot` (optional) hears of a reboot first, so a caller
+    can forget what the old boot told it (the surface watch of the calibration).
+    `on_pressure(now, hPa)` hears every usable pressure sample of a pressure depth source and
+    `on_autopilot_depth(now, depth)` the autopilot's own depth (VFR_HUD, None when unusable)
+    while ours comes from another message: both feed the surface calibration.
+    """
+
+    def __init__(self, settings: MavlinkSettings, surface_hpa: Callable[[], float],
+                 notice: Notice, on_back: Callable[[], None],
+                 stats: InputStats | None = None) -> None:
+        self.settings = settings
+        self.surface_hpa = surface_hpa
+        self.notice = notice
+        self.on_back = on_back
+        self.on_reboot: Callable[[], None] | None = None
+        self.on_pressure: Callable[[float, float], None] | None = None
+        self.on_autopilot_depth: Callable[[float, float | None], None] | None = None
+        self.stats = stats if stats is not None else InputStats()
+        self.depth_message = messages.DEPTH_MESSAGES[settings.depth_source]
+        self.autopilot_params: dict[str, float] = {}  # PILOT_FAILSAFE_PARAMS as answered
+        self.last_heartbeat_t: float | None = None
+        self.armed = False
+        self.mode: int | None = None
+        self.last_depth_t: float | None = None
+        self.last_altitude_valid_t: float | None = None
+        self.reboot_t = -math.inf  # when the last reboot was seen
+        self._roll_pitch: tuple[float, float] | None = None
+        self._attitude_t = -math.inf
+        self._boot_ms: dict[str, int] = {}
+
+    def _from_autopilot(self, msg: Any) -> bool:
+        s = self.settings
+        return bool(msg.get_srcSystem() == s.system_id
+                    and msg.get_srcComponent() == s.autopilot_component_id)
+
+    def decode(self, msg: Any, now: float) -> Measurement | None:
+        """Take one message of the autopilot link; the measurement it carries, if any
+        (others, and messages from other components, only update the view or are ignored)."""
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            if messages.is_autopilot_heartbeat(msg, self.settings):
+                self._heartbeat(msg, now)
+            return None
+        if kind == "PARAM_VALUE":
+            name = str(msg.param_id)
+            if name in PILOT_FAILSAFE_PARAMS and self._from_autopilot(msg):
+                self.autopilot_params[name] = float(msg.param_value)
+            return None
+        if kind not in SENSOR_MESSAGES or not self._from_autopilot(msg):
+            return None
+        self._watch_boot(kind, msg, now)
+        if kind == "ATTITUDE":
+            rp = messages.attitude_from(msg)
+            if rp is not None:
+                self._roll_pitch, self._attitude_t = rp, now
+                self.stats.attitude += 1
+            return None
+        if kind == "DISTANCE_SENSOR":
+            return self._distance(msg, now)
+        if kind == "VFR_HUD" and self.depth_message != "VFR_HUD" and \
+                self.on_autopilot_depth is not None:
+            self.on_autopilot_depth(now, messages.depth_from_vfr_hud(msg))
+        if kind == self.depth_message:
+            return self._depth(msg, now)
+        return None
+
+    def _heartbeat(self, msg: Any, now: float) -> None:
+        self.stats.heartbeats += 1
+        last = self.last_heartbeat_t
+        first = last is None
+        gap = math.inf if last is None else now - last  # (was `last or now`: 0 at t = 0)
+        self.last_heartbeat_t = now
+        self.armed = messages.is_armed(msg)
+        self.mode = int(msg.custom_mode)
+        if first:
+            self.on_back()  # the first sight of the autopilot: ask for our rates
+        elif gap > REBOOT_GAP_S:
+            self._rebooted(now, f"autopilot back after {gap:.1f} s: rates requested")
+
+    def _watch_boot(self, kind: str, msg: Any, now: float) -> None:
+        boot = getattr(msg, "time_boot_ms", None)
+        if not isinstance(boot, int):
+            return
+        last = self._boot_ms.get(kind)
+        self._boot_ms[kind] = boot
+        if last is not None and boot + BOOT_BACKWARDS_MS < last:
+            self._boot_ms = {kind: boot}
+            self._rebooted(now, "autopilot rebooted (boot time): rates requested")
+
+    def _rebooted(self, now: float, text: str) -> None:
+        if now - self.reboot_t < REBOOT_GAP_S:
+            return  # one reboot, seen by several messages
+        self.reboot_t = now
+        self.stats.reboots += 1
+        if self.on_reboot is not None:
+            self.on_reboot()
+        self.notice(text, Severity.WARNING)
+        self.on_back()
+
+    def _depth(self, msg: Any, now: float) -> Measurement:
+        if msg.get_type() == "SCALED_PRESSURE2" and self.on_pressure is not None:
+            press = getattr(msg, "press_abs", math.nan)
+            if isinstance(press, int | float) and math.isfinite(press) and press > 0:
+                self.on_pressure(now, float(press))
+        depth = messages.depth_from(msg, self.settings, self.surface_hpa())
+        if depth is None:
+            self.stats.depth_invalid += 1
+            return Measurement(now, "depth", math.nan, valid=False)
+        self.stats.depth += 1
+        self.last_depth_t = now
+        return Measurement(now, "depth", depth)
+
+    def _distance(self, msg: Any, now: float) -> Measurement | None:
+        if getattr(msg, "orientation", None) != messages.ORIENTATION_DOWN:
+            return None  # another rangefinder (forward sonar…): not ours
+        roll, pitch = (0.0, 0.0)
+        if self._roll_pitch is not None and now - self._attitude_t <= ATTITUDE_STALE_S:
+            roll, pitch = self._roll_pitch
+        h = messages.altitude_from_distance_sensor(msg, roll, pitch)
+        if h is None:
+            self.stats.altitude_invalid += 1
+            return Measurement(now, "altitude", math.nan, valid=False)
+        self.stats.altitude += 1
+        self.last_altitude_valid_t = now
+        return Measurement(now, "altitude", h)
