@@ -141,7 +141,7 @@ def violations(imp: Import) -> list[str]:
     elif src in WINGS:
         if _under(tgt, "service.runtime") or _under(tgt, "service.core"):
             out.append(f"{src} (a shore wing) never imports service/runtime or service/core")
-        allowed = {"service.gcs", "service.console", "service.offline"} \
+        allowed = {src, "service.gcs", "service.console", "service.offline"} \
             if src == "service.demo" else {src}
         if top == "service" and _part(tgt) not in allowed | {"service"}:
             out.append(f"{src} may use only {', '.join(sorted(allowed))} inside service/")
