@@ -53,6 +53,7 @@ class Row:
     target: tuple[int, float] = (MAV_FRAME_LOCAL_NED, 4.0)
     actions: list[tuple[float, str]] = field(default_factory=list)  # (SITL s, action)
     env: dict[str, str] = field(default_factory=dict)  # extra environment of the service
+    rehearse: list[str] = field(default_factory=list)  # tests/rehearsal.py options (faults)
 
 
 class Rig:
@@ -89,7 +90,8 @@ class Rig:
                 "mavlink.gcs_url": f"udpout:127.0.0.1:{self.gcs_port}",
                 "service.state_dir": str(self.tmp / "state"), "recorder.enabled": False,
                 "telemetry.enabled": False, "safety.overrun_limit": 40, **r.service}
-        args = [sys.executable, "-m", "service", "run"]
+        args = [sys.executable, str(ROOT / "tests" / "rehearsal.py"), *r.rehearse, "run"] \
+            if r.rehearse else [sys.executable, "-m", "service", "run"]
         for k, v in sets.items():
             args += ["--set", f"{k}={_toml(v)}"]
         env = dict(os.environ, **r.env)

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from unix_socket import bound_datagram_socket
 
-from service.runtime.notify import SystemdNotifier, install_stall_hook
+from service.runtime.notify import SystemdNotifier
 
 
 @pytest.fixture
@@ -111,12 +111,14 @@ def test_watchdog_tick_pings_at_a_quarter_of_the_period(
     assert not SystemdNotifier({"NOTIFY_SOCKET": path}).watchdog_tick(0.0)  # not watched
 
 
-def test_stall_hook_is_absent_without_the_variable_and_blocks_the_loop_with_it() -> None:
+def test_stall_hook_is_absent_without_a_stall_and_blocks_the_loop_with_one() -> None:
+    from rehearsal import install_stall_hook  # tests/rehearsal.py: test-only, not flight code
+
     async def scenario() -> float:
         loop = asyncio.get_running_loop()
-        assert install_stall_hook(loop, {}) is None
+        assert install_stall_hook(loop, 0.0) is None
         assert not loop.remove_signal_handler(signal.SIGUSR1)
-        assert install_stall_hook(loop, {"FATHOM_TEST_STALL_S": "0.3"}) == 0.3
+        assert install_stall_hook(loop, 0.3) == 0.3
         try:
             t0 = time.monotonic()
             os.kill(os.getpid(), signal.SIGUSR1)

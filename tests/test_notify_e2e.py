@@ -1,7 +1,7 @@
 """`fathom run` against `fathom sitl`, with a test socket as systemd's NOTIFY_SOCKET.
 
 The service must say READY=1 once its links are up and depth arrived, ping WATCHDOG=1 from
-the tick, go quiet while the tick is stalled (SIGUSR1 with $FATHOM_TEST_STALL_S — the loop is
+the tick, go quiet while the tick is stalled (SIGUSR1 with tests/rehearsal.py --stall — the loop is
 blocked, as a hung tick would block it), resume afterwards, answer SIGHUP with RELOADING=1 …
 READY=1 applying only safe changes, and say STOPPING=1 on SIGTERM. Its state and logs go
 where systemd's StateDirectory=/LogsDirectory= say.
@@ -132,11 +132,12 @@ def test_ready_watchdog_stall_reload_and_stop_over_the_notify_socket(
     env = {k: v for k, v in os.environ.items()
            if k not in ("WATCHDOG_PID", "INVOCATION_ID", "JOURNAL_STREAM")}
     env.update(NOTIFY_SOCKET=str(tmp_path / "notify.sock"), WATCHDOG_USEC=str(WATCHDOG_USEC),
-               FATHOM_TEST_STALL_S=str(STALL_S), STATE_DIRECTORY=str(state),
+               STATE_DIRECTORY=str(state),
                LOGS_DIRECTORY=str(logs))
     log = tmp_path / "service.log"
     with log.open("w") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "service", "run", "--config", str(config)],
+        proc = subprocess.Popen([sys.executable, str(ROOT / "tests" / "rehearsal.py"), "--stall",
+                                 str(STALL_S), "run", "--config", str(config)],
                                 cwd=tmp_path, env=env, stdout=out, stderr=subprocess.STDOUT)
     try:
         _until(lambda: bool(notes.having("READY")), "READY=1", proc, log)

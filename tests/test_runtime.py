@@ -269,3 +269,20 @@ def test_commands_on_either_link_and_plugged_handlers(tmp_path: Path) -> None:
     assert loop.rt.dispatch.gcs_last_heard is None  # only a GCS heartbeat says it is there
     loop.rt.dispatch.on_gcs(from_gcs(gcs_mav.heartbeat_encode(6, 8, 0, 0, 4)))
     assert loop.rt.dispatch.gcs_last_heard == loop.t
+
+
+def test_engage_while_the_ground_station_is_lost_is_refused(tmp_path: Path) -> None:
+    loop = Loop(tmp_path)
+    gcs_mav = new_mavlink(255, 190)
+    hb = gcs_mav.heartbeat_encode(6, 8, 0, 0, 4)
+    hb.pack(gcs_mav)
+    loop.rt.dispatch.on_gcs(hb)  # heard once, then silent
+    loop.run(loop.rt.settings.safety.gcs_timeout_s + 2.0)
+    assert loop.rt.port.set_mode(2) is None
+    refusal = loop.rt.port.engage()  # the tick's faults: GCS_LOST (issue #13, the engage bug)
+    assert refusal is not None and "gcs_lost" in refusal.text
+    assert not loop.rt.core.engaged
+    hb = gcs_mav.heartbeat_encode(6, 8, 0, 0, 4)
+    hb.pack(gcs_mav)
+    loop.rt.dispatch.on_gcs(hb)  # the ground station is back
+    assert loop.rt.port.engage() is None

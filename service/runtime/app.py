@@ -115,6 +115,10 @@ class Runtime:
         """Latched runtime faults."""
         return self.supervisor.faults
 
+    def faults_now(self) -> int:
+        """The runtime's faults the tick sees (latched, ground station lost), for engage."""
+        return self.supervisor.faults | self.dispatch.gcs_fault(self.now())
+
     def acknowledge_faults(self) -> None:
         """Operator acknowledgement (disengage): clear latched runtime faults."""
         self.supervisor.acknowledge()
@@ -177,9 +181,9 @@ class Runtime:
         out: TickOutput | None = None
         try:
             self.last_measurements = self.inputs.take()
+            faults = self.supervisor.faults | self.dispatch.gcs_fault(now)
             out = self.core.tick(TickInputs(now, self.last_measurements, self.inputs.autopilot(),
-                                            self.supervisor.faults | self.dispatch.gcs_fault(now),
-                                            late))
+                                            faults, late))
         except Exception as exc:
             self.supervisor.fault("tick", exc)
         self.thrusters.output(out.command if out is not None else None, self.supervisor.faults)

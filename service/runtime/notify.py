@@ -6,22 +6,16 @@ abstract socket when it starts with `@`). Without that variable — a terminal, 
 container without systemd — every call is a silent no-op. A notification must never take the
 control loop down, so no method raises into the caller: failures are counted in `errors`.
 
-Test hook (documented in docs/deploy.md): with `$FATHOM_TEST_STALL_S` set, `install_stall_hook`
-makes SIGUSR1 block the event loop for that many seconds, so a test can stall the control
-tick for real and watch the WATCHDOG pings stop. Without the variable nothing is installed.
+A stalled loop for tests is brought in by the test (tests/rehearsal.py `--stall`), not here.
 """
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import os
-import signal
 import socket
 import time
 from collections.abc import Mapping
-
-STALL_ENV = "FATHOM_TEST_STALL_S"
 
 
 def _socket_address(value: str) -> str | bytes | None:
@@ -156,24 +150,3 @@ class SystemdNotifier:
             with contextlib.suppress(OSError):
                 self._sock.close()
             self._sock = None
-
-
-def install_stall_hook(loop: asyncio.AbstractEventLoop,
-                       environ: Mapping[str, str] | None = None) -> float | None:
-    """Test-only: SIGUSR1 blocks `loop` for `$FATHOM_TEST_STALL_S` seconds; returns that or None.
-
-    The handler runs on the loop itself and sleeps synchronously, exactly like a tick stuck in
-    a blocking call: no tick runs, so no WATCHDOG=1 is sent, and systemd's watchdog fires.
-    """
-    env = os.environ if environ is None else environ
-    try:
-        seconds = float(env.get(STALL_ENV, ""))
-    except ValueError:
-        return None
-    if not seconds > 0:
-        return None
-    try:
-        loop.add_signal_handler(signal.SIGUSR1, time.sleep, seconds)
-    except (NotImplementedError, RuntimeError, ValueError):
-        return None
-    return seconds

@@ -33,6 +33,9 @@ class Host(Protocol):
     def runtime_faults(self) -> int:
         """Latched runtime fault bits (a task that raised), 0 when none."""
 
+    def faults_now(self) -> int:
+        """The runtime's fault bits the tick sees now (latched, ground station lost)."""
+
     def acknowledge_faults(self) -> None:
         """The operator has seen the latched runtime faults: clear them."""
 
@@ -65,7 +68,8 @@ class CorePort:
             return Refusal("temporarily_rejected",
                            ("fault latched: " + ",".join(Reason.names(faults)) +
                             "; disengage to ack")[:50])
-        return _temporarily(self.core.engage(self.host.now(), self.host.autopilot_view()))
+        return _temporarily(self.core.engage(self.host.now(), self.host.autopilot_view(),
+                                             self.host.faults_now()))
 
     def disengage(self, why: str) -> Refusal | None:
         """Stop and release the thrusters; also the operator's acknowledgement of faults."""
