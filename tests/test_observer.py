@@ -144,3 +144,48 @@ def test_thesis_altitude_layout_runs_on_the_altimeter() -> None:
     assert abs(h - 5.0) < 0.05 and abs(h_dot) < 0.05 and obs.healthy
     with pytest.raises(ValueError):
         obs.update_altitude(5.0)
+
+
+def test_process_noise_is_filterpys_continuous_white_noise() -> None:
+    """The heave block of Q is filterpy's Q_continuous_white_noise (closed form, 20× faster)."""
+    from filterpy.common import Q_continuous_white_noise
+
+    from service.core.observer import process_noise
+    s = ObserverSettings()
+    for dt in (0.005, 0.1, 0.2, 0.37, 1.0, 3.0):
+        for layout in ("depth", "altitude", "fused"):
+            q = process_noise(s, layout, dt)
+            ref = Q_continuous_white_noise(2, dt, s.process_accel)
+            assert np.allclose(q[:2, :2], ref, rtol=0.0, atol=1e-13)
+            assert q[2, 2] == s.process_delta * dt
+
+
+def test_the_filter_is_filterpys_kalman_filter_written_out() -> None:
+    """GaussianState's predict and scalar update equal filterpy's KalmanFilter (the
+    reference) to 1e-12, and its diagnostics describe its own last update."""
+    from filterpy.kalman import KalmanFilter
+
+    from service.core.observer import GaussianState, process_noise
+    model, s = HeaveModel(), ObserverSettings()
+    ac, bc = continuous_model(model, "fused")
+    ours, ref = GaussianState(5), KalmanFilter(dim_x=5, dim_z=1, dim_u=1)
+    x0 = np.array([[2.0], [0.1], [0.05], [12.0], [0.0]])
+    p0 = np.diag([1e-4, 0.01, 0.0025, 0.04, 0.01])
+    ours.x, ours.P, ref.x, ref.P = x0.copy(), p0.copy(), x0.copy(), p0.copy()
+    rng = np.random.default_rng(3)
+    for k in range(200):
+        dt = float(rng.uniform(0.02, 0.3))
+        f, b = discretise(ac, bc, dt)
+        q = process_noise(s, "fused", dt)
+        thrust = float(rng.uniform(-30.0, 30.0))
+        ours.predict(f, b, thrust, q)
+        ref.predict(u=np.array([[thrust]]), B=b, F=f, Q=q)
+        h = np.array([[1.0, 0, 0, 0, 0]]) if k % 2 else np.array([[-1.0, 0, 0, 1.0, 0]])
+        y = float((h @ ref.x)[0, 0]) + float(rng.normal(0.0, 0.05))
+        r = s.depth_noise_m**2 if k % 2 else s.altitude_noise_m**2
+        innovation = y - float((h @ ours.x)[0, 0])
+        ours.update_scalar(innovation, float((h @ ours.P @ h.T)[0, 0]) + r, h)
+        ref.update(np.array([[y]]), R=np.array([[r]]), H=h)
+        assert np.allclose(ours.x, ref.x, rtol=0.0, atol=1e-12)
+        assert np.allclose(ours.P, ref.P, rtol=1e-9, atol=1e-12)
+        assert abs(ours.mahalanobis - ref.mahalanobis) < 1e-9

@@ -7,6 +7,13 @@ Three layouts share one discretisation and one gated update:
   cell carries heave, the slow echo sounder only the floor; ḟ is the floor's rate under a
   moving vehicle, so a sloping floor does not read as heave)
 The drag input L = β ż|ż| Ts (precise-following variant) is optional.
+
+The filter itself is `GaussianState`, small and written out: the predict of filterpy's
+`KalmanFilter` and a scalar update (P⁺ = P − K S Kᵀ, symmetrised) without its per-call inverse
+and copies, since the gate, the drag input, the covariance bound and the floor restarts all act
+between them and filterpy's `x_prior`/`x_post`/`mahalanobis` would not describe that filter.
+The process noise is the closed form of `filterpy.common.Q_continuous_white_noise` (equal to
+1e-13, tests/test_observer.py), which costs 65 µs a call against 3 µs here.
 """
 
 from __future__ import annotations
@@ -17,7 +24,6 @@ from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
-from filterpy.kalman import KalmanFilter
 
 from config.settings import ObserverSettings
 from config.types import Estimate
@@ -66,6 +72,38 @@ def process_noise(settings: ObserverSettings, layout: Layout, dt: float) -> Matr
     return q
 
 
+class GaussianState:
+    """A linear-Gaussian filter's state x (n×1) and covariance P (n×n), with the diagnostics
+    of its last scalar update (innovation y, its variance S, the gain K)."""
+
+    def __init__(self, dim_x: int) -> None:
+        self.dim_x = dim_x
+        self.x: Matrix = np.zeros((dim_x, 1))
+        self.P: Matrix = np.eye(dim_x)
+        self.y = 0.0
+        self.S = 0.0
+        self.K: Matrix = np.zeros((dim_x, 1))
+
+    def predict(self, f: Matrix, b: Matrix, u: float, q: Matrix) -> None:
+        """x ← F x + B u, P ← F P Fᵀ + Q (filterpy's `KalmanFilter.predict`, same algebra)."""
+        self.x = np.dot(f, self.x) + np.dot(b, np.array([[u]]))
+        self.P = np.dot(np.dot(f, self.P), f.T) + q
+
+    def update_scalar(self, innovation: float, s: float, h: Matrix) -> None:
+        """Kalman update for one scalar measurement y = H x + v, innovation and S given."""
+        pht = self.P @ h.T
+        k = pht / s
+        self.x = self.x + k * innovation
+        p = self.P - k @ pht.T
+        self.P = (p + p.T) * 0.5
+        self.y, self.S, self.K = innovation, s, k
+
+    @property
+    def mahalanobis(self) -> float:
+        """Mahalanobis distance of the last update's innovation (σ of S)."""
+        return abs(self.y) / math.sqrt(self.S) if self.S > 0.0 else 0.0
+
+
 @dataclass
 class FloorJump:
     """A run of altimeter readings that put the sea floor away from the believed one.
@@ -103,7 +141,7 @@ class HeaveObserver:
         self.layout: Layout = layout
         self.drag_input = settings.drag_input if drag_input is None else drag_input
         n = 5 if layout == "fused" else 3
-        self.kf = KalmanFilter(dim_x=n, dim_z=1, dim_u=1)
+        self.kf = GaussianState(n)
         self._ac, self._bc = continuous_model(model, layout)
         self._p_max = np.array([1e4, 4.0, 4.0, 1e6, 1.0][:n])
         self.t: float | None = None  # filter time
@@ -124,8 +162,7 @@ class HeaveObserver:
             return
         f, b = discretise(self._ac, self._bc, dt)
         v = float(self.kf.x[1, 0])
-        self.kf.predict(u=np.array([[thrust]]), B=b, F=f,
-                        Q=process_noise(self.settings, self.layout, dt))
+        self.kf.predict(f, b, thrust, process_noise(self.settings, self.layout, dt))
         if self.drag_input:  # x_{k+1} += L(x_k), L = β v|v| Ts on the velocity row (SPEC §5)
             self.kf.x[1, 0] += self.model.beta * v * abs(v) * dt
         self._bound_covariance()
@@ -184,25 +221,11 @@ class HeaveObserver:
             stats.rejected += 1
             stats.consecutive_rejects += 1
             return False
-        self._scalar_update(innovation, s, h)
+        self.kf.update_scalar(innovation, s, h)
         stats.accepted += 1
         stats.consecutive_rejects = 0
         stats.since_accept_s = 0.0
         return True
-
-    def _scalar_update(self, innovation: float, s: float, h: Matrix) -> None:
-        """Kalman update for one scalar measurement, leaving filterpy's y, S, K set.
-
-        Same algebra as `KalmanFilter.update` (P⁺ = P − K S Kᵀ, symmetrised), without its
-        per-call matrix inverse and deep copies: the Monte-Carlo runs millions of these.
-        """
-        kf = self.kf
-        pht = kf.P @ h.T
-        k = pht / s
-        kf.x = kf.x + k * innovation
-        p = kf.P - k @ pht.T
-        kf.P = (p + p.T) * 0.5
-        kf.y, kf.S, kf.K = innovation, s, k
 
     def update_primary(self, y: float) -> bool:
         """Depth sample (altitude sample for the altitude layout); False when gated out.
