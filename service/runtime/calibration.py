@@ -7,9 +7,8 @@ from __future__ import annotations
 from config.types import Severity
 from protocol.mavlink.commands import MAV_CMD_PREFLIGHT_CALIBRATION, CommandRequest
 from protocol.mavlink.control_port import Refusal
+from protocol.mavlink.identity import fit
 from service.runtime.host import Host
-
-STATUSTEXT_LEN = 50
 
 
 class SurfaceCommand:
@@ -25,7 +24,7 @@ class SurfaceCommand:
         if req.params[2] != 1 or any(p != 0 for p in others):
             return Refusal("unsupported", "calibration: only param3=1 (surface pressure)")
         why = self.host.inputs.calibrate(self.host.now())
-        return None if why is None else Refusal("temporarily_rejected", why[:STATUSTEXT_LEN])
+        return None if why is None else Refusal("temporarily_rejected", fit(why))
 
 
 def say_if_uncalibrated(host: Host) -> None:

@@ -15,11 +15,10 @@ from collections.abc import Callable
 from typing import Any
 
 from config.types import Reason
+from protocol.mavlink.dialect import MAV_TYPE_GCS
 from service.runtime.host import Host, MessageHandler
 
 log = logging.getLogger("fathom.runtime")
-
-MAV_TYPE_GCS = 6
 
 
 class Dispatch:

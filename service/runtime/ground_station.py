@@ -8,10 +8,9 @@ from config.types import Severity
 from protocol.mavlink.commands import CommandRequest
 from protocol.mavlink.control_port import Refusal
 from protocol.mavlink.gcs_services import GcsServices
+from protocol.mavlink.identity import fit
 from service.core.tick import TickOutput
 from service.runtime.host import Host
-
-STATUSTEXT_LEN = 50
 
 
 class GroundStation:
@@ -59,7 +58,7 @@ class Profile:
                 refusal = host.port.set_target(sp.frame, sp.value, sp.velocity,
                                                sp.acceleration)
                 if refusal is not None:
-                    host.say(f"profile: {refusal.text}"[:STATUSTEXT_LEN], Severity.WARNING,
+                    host.say(fit(f"profile: {refusal.text}"), Severity.WARNING,
                              "profile")
 
         host.add_tick_hook("profile", step)

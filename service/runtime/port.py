@@ -14,6 +14,7 @@ from typing import Literal, Protocol
 from config.settings import Settings
 from config.types import Mode, Reason, Setpoint
 from protocol.mavlink.control_port import ManoeuvreRequest, Refusal
+from protocol.mavlink.identity import fit
 from service.core.excitation import ExcitationPlan, band_refusal
 from service.core.safety import AutopilotView, target_allowed
 from service.core.tick import ControlCore
@@ -47,7 +48,7 @@ class Host(Protocol):
 
 
 def _temporarily(text: str | None) -> Refusal | None:
-    return None if text is None else Refusal("temporarily_rejected", text[:50])
+    return None if text is None else Refusal("temporarily_rejected", fit(text))
 
 
 class CorePort:
@@ -66,8 +67,8 @@ class CorePort:
         faults = self.host.runtime_faults()
         if faults:
             return Refusal("temporarily_rejected",
-                           ("fault latched: " + ",".join(Reason.names(faults)) +
-                            "; disengage to ack")[:50])
+                           fit("fault latched: " + ",".join(Reason.names(faults)) +
+                               "; disengage to ack"))
         return _temporarily(self.core.engage(self.host.now(), self.host.autopilot_view(),
                                              self.host.faults_now()))
 
@@ -95,7 +96,7 @@ class CorePort:
         """A depth or altitude target; outside the envelope is DENIED."""
         outside = self.target_refusal(frame, value)
         if outside is not None:
-            return Refusal("denied", outside.text[:50])
+            return Refusal("denied", fit(outside.text))
         return _temporarily(self.core.set_setpoint(
             self.host.now(), Setpoint(frame, value, velocity, acceleration)))
 
@@ -116,7 +117,7 @@ class CorePort:
         s = self.core.settings.safety
         outside = band_refusal(plan, s.max_depth_m, s.surface_margin_m)
         if outside is not None:
-            return Refusal("denied", outside[:50])
+            return Refusal("denied", fit(outside))
         return _temporarily(self.core.start_manoeuvre(self.host.now(), plan))
 
     def stop_manoeuvre(self) -> Refusal | None:

@@ -12,13 +12,13 @@ import time
 from typing import Any
 
 from protocol.mavlink import messages
+from protocol.mavlink.dialect import MAV_CMD_SET_MESSAGE_INTERVAL
 from service.runtime.host import Host
 
 log = logging.getLogger("fathom.runtime")
 
 RATE_CHECK_PERIOD_S = 5.0  # how often delivered sensor rates are checked
 RATE_MIN_FRACTION = 0.5  # below this share of the asked rate, the rates are asked again
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
 
 
 class Rates:

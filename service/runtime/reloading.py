@@ -10,13 +10,13 @@ from config.load import load, with_overrides
 from config.schema import ConfigError
 from config.types import Severity
 from protocol.mavlink.gcs_services import load_parameters
+from protocol.mavlink.identity import fit
 from service.runtime import journal
 from service.runtime.host import Host
 from service.runtime.reload import applied, plan_reload
 
 log = logging.getLogger("fathom.runtime")
 
-STATUSTEXT_LEN = 50
 
 
 def reload_config(host: Host, config_path: str | None, overrides: dict[str, object]) -> None:
@@ -29,7 +29,7 @@ def reload_config(host: Host, config_path: str | None, overrides: dict[str, obje
         new, _, _ = load_parameters(new)
         planned, refused = plan_reload(host.settings, new)
     except ConfigError as exc:
-        host.say(f"reload refused: {exc}"[:STATUSTEXT_LEN], Severity.WARNING, "reload")
+        host.say(fit(f"reload refused: {exc}"), Severity.WARNING, "reload")
         log.warning("reload refused: %s", exc)
     else:
         changed = applied(host.settings, planned)

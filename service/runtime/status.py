@@ -12,7 +12,7 @@ from typing import Any
 
 from config.load import digest
 from config.types import Reason, Severity
-from protocol.mavlink import messages
+from protocol.mavlink import identity
 from protocol.mavlink.link import Link
 from protocol.telemetry_schema import (
     LINK_ALTIMETER,
@@ -24,12 +24,7 @@ from protocol.telemetry_schema import (
 )
 from service.runtime.host import Host, Plugin
 
-STATUSTEXT_LEN = 50
 HEARTBEAT_PERIOD_S = 1.0
-MAV_TYPE_ONBOARD_CONTROLLER = 18
-MAV_AUTOPILOT_INVALID = 8
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
 
 def document(host: Host, started: float, ticks: int, autopilot_failsafe: dict[str, object],
              plugins: Iterable[Plugin]) -> dict[str, object]:
@@ -62,16 +57,10 @@ def document(host: Host, started: float, ticks: int, autopilot_failsafe: dict[st
 def heartbeat(host: Host) -> Any:
     """Component 191's HEARTBEAT (encoded with the ground-station link's encoder)."""
     core = host.core
-    if host.supervisor.faults or core.latched:
-        status = MAV_STATE_CRITICAL
-    elif core.engaged:
-        status = MAV_STATE_ACTIVE
-    else:
-        status = MAV_STATE_STANDBY
     link = host.gcs or host.autopilot
     assert link is not None
-    return link.mav.heartbeat_encode(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID,
-                                     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, int(core.mode), status)
+    return identity.heartbeat(link.mav, int(core.mode), core.engaged,
+                              critical=bool(host.supervisor.faults or core.latched))
 
 
 def link_health(host: Host, now: float) -> LinkHealth:
@@ -106,7 +95,7 @@ def ready(host: Host) -> bool:
     cal = host.calibration
     text = (f"ready: surface {cal.hpa:.1f} hPa ({cal.source})" if cal.calibrated else
             "ready: depth uncalibrated (standard atmosphere)")
-    host.say(text[:STATUSTEXT_LEN], Severity.INFO if cal.calibrated else Severity.WARNING,
+    host.say(identity.fit(text), Severity.INFO if cal.calibrated else Severity.WARNING,
              "ready")
     host.notifier.ready(text)
     return True
@@ -114,9 +103,7 @@ def ready(host: Host) -> bool:
 
 def statustext(link: Link, text: str, severity: int) -> None:
     """`text` as STATUSTEXT on `link` (MAVLink 2 chunks sharing one id when longer than 50)."""
-    text_id = (int(time.monotonic() * 1000) % 65535) + 1
-    for frame in messages.statustext_frames(link.mav, text, severity, text_id):
-        link.send(frame)
+    identity.send_statustext(link, text, severity, time.monotonic())
 
 
 async def heartbeats(host: Host) -> None:

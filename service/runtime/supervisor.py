@@ -13,12 +13,12 @@ import contextlib
 import logging
 
 from config.types import Reason, Severity
+from protocol.mavlink.identity import fit
 from service.runtime.host import Host, TaskFactory
 
 log = logging.getLogger("fathom.runtime")
 
 TASK_RESTART_S = 1.0  # a failed background task is restarted after this (faults stay)
-STATUSTEXT_LEN = 50
 
 
 class Supervisor:
@@ -44,13 +44,13 @@ class Supervisor:
                       extra={"event": "task_failed", "fields": {"task": where}})
         self.host.thrusters.release_now()
         if first:
-            self.host.say(f"FAILSAFE task {where} failed: {what}"[:STATUSTEXT_LEN],
+            self.host.say(fit(f"FAILSAFE task {where} failed: {what}"),
                           Severity.CRITICAL, "task_failed")
 
     def acknowledge(self) -> None:
         """Operator acknowledgement (disengage): clear latched runtime faults."""
         if self.faults:
-            self.host.say(f"fault acknowledged: {self.fault_text}"[:STATUSTEXT_LEN],
+            self.host.say(fit(f"fault acknowledged: {self.fault_text}"),
                           Severity.NOTICE, "acknowledged")
         self.faults, self.fault_text = 0, ""
 
