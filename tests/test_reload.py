@@ -9,6 +9,7 @@ import pytest
 from config.load import DEFAULT_CONFIG, dumps, load, with_overrides
 from config.schema import ConfigError, iter_fields, to_table
 from config.settings import Settings
+from protocol.mavlink import params
 from service.runtime.reload import SAFE, diff, plan_reload, refusal, reload_file
 
 
@@ -102,7 +103,6 @@ def test_a_bad_file_raises_config_error_so_the_running_config_stays(tmp_path: Pa
 
 def test_every_ground_station_parameter_is_also_reload_safe() -> None:
     """PARAM_SET already changes these in flight; a reload must not be stricter or looser."""
-    params = pytest.importorskip("protocol.mavlink.params")
     for p in params.PARAMS:
         assert refusal(p.key) is None, p.key
 
