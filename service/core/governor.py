@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 from config.settings import SafetySettings, Settings
-from config.types import Event, Frame, Reason
+from config.types import Estimate, Event, Frame, Reason
 from config.vehicle import ThrusterCurve
 from service.core.envelope import Directive, View
 from service.core.state import CoreState
@@ -59,8 +59,8 @@ def saturate_thrust(curve: ThrusterCurve, thrust: float) -> tuple[float, int]:
     return t, (Reason.THRUST_SATURATED if t != thrust else Reason.NONE)
 
 
-def decide(settings: Settings, state: CoreState, now: float, health: int,
-           faults: int) -> Directive:
+def decide(settings: Settings, state: CoreState, now: float, est: Estimate | None,
+           health: int, faults: int) -> Directive:
     """The failsafe and the envelope for this tick (once): a FAILSAFE reason while engaged
     disengages and latches; then the envelope's latches step on the core's view."""
     if state.engaged and health & FAILSAFE:
@@ -68,8 +68,7 @@ def decide(settings: Settings, state: CoreState, now: float, health: int,
         state.engaged = False
         state.drop_manoeuvre(now, "aborted: failsafe", 4)
         state.emit(now, "failsafe", "failsafe: " + ", ".join(Reason.names(state.latched)), 2)
-    env = state.envelope.step(View(state.engaged, state.frame, state.target(),
-                                   state.observer.estimate(), faults))
+    env = state.envelope.step(View(state.engaged, state.frame, state.target(), est, faults))
     state.pending.extend(Event(now, n.code, n.text, n.severity) for n in env.notices)
     return env
 

@@ -241,10 +241,10 @@ def end_manoeuvre(settings: Settings, state: CoreState, now: float, why: str,
 
 
 # -- what the tick asks of the mode logic -----------------------------------------------------
-def fall_back(settings: Settings, state: CoreState, now: float, health: int) -> int:
-    """Altitude mode without a healthy altimeter holds the current depth in the default
-    depth mode (unless a failsafe disengages us this tick); returns the Reason bits."""
-    est = state.observer.estimate()
+def fall_back(settings: Settings, state: CoreState, now: float, est: Estimate | None,
+              health: int) -> int:
+    """Altitude mode without a healthy altimeter (`est` the tick's estimate) holds the current
+    depth in precise depth mode (unless a failsafe disengages us this tick); Reason bits."""
     if not state.engaged or health & FAILSAFE or state.mode is not Mode.ALTITUDE or (
             est is not None and est.altitude_healthy):
         return 0

@@ -167,10 +167,11 @@ def runtime_health(settings: Settings, state: CoreState, late_s: float,
     return bits
 
 
-def health(settings: Settings, state: CoreState, now: float, dt: float, resets_before: int,
-           autopilot: AutopilotView | None, faults: int, late_s: float) -> int:
-    """Every health bit of this tick: sensors, observer, autopilot, runtime, frozen depth."""
-    est = state.observer.estimate()
+def health(settings: Settings, state: CoreState, now: float, dt: float, est: Estimate | None,
+           resets_before: int, autopilot: AutopilotView | None, faults: int,
+           late_s: float) -> int:
+    """Every health bit of this tick (`est` the observer's estimate at `now`): sensors,
+    observer, autopilot, runtime, frozen depth."""
     bits = health_reasons(settings.safety, now, est, state.monitors.depth.last_t, autopilot)
     bits |= faults | runtime_health(settings, state, late_s, autopilot)
     if state.observer.depth.resets != resets_before:  # innovations gated too long: diverged

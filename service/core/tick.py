@@ -86,10 +86,10 @@ def advance(settings: Settings, state: CoreState, inputs: TickInputs) -> TickOut
     bits = monitors.ingest(settings, state, now, inputs.measurements)
     obs.advance_to(now, state.applied_thrust)
     est = obs.estimate()
-    health = monitors.health(settings, state, now, dt, resets, inputs.autopilot,
+    health = monitors.health(settings, state, now, dt, est, resets, inputs.autopilot,
                              inputs.faults, inputs.late_s)
-    bits |= health | modes.fall_back(settings, state, now, health)
-    env = governor.decide(settings, state, now, health, inputs.faults)
+    bits |= health | modes.fall_back(settings, state, now, est, health)
+    env = governor.decide(settings, state, now, est, health, inputs.faults)
     modes.follow_envelope(settings, state, now,
                           env.target is not None and env.target[0] == "depth")
     bits |= env.reasons
@@ -114,7 +114,7 @@ def _control(settings: Settings, state: CoreState, now: float, dt: float,
     fb = modes.feedback(state, est, now) if est is not None else None
     ctl = state.controller
     ref = state.reference
-    if not state.engaged or ctl is None or fb is None:
+    if not state.engaged or ctl is None or fb is None or est is None:
         if fb is not None:  # track the vehicle for a bumpless engage
             ref.reset(fb.y, fb.y_dot)
         target = state.target()
@@ -132,7 +132,7 @@ def _control(settings: Settings, state: CoreState, now: float, dt: float,
         return (Command(thr.command(applied), applied, True, bits | sat_bits),
                 ReferenceState(state.frame, fb.y, fb.y, fb.y_dot, 0.0))
     if ctl.tracks_reference:
-        fb, ref_state, clamp_bits = _reference(settings, state, now, dt, env, fb.y)
+        fb, ref_state, clamp_bits = _reference(settings, state, now, dt, env, est, fb.y)
     else:
         ref_state, clamp_bits = ReferenceState(state.frame, fb.y, fb.y, fb.y_dot, 0.0), 0
     wanted = ctl.thrust(fb)
@@ -145,7 +145,7 @@ def _control(settings: Settings, state: CoreState, now: float, dt: float,
 
 
 def _reference(settings: Settings, state: CoreState, now: float, dt: float, env: Directive,
-               y: float) -> tuple[Feedback, ReferenceState, int]:
+               est: Estimate, y: float) -> tuple[Feedback, ReferenceState, int]:
     """Step the reference toward the target (the envelope's, else the operator's, inside the
     envelope's range); the feedback it gives and the reference state for telemetry."""
     target = env.target[1] if env.target is not None else state.target()
@@ -158,8 +158,7 @@ def _reference(settings: Settings, state: CoreState, now: float, dt: float, env:
     tg = state.targets
     fresh = now - tg.set_t <= FEED_FORWARD_HOLD_S
     ref.step(dt, target, tg.velocity_ff if fresh and not env.target else 0.0)
-    est = state.observer.estimate()
-    fb = modes.feedback(state, est, now) if est is not None else None
+    fb = modes.feedback(state, est, now)
     assert fb is not None
     return fb, ReferenceState(state.frame, target, ref.r, ref.r_dot, ref.r_ddot), clamp_bits
 
