@@ -17,13 +17,14 @@ from __future__ import annotations
 
 import csv
 import itertools
+import math
 import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import RealTime
+from conftest import RealTime, wait_for
 from fault_rig import MAV_STATE_ACTIVE, Rig
 from tcp_proxy import TcpProxy, proxied_rig
 
@@ -83,7 +84,8 @@ def test_5000_valid_depth_messages_per_second_do_not_starve_the_tick(
     stop.set()
     th.join()
     wall1, t_end = time.time(), rig.t()
-    time.sleep(2.0)  # the recorder flushes every 0.5 s
+    # the recorder flushes every 0.5 s: a row after the flood on disk means all before it are
+    wait_for(lambda: tick_times(recordings, wall1, math.inf), 30, "ticks after the flood on disk")
     rate = sent[0] / (wall1 - wall0)
     assert rate > 0.8 * FLOOD_HZ, f"the flood reached only {rate:.0f} msg/s"
 

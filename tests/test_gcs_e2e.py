@@ -163,7 +163,13 @@ def test_a_gain_set_over_mavlink_takes_effect_and_survives_a_restart(tmp_path: P
                  what="engage to be accepted after the restart (autopilot heard)")
         t1 = time.time()
         assert rig.gcs("depth", "1.0").returncode == 0
-        time.sleep(3.0)
+
+        def commanded_ticks() -> list[dict[str, str]]:
+            return [r for r in ticks(rig.state) if float(r["wall_time_s"]) >= t1
+                    and r["target"] and abs(float(r["target"]) - 1.0) < 1e-6]
+
+        # 3 s of ticks under the 1.0 m target, so "it did not move" means something
+        wait_for(lambda: len(commanded_ticks()) >= 30, 30, "30 ticks holding the 1.0 m target")
         assert max(rig.depth_since(t1)) < 0.3  # the persisted zero gains are in force
         hb = rig.gcs("--backend", "pymavlink", "status", "--listen", "0.5").stdout
         assert "mode depth-simple, engaged" in hb

@@ -26,7 +26,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import RealTime, free_port
+from conftest import RealTime, free_port, wait_for
 from fault_rig import MAV_FRAME_LOCAL_NED, MAV_STATE_ACTIVE, Rig, Row
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -238,7 +238,8 @@ def test_running_service_survives_100k_fuzz_frames(fuzzed: tuple[Rig, FuzzProxy,
     for th in threads:
         th.join()
     wall1, t1 = time.time(), rig.t()
-    time.sleep(2.0)  # the recorder flushes every 0.5 s
+    # the recorder flushes every 0.5 s: a row after the fuzz on disk means all before it are
+    wait_for(lambda: ticks_between(recordings, wall1, math.inf), 30, "ticks after the fuzz on disk")
     assert sent["autopilot"] + sent["gcs"] >= 100_000
 
     assert rig.service is not None and rig.service.poll() is None, "service died"
