@@ -176,3 +176,16 @@ def test_buffers_stay_short_through_a_long_depth_outage() -> None:
         oi.add_thrust(t, 10.0 * np.sign(np.sin(0.3 * t)))
         oi.advance(t)
     assert oi.rows > rows + 200
+
+
+def test_savgol_kernels_are_scipys() -> None:
+    """The written-out Savitzky–Golay coefficients equal scipy.signal.savgol_coeffs (to
+    1e-12; kept written out so docs/identification.md's fits reproduce bit for bit)."""
+    from scipy.signal import savgol_coeffs
+
+    from service.core.ident.kernels import savgol_coefficients
+    for window, order, deriv, dt in [(7, 4, 1, 0.2), (31, 3, 2, 0.2), (21, 2, 2, 0.1),
+                                     (15, 3, 2, 0.5), (7, 4, 1, 0.1)]:
+        ours = savgol_coefficients(window, order, deriv, dt)
+        ref = savgol_coeffs(window, order, deriv=deriv, delta=dt, use="dot")
+        assert np.allclose(ours, ref, rtol=0.0, atol=1e-12)

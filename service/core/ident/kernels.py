@@ -4,7 +4,9 @@ Depth is measured, so ż and z¨ come from a Savitzky–Golay differentiator. It
 kernel c₂ equals K ⊛ (second difference) for a smoothing kernel K, so the SG acceleration is
 exactly K ⊛ z¨: every other column (ż via K ⊛ central difference, T via K) is filtered by the
 same K and the regression stays consistent even across thrust steps. The nonlinear column uses
-v from a short high-order SG (7 samples, order 4), see docs/identification.md.
+v from a short high-order SG (7 samples, order 4), see docs/identification.md. The coefficients
+equal `scipy.signal.savgol_coeffs(…, use="dot")` to 1e-14 (tests/test_rls.py); they stay
+written out because scipy's differ in the last bits, and the documented fits reproduce exactly.
 """
 
 from __future__ import annotations
