@@ -1,6 +1,6 @@
 """`fathom gcs` as a real process against a stand-in component 191 (the real GCS
-microservices on a real UDP link, no control core): MAVSDK parameters, profile files and
-failed uploads, exit codes. The full loop with the service is in test_gcs_e2e.py."""
+microservices on a real UDP link, no control core): parameters, profile files and
+failed uploads, exit codes (a plain MAVSDK program's are in test_gcs_mavsdk_e2e.py). The full loop with the service is in test_gcs_e2e.py."""
 
 from __future__ import annotations
 
@@ -51,7 +51,7 @@ def vehicle(tmp_path: Path) -> Iterator[int]:
         _stop(proc)
 
 
-def test_parameters_through_mavsdk(vehicle: int) -> None:
+def test_parameters(vehicle: int) -> None:
     r = gcs(vehicle, "param", "list")
     assert r.returncode == 0 and "FTH_P_KP" in r.stdout and "FTH_MODE" in r.stdout
     r = gcs(vehicle, "param", "set", "FTH_P_KP", "0.5")

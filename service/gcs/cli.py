@@ -1,10 +1,11 @@
 """`fathom gcs`: operator commands to the Fathom component (191) over MAVLink from shore.
 
-Status, commands and parameters go through MAVSDK (`mavsdk_client.py`). Profiles (the
-mission protocol) and every command when a signing key is given go through the project's
-pymavlink client (`client.py`): MAVSDK's MissionRaw only addresses the autopilot
-(component 1) and its Python API has no signing. Exit codes: 0 done, 1 the vehicle is not
-there, did not answer or refused (the reason is printed), 2 usage or configuration error.
+Every action goes through the project's one ground-station client (`client.py`, pymavlink):
+commands, parameters, profiles (MAVSDK's MissionRaw only addresses the autopilot, component
+1) and signing (MAVSDK's Python API has none). MAVSDK's role is a test that a plain MAVSDK
+program commands Fathom (tests/test_gcs_mavsdk_e2e.py). Exit codes: 0 done, 1 the vehicle
+is not there, did not answer or refused (the reason is printed), 2 usage or configuration
+error.
 """
 
 from __future__ import annotations
@@ -12,9 +13,19 @@ from __future__ import annotations
 import argparse
 import asyncio
 import sys
-from typing import Any
 
-from protocol.mavlink.commands import MANOEUVRE_DEFAULTS, MAV_CMD_USER_1
+from protocol.mavlink.commands import MANOEUVRE_DEFAULTS
+from protocol.mavlink.dialect import (
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_CHANGE_ALTITUDE,
+    MAV_CMD_DO_PAUSE_CONTINUE,
+    MAV_CMD_DO_SET_MODE,
+    MAV_CMD_MISSION_START,
+    MAV_CMD_USER_1,
+    MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    MAV_FRAME_LOCAL_NED,
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+)
 from service.gcs.client import (
     MISSION_RESULT_NAMES,
     MISSION_STATES,
@@ -27,14 +38,6 @@ from service.gcs.client import (
 )
 
 DEFAULT_URL = "udpin:127.0.0.1:14550"  # where the service's default gcs_url (udpout) sends
-MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_DO_CHANGE_ALTITUDE = 186
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_MISSION_START = 300
-MAV_CMD_DO_PAUSE_CONTINUE = 193
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_GLOBAL_TERRAIN_ALT = 10
 MODE_NUMBERS = {"off": 0, "simple": 1, "precise": 2, "altitude": 3}
 
 
@@ -49,10 +52,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="MAVLink 2 signing key file (64 hex digits or 32 raw bytes)")
     parser.add_argument("--timeout", type=float, default=5.0,
                         help="seconds to wait for the vehicle's heartbeat (default 5)")
-    parser.add_argument("--backend", choices=("auto", "mavsdk", "pymavlink"), default="auto",
-                        help="auto: MAVSDK for status/commands/params, pymavlink for "
-                             "profiles and signed links")
-    parser.add_argument("--verbose", action="store_true", help="show MAVSDK's log")
+    # kept so scripts that name them still run: there is one client, and no MAVSDK log
+    parser.add_argument("--backend", choices=("auto", "pymavlink", "mavsdk"), default="auto",
+                        help="auto or pymavlink: the one client (mavsdk: refused; MAVSDK is "
+                             "no longer a backend)")
+    parser.add_argument("--verbose", action="store_true", help="no effect (there is no MAVSDK "
+                        "log any more)")
     sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
     st = sub.add_parser("status", help="heartbeat, mode, engaged, live values")
     st.add_argument("--listen", type=float, default=2.0, help="seconds to listen (default 2)")
@@ -152,43 +157,7 @@ def _print_status(heartbeat: str, values: dict[str, float], texts: list[str],
         print(f"  says: {text}")
 
 
-def _mavsdk_heartbeat(fields: dict[str, Any] | None) -> str:
-    if fields is None:
-        return "no heartbeat"
-    hb = argparse.Namespace(system_status=int(fields.get("system_status", 0)),
-                            custom_mode=int(fields.get("custom_mode", 0)))
-    return describe_heartbeat(hb)
-
-
-def _run_mavsdk(args: argparse.Namespace) -> int:
-    from service.gcs.mavsdk_client import MavsdkClient
-
-    with MavsdkClient(args.url, args.system_id, args.timeout, args.verbose) as client:
-        client.wait_vehicle()
-        cmd = _command_of(args)
-        if cmd is not None:
-            label, command, params = cmd
-            return _report(label, client.command(command, params))
-        if args.action == "status":
-            hb, values, texts = client.status(args.listen)
-            _print_status(_mavsdk_heartbeat(hb), values, texts)
-            return 0
-        if args.param_action == "list":
-            for name, value in sorted(client.param_list().items()):
-                print(f"{name:<16} {value:g}")
-            return 0
-        if args.param_action == "get":
-            print(f"{args.name} = {client.param_get(args.name):g}")
-            return 0
-        ok, text = client.param_set(args.name, args.value)
-        if ok:
-            print(f"{args.name} = {args.value:g}")
-            return 0
-        print(f"{args.name}: refused{': ' + text if text else ''}")
-        return 1
-
-
-async def _run_pymavlink(args: argparse.Namespace, key: bytes | None) -> int:
+async def _run(args: argparse.Namespace, key: bytes | None) -> int:
     from service.gcs.profile_file import load_profile
 
     items = load_profile(args.file) if args.action == "profile" \
@@ -208,7 +177,7 @@ async def _run_pymavlink(args: argparse.Namespace, key: bytes | None) -> int:
             _print_status(describe_heartbeat(snap.heartbeat), snap.values, snap.texts, extra)
             return 0
         if args.action == "param":
-            return await _param_pymavlink(args, client)
+            return await _param(args, client)
         if args.profile_action == "show":
             held = await client.download()
             if not held:
@@ -230,7 +199,7 @@ async def _run_pymavlink(args: argparse.Namespace, key: bytes | None) -> int:
         return 0
 
 
-async def _param_pymavlink(args: argparse.Namespace, client: PymavlinkClient) -> int:
+async def _param(args: argparse.Namespace, client: PymavlinkClient) -> int:
     if args.param_action == "list":
         for name, value in (await client.param_list()).items():
             print(f"{name:<16} {value:g}")
@@ -242,14 +211,11 @@ async def _param_pymavlink(args: argparse.Namespace, client: PymavlinkClient) ->
     if abs(echoed - args.value) <= 1e-6 * max(1.0, abs(args.value)):
         print(f"{args.name} = {echoed:g}")
         return 0
-    print(f"{args.name}: refused (still {echoed:g}){': ' + text if text else ''}")
+    # the vehicle's reason when it gave one (as `fathom gcs` always printed it), else the
+    # value that stayed
+    print(f"{args.name}: refused: {text}" if text else f"{args.name}: refused (still "
+          f"{echoed:g})")
     return 1
-
-
-def _uses_pymavlink(args: argparse.Namespace, key: bytes | None) -> bool:
-    if args.backend != "auto":
-        return bool(args.backend == "pymavlink")
-    return key is not None or args.action == "profile"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -257,23 +223,17 @@ def run(args: argparse.Namespace) -> int:
     from protocol.mavlink.signing import load_key
 
     key = load_key(args.signing_key_file) if args.signing_key_file else None
-    if key is not None and args.backend == "mavsdk":
-        sys.stderr.write("fathom gcs: --backend mavsdk cannot sign (MAVSDK's Python API has "
-                         "no signing); use auto or pymavlink\n")
+    if args.backend == "mavsdk":
+        sys.stderr.write("fathom gcs: --backend mavsdk: MAVSDK is no longer a backend (every "
+                         "action uses the one client, which also signs); use auto\n")
         return 2
     if args.action == "manoeuvre" and args.manoeuvre_action == "start" \
             and not 0.0 < args.band[0] < args.band[1]:
         sys.stderr.write(f"fathom gcs: --band {args.band[0]:g} {args.band[1]:g}: need "
                          "0 < top < bottom (the surface is not in the model)\n")
         return 2
-    if args.backend == "mavsdk" and args.action == "profile":
-        sys.stderr.write("fathom gcs: profiles need the pymavlink client (MAVSDK's MissionRaw "
-                         "cannot address component 191); use --backend auto\n")
-        return 2
     try:
-        if _uses_pymavlink(args, key):
-            return asyncio.run(_run_pymavlink(args, key))
-        return _run_mavsdk(args)
+        return asyncio.run(_run(args, key))
     except VehicleAbsent as exc:
         sys.stderr.write(f"fathom gcs: vehicle not there: {exc}\n")
         return 1

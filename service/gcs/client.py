@@ -1,10 +1,9 @@
-"""The project's own ground-station client on pymavlink (asyncio, over `protocol.mavlink.link`).
+"""The project's one ground-station client on pymavlink (asyncio, over `protocol.mavlink.link`).
 
-It speaks to component 191 directly: commands with their ACK and the STATUSTEXT reason,
-parameters, the mission protocol (MAVSDK's MissionRaw always addresses the autopilot,
-component 1, so profile uploads to 191 go through here), and MAVLink 2 signing (MAVSDK's
-Python API has no signing call). `fathom gcs` uses it for profiles and whenever a signing key
-is given; status, commands and parameters go through MAVSDK otherwise (`mavsdk_client.py`).
+It speaks to one component directly (Fathom's 191 unless told): commands with their ACK and
+the STATUSTEXT reason, parameters, the mission protocol (MAVSDK's MissionRaw always addresses
+the autopilot, component 1, so it cannot upload profiles to 191), and MAVLink 2 signing
+(MAVSDK's Python API has no signing call). `fathom gcs` and `fathom demo` are built on it.
 """
 
 from __future__ import annotations
