@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import struct
 from pathlib import Path
 
@@ -144,8 +143,7 @@ def test_csv_without_the_columns_is_a_clear_error(tmp_path: Path,
 
 def write_tlog(path: Path, trial: Trial, mav: MavlinkSettings, surface_hpa: float) -> None:
     """A tlog as the recorder writes it: 8-byte big-endian µs timestamp, then the frame."""
-    os.environ["MAVLINK20"] = "1"
-    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+    from protocol.mavlink.dialect import mavlink2 as mavlink
     enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=191)
     events: list[tuple[float, bytes]] = []

@@ -118,9 +118,8 @@ def _tick_lines(directory: Path) -> int:
 def test_a_killed_writer_leaves_readable_files(tmp_path: Path) -> None:
     script = textwrap.dedent(f"""
         import os, sys, time
-        os.environ["MAVLINK20"] = "1"
         sys.path.insert(0, {str(ROOT)!r})
-        from pymavlink.dialects.v20 import ardupilotmega as m
+        from protocol.mavlink.dialect import mavlink2 as m
         from protocol.recorder import FlightRecorder
         mav = m.MAVLink(None, srcSystem=1, srcComponent=1)
         rec = FlightRecorder({str(tmp_path)!r}, ["time_s"], session="crash")

@@ -24,6 +24,11 @@ from test_telemetry import _read_jsonl, _sample
 
 from config.load import with_overrides
 from config.settings import Settings
+from protocol.mavlink.dialect import (
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_CHANGE_ALTITUDE,
+    MAV_FRAME_LOCAL_NED,
+)
 from protocol.telemetry import IDENTIFICATION_QUEUE, TelemetryPublisher
 from protocol.telemetry_schema import (
     IDENTIFICATION_VERSION,
@@ -40,7 +45,7 @@ from service.core.rls import OnlineEstimate
 from service.runtime.telemetry_adapter import identification_from_estimate
 
 VEHICLE = "medusa"
-ARM_DISARM, CHANGE_ALTITUDE, MAV_FRAME_LOCAL_NED = 400, 186, 1
+ARM_DISARM, CHANGE_ALTITUDE = MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_CHANGE_ALTITUDE
 
 
 def _estimate(t: float = 481.2, seq: int = 0, **kw: object) -> IdentificationMessage:

@@ -132,8 +132,7 @@ def sampled_changes(t: list[float], u: list[float]) -> tuple[list[float], list[f
 
 def iter_tlog(path: str | os.PathLike[str], progress: bool = False) -> Iterator[Any]:
     """Every message of a tlog, with `msg._timestamp` (s), optionally with a progress bar."""
-    os.environ.setdefault("MAVLINK20", "1")
-    from pymavlink import mavutil
+    from protocol.mavlink.dialect import mavutil
     conn = mavutil.mavlink_connection(str(path), robust_parsing=True)
     size = max(os.path.getsize(path), 1)
     bar = None
