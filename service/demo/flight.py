@@ -35,16 +35,19 @@ from protocol.mavlink.dialect import (
     MAV_FRAME_LOCAL_NED,
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
     MAV_RESULT_TEMPORARILY_REJECTED,
+    MAV_STATE_ACTIVE,
+    MAV_STATE_CRITICAL,
+    MAV_STATE_STANDBY,
 )
 from protocol.recorder import TICKS, session_files
 from service.console.view import PanelView
-from service.gcs.client import MODES, NoAnswer, PymavlinkClient, VehicleAbsent
+from service.gcs.client import MODES, RESULT_NAMES, NoAnswer, PymavlinkClient, VehicleAbsent
 
 AUTOPILOT_COMPONENT_ID = 1
 MODE_PRECISE = 2
-LIVE_STATES = {3: "standby", 4: "ACTIVE", 5: "CRITICAL"}  # the live line's MAV_STATE words
-RESULTS = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupported",
-           4: "failed"}
+LIVE_STATES = {MAV_STATE_STANDBY: "standby", MAV_STATE_ACTIVE: "ACTIVE",
+               MAV_STATE_CRITICAL: "CRITICAL"}  # the live line's words
+RESULTS = {k: v.lower().replace("_", " ") for k, v in RESULT_NAMES.items()}  # "denied"
 # (fraction of the duration, frame, value): the default reference profile
 PROFILE: tuple[tuple[float, str, float], ...] = (
     (0.0, "depth", 2.0), (0.2, "depth", 4.0), (0.4, "depth", 3.0), (0.58, "altitude", 3.0))

@@ -16,27 +16,39 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from protocol.mavlink.dialect import (
+    MAV_AUTOPILOT_INVALID,
+    MAV_COMP_ID_MISSIONPLANNER,
+    MAV_STATE_ACTIVE,
+    MAV_TYPE_GCS,
+    mavlink2,
+)
 from protocol.mavlink.link import Link, open_link
 from protocol.mavlink.mission import WireItem
 from protocol.mavlink.signing import SigningGuard
 
 GCS_SYSTEM_ID = 255
-GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER
+GCS_COMPONENT_ID = MAV_COMP_ID_MISSIONPLANNER  # 190
 VEHICLE_COMPONENT_ID = 191
 STATUSTEXT_CHUNK = 50  # MAVLink 2 STATUSTEXT.text length: a shorter chunk ends a long text
 MAX_OPEN_TEXTS = 16  # long texts being reassembled at once
-MAV_TYPE_GCS = 6
-MAV_AUTOPILOT_INVALID = 8
-MAV_STATE_ACTIVE = 4
 
-RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
-                4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
-MISSION_RESULT_NAMES = {0: "ACCEPTED", 1: "ERROR", 2: "UNSUPPORTED_FRAME", 3: "UNSUPPORTED",
-                        4: "NO_SPACE", 5: "INVALID", 6: "INVALID_PARAM1", 12: "INVALID_PARAM7",
-                        13: "INVALID_SEQUENCE", 14: "DENIED", 15: "OPERATION_CANCELLED"}
-STATES = {3: "STANDBY", 4: "ACTIVE", 5: "CRITICAL", 6: "EMERGENCY"}
+
+def _names(enum: str, prefix: str) -> dict[int, str]:
+    """A pymavlink enum's values by number, named without their prefix."""
+    return {k: e.name.removeprefix(prefix) for k, e in mavlink2.enums[enum].items()
+            if not e.name.endswith("_ENUM_END")}
+
+
+RESULT_NAMES = _names("MAV_RESULT", "MAV_RESULT_")
+MISSION_RESULT_NAMES = _names("MAV_MISSION_RESULT", "MAV_MISSION_")
+STATES = _names("MAV_STATE", "MAV_STATE_")
 MODES = {0: "off", 1: "depth-simple", 2: "depth-precise", 3: "altitude"}
-MISSION_STATES = {1: "no profile", 2: "not started", 3: "running", 4: "paused", 5: "complete"}
+MISSION_STATES = {mavlink2.MISSION_STATE_NO_MISSION: "no profile",
+                  mavlink2.MISSION_STATE_NOT_STARTED: "not started",
+                  mavlink2.MISSION_STATE_ACTIVE: "running",
+                  mavlink2.MISSION_STATE_PAUSED: "paused",
+                  mavlink2.MISSION_STATE_COMPLETE: "complete"}
 
 
 class VehicleAbsent(RuntimeError):
@@ -347,7 +359,7 @@ def describe_heartbeat(hb: Any) -> str:
     if hb is None:
         return "no heartbeat"
     state = STATES.get(hb.system_status, str(hb.system_status))
-    engaged = "engaged" if hb.system_status == 4 else "disengaged"
+    engaged = "engaged" if hb.system_status == MAV_STATE_ACTIVE else "disengaged"
     return f"mode {MODES.get(hb.custom_mode, hb.custom_mode)}, {engaged} ({state})"
 
 
