@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import wait_for
 from lossy_link import VEHICLE_IP, LossyLink, available
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -79,10 +80,7 @@ def test_telemetry_survives_a_lossy_radio_with_a_10s_cut(tmp_path: Path) -> None
                 "--connect",
                 f"tcp/{VEHICLE_IP}:7447", "--headless", "--record", str(rec)]), cwd=ROOT)
             procs.append(console)
-            deadline = time.monotonic() + 30
-            while not _telemetry(rec) and time.monotonic() < deadline:
-                time.sleep(0.2)
-            assert _telemetry(rec), "no telemetry through the radio within 30 s"
+            wait_for(lambda: _telemetry(rec), 30, "telemetry through the radio", step=0.2)
             time.sleep(UP_S)
             cut_at = time.monotonic()
             link.cut()
@@ -99,7 +97,9 @@ def test_telemetry_survives_a_lossy_radio_with_a_10s_cut(tmp_path: Path) -> None
             stop_at = time.monotonic()
             vehicle.send_signal(signal.SIGTERM)
             vehicle.wait(timeout=30)
-            time.sleep(4.0)  # let the last events cross the radio
+            # the last events have crossed the radio once the vehicle's token is seen gone
+            wait_for(lambda: any(r["kind"] == "alive" and r["data"] is False
+                                 for r in _read(rec)), 30, "the vehicle's liveliness to go")
             console.send_signal(signal.SIGINT)
             console.wait(timeout=30)
         finally:
