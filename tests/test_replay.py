@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from config.load import DEFAULT_CONFIG, update_file
+from config.load import DEFAULT_CONFIG, update_file, with_overrides
 from config.settings import Settings
 from config.types import Measurement, Setpoint
 from service.cli import main
 from service.core.tick import ControlCore, TickInputs
-from service.offline.replay import ReplayError, read_ticks, replay
+from service.offline.replay import ReplayError, branches, read_ticks, replay
 from service.runtime.ticklog import COLUMNS, row
 from sim.world import DepthSensor, Plant
 
@@ -75,6 +75,20 @@ def test_replay_with_new_gains_shows_a_different_command(flight: Path,
     assert s["rpm_diff_rms_pct"] > 1.0
     assert s["ticks_compared"] > 900
     assert png.stat().st_size > 10_000
+
+
+def test_a_branch_forks_the_core_at_a_tick_and_goes_on_bit_identically(flight: Path) -> None:
+    rows = read_ticks([flight])
+    whole = replay(rows, Settings())
+    stiffer = with_overrides(Settings(), {"controllers.precise.kp": 0.9,
+                                          "controllers.precise.kd": 2.0})
+    same, other = branches(rows, Settings(), 60.0, [Settings(), stiffer])
+    for name in ("replayed", "replayed_active", "z_replayed", "delta_replayed"):
+        assert np.array_equal(getattr(same, name), getattr(whole, name), equal_nan=True)
+    assert same.refusals == whole.refusals
+    before = whole.t < 60.0  # other gains from 60 s on: the same before, another command after
+    assert np.array_equal(other.replayed[before], whole.replayed[before])
+    assert np.abs(other.replayed[~before] - whole.replayed[~before]).max() > 1.0
 
 
 def test_replay_refuses_a_file_that_is_not_a_tick_log(tmp_path: Path) -> None:

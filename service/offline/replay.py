@@ -15,6 +15,7 @@ replayed controller computes its own.
 from __future__ import annotations
 
 import argparse
+import copy
 import csv
 import json
 import math
@@ -164,56 +165,109 @@ class Replay:
         return out
 
 
-def replay(rows: list[TickRow], settings: Settings) -> Replay:
-    """Run a fresh core over the recorded ticks with the recorded operator actions."""
-    core = ControlCore(settings)
-    n = len(rows)
-    rec, rep = np.zeros(n), np.zeros(n)
-    rec_on, rep_on = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
-    depth, z_rec, z_rep = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
-    d_rec, d_rep = np.full(n, np.nan), np.full(n, np.nan)
-    refusals: list[str] = []
+@dataclass
+class _Operator:
+    """What replay has told the core so far: the last samples, target and engage state (a
+    branch copies it with the core, so both go on from the same tick)."""
+
     last_depth: float | None = None
     last_alt: float | None = None
     last_target: tuple[str, float] | None = None
-    was_engaged = False
+    was_engaged: bool = False
+
+
+class _Columns:
+    """The per-tick arrays of a Replay, filled as the ticks go."""
+
+    def __init__(self, rows: list[TickRow]) -> None:
+        n = len(rows)
+        self.t = np.array([r.t for r in rows])
+        self.rec, self.rep = np.zeros(n), np.zeros(n)
+        self.rec_on, self.rep_on = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        self.depth, self.z_rec = np.full(n, np.nan), np.full(n, np.nan)
+        self.z_rep, self.d_rec, self.d_rep = (np.full(n, np.nan), np.full(n, np.nan),
+                                              np.full(n, np.nan))
+        self.refusals: list[str] = []
+
+    def copy(self) -> _Columns:
+        """An independent copy (a branch keeps the shared prefix)."""
+        out = copy.copy(self)
+        for name, value in vars(self).items():
+            setattr(out, name, value.copy())
+        return out
+
+    def result(self) -> Replay:
+        """The finished comparison."""
+        return Replay(self.t, self.rec, self.rep, self.rec_on, self.rep_on, self.depth,
+                      self.z_rec, self.z_rep, self.d_rec, self.d_rep, tuple(self.refusals))
+
+
+def _tick(core: ControlCore, op: _Operator, r: TickRow, cols: _Columns, i: int) -> None:
+    """Feed recorded tick `i` (samples and operator actions) to the core, tick it, record."""
+    meas: list[Measurement] = []
+    if r.depth is not None and r.depth != op.last_depth:
+        meas.append(Measurement(r.t, "depth", r.depth))
+        op.last_depth = r.depth
+    if r.altitude is not None and r.altitude != op.last_alt:
+        meas.append(Measurement(r.t, "altitude", r.altitude))
+        op.last_alt = r.altitude
+    if r.mode != int(core.mode) and r.mode in {int(m) for m in Mode}:
+        core.set_mode(r.t, Mode(r.mode))
+    if r.engaged and r.target is not None and r.frame in ("depth", "altitude"):
+        target = (r.frame, r.target)
+        if target != op.last_target:
+            core.set_setpoint(r.t, Setpoint(r.frame, r.target))  # type: ignore[arg-type]
+            op.last_target = target
+    # the operator's engage or disengage happened between the last tick and this one
+    if r.engaged and not op.was_engaged and not core.engaged:
+        refusal = core.engage(r.t)
+        if refusal is not None:
+            cols.refusals.append(f"{r.t:.1f}s: {refusal}")
+    elif not r.engaged and core.engaged:
+        core.disengage(r.t, "as recorded")
+    op.was_engaged = r.engaged
+    out = core.tick(TickInputs(r.t, tuple(meas)))
+    core.applied_thrust = r.thrust_n  # the observer predicts with what the vehicle got
+    cols.rec[i], cols.rec_on[i] = (r.rpm_pct if r.active else 0.0), r.active
+    cols.rep[i] = out.command.rpm_pct if out.command.active else 0.0
+    cols.rep_on[i] = out.command.active
+    cols.depth[i] = np.nan if r.depth is None else r.depth
+    cols.z_rec[i] = np.nan if r.z_est is None else r.z_est
+    cols.d_rec[i] = np.nan if r.delta_est is None else r.delta_est
+    est = out.record.estimate
+    if est is not None:
+        cols.z_rep[i], cols.d_rep[i] = est.z, est.delta
+
+
+def replay(rows: list[TickRow], settings: Settings) -> Replay:
+    """Run a fresh core over the recorded ticks with the recorded operator actions."""
+    core, op, cols = ControlCore(settings), _Operator(), _Columns(rows)
     for i, r in enumerate(rows):
-        meas: list[Measurement] = []
-        if r.depth is not None and r.depth != last_depth:
-            meas.append(Measurement(r.t, "depth", r.depth))
-            last_depth = r.depth
-        if r.altitude is not None and r.altitude != last_alt:
-            meas.append(Measurement(r.t, "altitude", r.altitude))
-            last_alt = r.altitude
-        if r.mode != int(core.mode) and r.mode in {int(m) for m in Mode}:
-            core.set_mode(r.t, Mode(r.mode))
-        if r.engaged and r.target is not None and r.frame in ("depth", "altitude"):
-            target = (r.frame, r.target)
-            if target != last_target:
-                core.set_setpoint(r.t, Setpoint(r.frame, r.target))  # type: ignore[arg-type]
-                last_target = target
-        # the operator's engage or disengage happened between the last tick and this one
-        if r.engaged and not was_engaged and not core.engaged:
-            refusal = core.engage(r.t)
-            if refusal is not None:
-                refusals.append(f"{r.t:.1f}s: {refusal}")
-        elif not r.engaged and core.engaged:
-            core.disengage(r.t, "as recorded")
-        was_engaged = r.engaged
-        out = core.tick(TickInputs(r.t, tuple(meas)))
-        core.applied_thrust = r.thrust_n  # the observer predicts with what the vehicle got
-        rec[i], rec_on[i] = (r.rpm_pct if r.active else 0.0), r.active
-        rep[i] = out.command.rpm_pct if out.command.active else 0.0
-        rep_on[i] = out.command.active
-        depth[i] = np.nan if r.depth is None else r.depth
-        z_rec[i] = np.nan if r.z_est is None else r.z_est
-        d_rec[i] = np.nan if r.delta_est is None else r.delta_est
-        est = out.record.estimate
-        if est is not None:
-            z_rep[i], d_rep[i] = est.z, est.delta
-    t = np.array([r.t for r in rows])
-    return Replay(t, rec, rep, rec_on, rep_on, depth, z_rec, z_rep, d_rec, d_rep,
-                  tuple(refusals))
+        _tick(core, op, r, cols, i)
+    return cols.result()
+
+
+def branches(rows: list[TickRow], settings: Settings, at_t: float,
+             variants: list[Settings]) -> list[Replay]:
+    """Replay with `settings` up to (not including) the first tick at or after `at_t`, then
+    fork the core there once per variant, give the fork the variant's settings when they
+    differ (as a PARAM_SET in flight does) and replay the rest: what other gains or limits
+    would have done from that moment on, from the same observer and controller state,
+    without re-running the prefix. Each Replay covers the whole log."""
+    core, op, cols = ControlCore(settings), _Operator(), _Columns(rows)
+    k = 0
+    while k < len(rows) and rows[k].t < at_t:
+        _tick(core, op, rows[k], cols, k)
+        k += 1
+    out = []
+    for variant in variants:
+        fork, fop, fcols = core.fork(), copy.copy(op), cols.copy()
+        if variant != settings:  # the same settings: the fork goes on bit-identically
+            fork.apply_settings(variant)
+        for i in range(k, len(rows)):
+            _tick(fork, fop, rows[i], fcols, i)
+        out.append(fcols.result())
+    return out
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
