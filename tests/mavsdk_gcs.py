@@ -8,6 +8,7 @@ back, a refused set (out of bounds), and a COMMAND_LONG to 191 with its COMMAND_
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import time
@@ -39,10 +40,8 @@ def main(url: str) -> int:
             print("no component 191")
             return 1
         param = Param(system)
-        try:  # raises UNKNOWN although the selection is applied (LIBRARIES.md)
-            param.select_component(FATHOM, ProtocolVersion.V1)
-        except ParamError:
-            pass
+        with contextlib.suppress(ParamError):  # raises UNKNOWN, yet the selection applies
+            param.select_component(FATHOM, ProtocolVersion.V1)  # (LIBRARIES.md)
         print(f"params {len(param.get_all_params().float_params)}")
         param.set_param_float("FTH_P_KP", 0.5)
         print(f"FTH_P_KP {param.get_param_float('FTH_P_KP'):g}")

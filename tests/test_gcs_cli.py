@@ -1,6 +1,7 @@
 """`fathom gcs` as a real process against a stand-in component 191 (the real GCS
 microservices on a real UDP link, no control core): parameters, profile files and
-failed uploads, exit codes (a plain MAVSDK program's are in test_gcs_mavsdk_e2e.py). The full loop with the service is in test_gcs_e2e.py."""
+failed uploads, exit codes (a plain MAVSDK program's are in test_gcs_mavsdk_e2e.py). The
+full loop with the service is in test_gcs_e2e.py."""
 
 from __future__ import annotations
 
