@@ -45,10 +45,11 @@ from protocol.mavlink.surface import AUTO_MIN_INTERVAL_S as AUTO_MIN_INTERVAL_S
 from protocol.mavlink.surface import AUTO_STEADY_HPA as AUTO_STEADY_HPA
 from protocol.mavlink.surface import AUTO_SURFACE_BAND_M as AUTO_SURFACE_BAND_M
 from protocol.mavlink.surface import AUTO_SURFACE_HOLD_S as AUTO_SURFACE_HOLD_S
-from protocol.mavlink.surface import CALIBRATION_WINDOW_S, SurfaceCalibration, SurfaceZero
+from protocol.mavlink.surface import CALIBRATION_WINDOW_S, SurfaceZero
 from protocol.mavlink.surface import PRESSURE_SPACING_S as PRESSURE_SPACING_S
 from protocol.mavlink.surface import SURFACE_FILE as SURFACE_FILE
 from protocol.mavlink.surface import SURFACE_HPA_RANGE as SURFACE_HPA_RANGE
+from protocol.mavlink.surface import SurfaceCalibration as SurfaceCalibration
 from protocol.mavlink.surface import surface_problem as surface_problem
 from service.core.safety import AutopilotView
 from service.core.tick import ALTITUDE_PLAUSIBLE, DEPTH_PLAUSIBLE
