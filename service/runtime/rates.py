@@ -11,8 +11,7 @@ import logging
 import time
 from typing import Any
 
-from protocol.mavlink import messages
-from protocol.mavlink.dialect import MAV_CMD_SET_MESSAGE_INTERVAL
+from protocol.mavlink.autopilot import is_rate_ack, rate_requests
 from service.runtime.host import Host
 
 log = logging.getLogger("fathom.runtime")
@@ -37,18 +36,15 @@ class Rates:
         if link is None:
             return
         m = self.host.settings.mavlink
-        for msg_id, interval_us in messages.sensor_intervals_us(m).items():
-            link.send(link.mav.command_long_encode(
-                m.system_id, m.autopilot_component_id, MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                msg_id, interval_us, 0, 0, 0, 0, 0))
+        for msg in rate_requests(link.mav, m):
+            link.send(msg)
         self.requests += 1
         log.info("asked the autopilot for %g Hz sensor streams", m.sensor_rate_hz,
                  extra={"event": "rates_requested", "fields": {"count": self.requests}})
 
     def is_ack(self, msg: Any) -> bool:
         """A COMMAND_ACK of our SET_MESSAGE_INTERVAL from the autopilot (counted)."""
-        if msg.command != MAV_CMD_SET_MESSAGE_INTERVAL or \
-                msg.get_srcComponent() != self.host.settings.mavlink.autopilot_component_id:
+        if not is_rate_ack(msg, self.host.settings.mavlink):
             return False
         self.acks += 1
         return True
