@@ -18,6 +18,8 @@ from mavsdk import ComponentType, Configuration, Mavsdk, log_subscribe
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
 from mavsdk.plugins.param import Param, ParamError, ProtocolVersion
 
+# Written out on purpose, not taken from protocol.mavlink.dialect: this is a plain MAVSDK
+# program that imports nothing of the project, as a third-party ground station would be.
 FATHOM = 191
 MAV_CMD_DO_SET_MODE = 176
 

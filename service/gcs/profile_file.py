@@ -16,14 +16,14 @@ import io
 from pathlib import Path
 
 from config.schema import ConfigError
-from protocol.mavlink.mission import (
+from protocol.mavlink.dialect import (
     MAV_CMD_NAV_LOITER_TIME,
     MAV_CMD_NAV_WAYPOINT,
     MAV_FRAME_GLOBAL,
     MAV_FRAME_GLOBAL_TERRAIN_ALT,
     MAV_FRAME_LOCAL_NED,
-    WireItem,
 )
+from protocol.mavlink.mission import WireItem
 
 HOME = WireItem(0, MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT, 0.0, 0, 0, 0.0, 1, home=True)
 
