@@ -45,7 +45,7 @@ from protocol.telemetry_schema import (
     encode_record,
     key,
 )
-from protocol.zenoh_session import session_config
+from protocol.zenoh_session import binds_port_zero, listening, session_config
 
 log = logging.getLogger("fathom.telemetry")
 
@@ -132,6 +132,7 @@ class TelemetryPublisher:
         self._last_event_put = -math.inf
         self._lock = threading.Lock()  # guards the session objects between threads
         self.stats = TelemetryStats()
+        self.listening: list[str] = []  # once open: the endpoints bound (port 0 resolved)
         if self._cfg.enabled:
             session_config(self._cfg)  # a bad TLS/auth setting is a ConfigError now, not later
 
@@ -317,8 +318,12 @@ class TelemetryPublisher:
             self._token = token
             self._entities = [queryable, history]
         self.stats.sessions += 1
+        if any(binds_port_zero(ep) for ep in c.listen):  # the ports the OS picked
+            self.listening = listening(session)
+        else:
+            self.listening = list(c.listen)
         log.info("zenoh telemetry up: fathom/%s (mode %s, listen %s, connect %s)",
-                 self._vehicle, c.mode, list(c.listen), list(c.connect))
+                 self._vehicle, c.mode, self.listening, list(c.connect))
         return True
 
     def _declare_identification(self, session: zenoh.Session) -> zenoh.Publisher | None:

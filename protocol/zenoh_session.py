@@ -7,6 +7,7 @@ zenoh 1.10's DEFAULT_CONFIG (`transport/link/tx/lease`, `connect/retry`, `transp
 
 from __future__ import annotations
 
+import contextlib
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -54,6 +55,10 @@ def session_config(t: TelemetrySettings, *, mode: str | None = None,
     # (at least 3 s) and retried afresh, instead of zenoh's default 10 s.
     _put(conf, "transport/unicast/open_timeout", int(max(t.lease_s, 3.0) * 1000))
     _put(conf, "timestamping/enabled", True)  # the events cache orders by timestamp
+    if any(binds_port_zero(ep) for ep in (t.listen if listen is None else listen)):
+        # the OS picks the port; zenoh tells which only through its admin space (read-only)
+        _put(conf, "adminspace", {"enabled": True, "permissions": {"read": True,
+                                                                   "write": False}})
     tls: dict[str, object] = {}
     if t.tls_root_ca:
         tls["root_ca_certificate"] = t.tls_root_ca
@@ -76,3 +81,25 @@ def session_config(t: TelemetrySettings, *, mode: str | None = None,
     if t.auth_dictionary_file:
         _put(conf, "transport/auth/usrpwd/dictionary_file", t.auth_dictionary_file)
     return conf
+
+
+def binds_port_zero(endpoint: str) -> bool:
+    """Whether a listen endpoint (`tcp/127.0.0.1:0`, `tls/[::1]:0#iface=lo`) lets the OS pick
+    its port."""
+    address = endpoint.split("#", 1)[0].split("?", 1)[0]
+    return address.rpartition(":")[2] == "0"
+
+
+def listening(session: zenoh.Session, timeout_s: float = 2.0) -> list[str]:
+    """The endpoints `session` listens on, with the ports the OS picked: read from zenoh's
+    admin space, which `session_config` enables when a listen endpoint asks for port 0
+    (zenoh's Python API has no other way to tell); [] when the admin space is off."""
+    zid = str(session.zid())
+    for reply in session.get(f"@/{zid}/*", timeout=timeout_s):
+        if reply.ok is None:
+            continue
+        with contextlib.suppress(ValueError, UnicodeDecodeError):
+            d = json.loads(reply.ok.payload.to_bytes())
+            if isinstance(d, dict) and isinstance(d.get("locators"), list):
+                return [str(x) for x in d["locators"]]
+    return []

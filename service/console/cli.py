@@ -19,6 +19,7 @@ import threading
 import time
 
 from config.load import load
+from protocol.zenoh_session import binds_port_zero
 from service.console.model import FleetView
 from service.console.render import Line, plain, snapshot_lines
 from service.console.subscriber import (
@@ -79,6 +80,10 @@ def run(args: argparse.Namespace) -> int:
     except Exception as exc:
         sys.stderr.write(f"fathom console: cannot open zenoh session: {exc}\n")
         return 1
+    if args.listen and any(binds_port_zero(ep) for ep in args.listen):
+        # the ports the OS picked, for whoever started us (as `fathom sitl` prints its own)
+        sys.stderr.write(f"fathom console: listening on {' '.join(sub.listening())}\n")
+        sys.stderr.flush()
     _stop_on_signals()
     rc = 0
     try:

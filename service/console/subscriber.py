@@ -41,7 +41,7 @@ from protocol.telemetry_schema import (
     record_dict,
     vehicle_of,
 )
-from protocol.zenoh_session import session_config
+from protocol.zenoh_session import listening, session_config
 from service.console.model import FleetView
 
 log = logging.getLogger("fathom.console")
@@ -126,6 +126,13 @@ class ConsoleSubscriber:
                 subscriber_detection=True),
         ]
         self._filler.start()
+
+    def listening(self) -> list[str]:
+        """The endpoints the open session listens on, ports as bound (a `--listen` port 0
+        is the OS's pick); [] when closed or when no listen endpoint asked for port 0."""
+        if self._session is None:
+            return []
+        return listening(self._session)
 
     def close(self) -> None:
         """Undeclare everything and close the session."""

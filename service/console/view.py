@@ -1,6 +1,7 @@
 """The console's panels as text for another program (`fathom demo`): a subscriber joined to
-one service's Zenoh endpoint and the fleet model it feeds, rendered as `fathom console --once`
-prints them."""
+one service over Zenoh (it connects to the service's endpoint, or listens on a loopback port
+the OS picks for the service to connect to) and the fleet model it feeds, rendered as
+`fathom console --once` prints them."""
 
 from __future__ import annotations
 
@@ -13,17 +14,21 @@ from service.console.subscriber import ConsoleSubscriber, console_config
 
 WINDOW_S = 120.0  # the plot's time window
 MAX_WIDTH = 110
+LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 
 
 class PanelView:
     """The shore console's model and rendering, subscribed to one endpoint over Zenoh."""
 
-    def __init__(self, telemetry: TelemetrySettings, endpoint: str,
+    def __init__(self, telemetry: TelemetrySettings, endpoint: str | None = None,
                  window_s: float = WINDOW_S) -> None:
+        """Connect to `endpoint`; None: listen on 127.0.0.1, port 0 (`endpoint` once open)."""
         self.window_s = window_s
         self.view = FleetView(window_s=window_s, stale_s=2.0)
-        self.sub = ConsoleSubscriber(self.view, console_config(telemetry, "peer", [],
-                                                               [endpoint]))
+        listen, connect = ([], [endpoint]) if endpoint else ([LOOPBACK_ANY_PORT], [])
+        self.sub = ConsoleSubscriber(self.view, console_config(telemetry, "peer", listen,
+                                                               connect))
+        self.endpoint = endpoint or ""
         self.opened = False
 
     def open(self) -> str:
@@ -34,6 +39,12 @@ class PanelView:
         except Exception as exc:  # zenoh raises its own, undocumented types
             return str(exc)
         self.opened = True
+        if not self.endpoint:
+            bound = self.sub.listening()
+            if not bound:
+                self.close()
+                return "zenoh did not say which port it bound"
+            self.endpoint = bound[0]
         return ""
 
     def render(self, width: int) -> str:

@@ -19,7 +19,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import sys
 import time
 from dataclasses import dataclass
@@ -63,20 +62,6 @@ class Flown:
     ticks: list[Path]
     points: list[tuple[float, str, float]]
     wall_start: float
-
-
-def free_udp_port() -> int:
-    """A UDP port free on 127.0.0.1 right now (the service's udpout must name one)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def free_tcp_port() -> int:
-    """A TCP port free on 127.0.0.1 right now (for the service's Zenoh endpoint)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def columns() -> int:
@@ -180,11 +165,12 @@ async def fly(args: argparse.Namespace, out: Path) -> Flown:
                                  START_TIMEOUT_S)
             port = int(m.group(1))
             (out / "sitl-start").write_text(f"{time.time():.3f}\n")  # SITL t = 0, ±0.1 s
-            gcs_port = free_udp_port()
             # the ground station (it heartbeats: without that the service rightly reports
-            # the ground station lost), and a second client of the SITL to arm it as its pilot
+            # the ground station lost) on a port the OS picks, and a second client of the
+            # SITL to arm it as its pilot
             gcs = await stack.enter_async_context(PymavlinkClient(
-                f"udpin:127.0.0.1:{gcs_port}", timeout_s=START_TIMEOUT_S))
+                "udpin:127.0.0.1:0", timeout_s=START_TIMEOUT_S))
+            gcs_port = gcs.local_port()
             autopilot = await stack.enter_async_context(PymavlinkClient(
                 f"tcp:127.0.0.1:{port}", timeout_s=START_TIMEOUT_S,
                 component_id=AUTOPILOT_COMPONENT_ID, heartbeat=False))
@@ -196,12 +182,16 @@ async def fly(args: argparse.Namespace, out: Path) -> Flown:
             console = None
             if args.no_telemetry:
                 sets.append("telemetry.enabled=false")
-            else:  # the service publishes on a private loopback endpoint the console joins
-                zport = free_tcp_port()
-                sets += [f'telemetry.listen=["tcp/127.0.0.1:{zport}"]', "telemetry.connect=[]",
-                         "telemetry.scouting=false"]
-                console = PanelView(load(args.config).telemetry, f"tcp/127.0.0.1:{zport}")
+            else:  # the console listens on a loopback port the OS picks; the service joins it
+                console = PanelView(load(args.config).telemetry)
                 stack.callback(console.close)
+                if why := console.open():
+                    print(f"  console view unavailable: {why}")
+                    console = None
+                where = (f'telemetry.connect=["{console.endpoint}"]' if console is not None
+                         else "telemetry.connect=[]")
+                sets += ["telemetry.listen=[]", where,
+                         "telemetry.scouting=false"]
             svc = await _start(["run", *config, *[x for s in sets for x in ("--set", s)]],
                                out / "service.log")
             loop = asyncio.get_running_loop()
@@ -213,8 +203,6 @@ async def fly(args: argparse.Namespace, out: Path) -> Flown:
                 await asyncio.sleep(0.1)
             print(f"fathom demo: SITL on tcp:127.0.0.1:{port}, service up; "
                   f"flying {duration:g} s")
-            if console is not None and (why := console.open()):
-                print(f"  console view unavailable: {why}")
             ok = await command(gcs, MAV_CMD_PREFLIGHT_CALIBRATION, 0, 0, 1, retry=True)
             print(f"  zero depth at the surface: {RESULTS.get(ok, ok)}")
             await command(gcs, MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,

@@ -110,6 +110,13 @@ class PymavlinkClient:
             self._heartbeat_task = asyncio.create_task(self._heartbeats())
         return self
 
+    def local_port(self) -> int:
+        """The port this client's link bound (a `udpin:…:0` URL lets the OS pick it)."""
+        addr = self.link.local_address if self.link is not None else None
+        if addr is None:
+            raise RuntimeError(f"{self.url}: the link has no local address")
+        return addr[1]
+
     async def __aexit__(self, *exc: object) -> None:
         if self._heartbeat_task is not None:
             self._heartbeat_task.cancel()
