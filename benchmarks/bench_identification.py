@@ -10,7 +10,7 @@ import numpy as np
 from config.settings import IdentificationSettings
 from config.vehicle import HeaveModel, ThrusterCurve
 from service.core.excitation import ExcitationPlan
-from service.core.rls import OnlineIdentifier
+from service.core.ident.online import OnlineIdentifier
 from service.offline.synthetic import TrialSetup, simulate_trial
 from service.offline.trial import Options, identify_trial
 

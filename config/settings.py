@@ -11,6 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from config.schema import ConfigError, choice, flag, integer, num, section, strings, text
+from config.types import MAX_ALTITUDE_M
 from config.vehicle import HeaveModel, ThrusterCurve
 
 CONTROLLERS = ("simple", "precise", "altitude")
@@ -362,8 +363,8 @@ class Settings:
 # PARAM_SET, persisted parameters and SIGHUP reload all go through `config.load`, which calls it.
 SURFACING_MIN_DEPTH_M = 0.5  # a max-depth climb must end this deep at least: at the surface the
 #                              estimate hovers around 0 m, so a climb to ≤ 0 m never ends
-MAX_ALTITUDE_M = 1000.0  # no echo sounder ranges further (service.core.safety refuses targets
-#                          beyond it), so no altitude can release a hold that keeps more
+# MAX_ALTITUDE_M (config.types): no echo sounder ranges further (the governor refuses targets
+#                 beyond it), so no altitude can release a hold that keeps more
 SAMPLES_PER_TIMEOUT = 2  # a staleness limit spans at least this many sample (or tick) periods
 FROZEN_MIN_SAMPLES = 5  # identical readings over fewer samples than this are no evidence
 

@@ -6,12 +6,19 @@ positive pushes down, command u in rpm % positive down.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Literal
 
 MeasurementKind = Literal["depth", "altitude"]
 Frame = Literal["depth", "altitude"]
+
+# What a sensor can physically report: a reading outside is garbage, whoever looks at it (the
+# runtime's buffer sorts on it, the core's monitors reject on it, the governor refuses targets).
+MAX_ALTITUDE_M = 1000.0  # no echo sounder ranges further: a larger altitude is garbage
+DEPTH_PLAUSIBLE = (-2.0, 11000.0)  # m: a depth cell's readings outside are sensor garbage
+ALTITUDE_PLAUSIBLE = (0.0, MAX_ALTITUDE_M)  # m
 
 
 class Severity(IntEnum):
@@ -73,6 +80,22 @@ class Measurement:
     kind: MeasurementKind
     value: float  # depth m (down) or altitude m (up, tilt-compensated)
     valid: bool = True  # the adapter's own validity (range, signal quality)
+
+
+def plausible(kind: MeasurementKind, value: float) -> bool:
+    """A finite reading inside what the sensor of `kind` can report."""
+    lo, hi = DEPTH_PLAUSIBLE if kind == "depth" else ALTITUDE_PLAUSIBLE
+    return math.isfinite(value) and lo <= value <= hi
+
+
+@dataclass(frozen=True)
+class AutopilotView:
+    """What is known of the autopilot (decoded from its heartbeat), with times on the caller's
+    monotonic clock."""
+
+    last_heartbeat_t: float | None
+    armed: bool
+    mode: int | None = None  # HEARTBEAT.custom_mode; a change while engaged fails safe
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ from config.load import load
 from config.settings import Settings
 from protocol.mavlink.control_port import Refusal
 from protocol.mavlink.dialect import mavlink2 as mavlink
-from service.core.safety import target_allowed
+from service.core.governor import target_allowed
 
 
 @dataclass

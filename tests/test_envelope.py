@@ -13,10 +13,9 @@ import pytest
 
 from config.load import with_overrides
 from config.settings import SafetySettings, Settings
-from config.types import Estimate, Measurement, Mode, Reason, Setpoint
+from config.types import AutopilotView, Estimate, Measurement, Mode, Reason, Setpoint
 from config.vehicle import HeaveModel, ThrusterCurve
 from service.core.envelope import Envelope, View, speed_thrust
-from service.core.safety import AutopilotView
 from service.core.tick import ControlCore, TickInputs, TickOutput
 
 CURVE = ThrusterCurve()

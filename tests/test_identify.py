@@ -15,7 +15,8 @@ from config.settings import MavlinkSettings
 from config.vehicle import HeaveModel, ThrusterCurve
 from service.cli import main
 from service.core.excitation import Excitation, ExcitationPlan
-from service.core.rls import kernels, least_squares, regression_rows
+from service.core.ident.kernels import kernels
+from service.core.ident.regression import least_squares, regression_rows
 from service.offline.logs import TlogOptions, read_csv, read_tlog
 from service.offline.synthetic import TrialSetup, simulate_trial
 from service.offline.trial import Options, Trial, identify_trial
@@ -55,7 +56,7 @@ def test_noiseless_rows_fit_the_model_exactly_through_thrust_steps() -> None:
     setup = TrialSetup(model=TRUE, plan=ExcitationPlan(duration_s=200.0), noise_m=0.0,
                        quantum_m=0.0, spike_prob=0.0, dropout_prob=0.0, command_hz=5.0)
     tr = simulate_trial(setup)
-    from service.core.rls import interval_means
+    from service.core.ident.regression import interval_means
     thrust = interval_means(tr.cmd_t, np.array([CURVE.thrust(u) for u in tr.cmd_pct]),
                             tr.t, 0.2)
     rows = regression_rows(tr.depth, thrust, kernels(11, 2, 0.2))

@@ -236,8 +236,9 @@ def test_a_second_ground_station_cannot_interleave_an_upload() -> None:
 
 def test_an_item_gets_the_bounds_the_same_target_commanded_gets() -> None:
     """Issue #12: an altitude of 3.4e38 m uploaded (the command refuses it) and the run then
-    paused with "target changed". One set of bounds: `service.core.safety.target_allowed`."""
-    from service.core.safety import MAX_ALTITUDE_M, target_allowed
+    paused with "target changed". One set of bounds: `service.core.governor.target_allowed`."""
+    from config.types import MAX_ALTITUDE_M
+    from service.core.governor import target_allowed
 
     srv, runner, control, wire = _loaded()
     before = runner.items

@@ -103,7 +103,7 @@ def test_identify_reads_the_tick_log_of_a_flight(flight: Path) -> None:
     """The tick log is a CSV trial too. Two closed-loop steps are too little for the least
     squares alone (it says so), while the output error pins the plant within its own 3σ."""
     from config.vehicle import ThrusterCurve
-    from service.core.rls import theta_of
+    from service.core.ident.regression import theta_of
     from service.offline.logs import read_csv
     from service.offline.trial import Options, identify_trial
     trial = read_csv(flight)

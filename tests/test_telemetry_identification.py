@@ -41,7 +41,7 @@ from protocol.telemetry_schema import (
 from service.console.model import FleetView
 from service.console.render import plain, snapshot_lines
 from service.console.subscriber import ConsoleSubscriber, Recording, console_config
-from service.core.rls import OnlineEstimate
+from service.core.ident.online import OnlineEstimate
 from service.runtime.telemetry_adapter import identification_from_estimate
 
 VEHICLE = "medusa"

@@ -7,15 +7,10 @@ import pytest
 
 from config.load import with_overrides
 from config.settings import SafetySettings, Settings
-from config.types import Measurement, Mode, Reason, Setpoint
+from config.types import AutopilotView, Measurement, Mode, Reason, Setpoint
 from config.vehicle import HeaveModel, ThrusterCurve
-from service.core.safety import (
-    AutopilotView,
-    clamp_target,
-    health_reasons,
-    saturate_thrust,
-    target_allowed,
-)
+from service.core.governor import clamp_target, saturate_thrust, target_allowed
+from service.core.monitors import health_reasons
 from service.core.tick import ControlCore, TickInputs, TickOutput
 
 MODEL = HeaveModel()

@@ -4,11 +4,11 @@
 measurement (INTERFACES §2 "From the autopilot"): depth from the configured `depth_source`
 message, altitude from a downward DISTANCE_SENSOR tilt-compensated with the latest fresh
 ATTITUDE, both with `valid=False` when the reading is not usable. Along the way it keeps what
-the core and the runtime need to know of the autopilot — last heartbeat, armed, mode (the
-`AutopilotView` fields), the pilot-input failsafe parameters it answered — and watches for a
-reboot (a heartbeat gap, `time_boot_ms` going backwards), after which the sensor rates must
-be asked again (`rate_requests`). No buffering, no clock, no socket: the caller passes `now`
-and moves the measurements on.
+the core and the runtime need to know of the autopilot — last heartbeat, armed, mode (its
+`view()`, the `AutopilotView` the tick takes), the pilot-input failsafe parameters it
+answered — and watches for a reboot (a heartbeat gap, `time_boot_ms` going backwards), after
+which the sensor rates must be asked again (`rate_requests`). No buffering, no clock, no
+socket: the caller passes `now` and moves the measurements on.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from config.settings import MavlinkSettings
-from config.types import Measurement, Severity
+from config.types import AutopilotView, Measurement, Severity
 from protocol.mavlink import messages
 from protocol.mavlink.dialect import MAV_CMD_SET_MESSAGE_INTERVAL
 
@@ -113,6 +113,10 @@ class AutopilotDecoder:
         self._roll_pitch: tuple[float, float] | None = None
         self._attitude_t = -math.inf
         self._boot_ms: dict[str, int] = {}
+
+    def view(self) -> AutopilotView:
+        """What the core needs to know of the autopilot, as its heartbeats told it."""
+        return AutopilotView(self.last_heartbeat_t, self.armed, self.mode)
 
     def _from_autopilot(self, msg: Any) -> bool:
         s = self.settings

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 from config.settings import SafetySettings, Settings
-from config.types import Estimate, Event, Frame, Reason
+from config.types import MAX_ALTITUDE_M, Estimate, Event, Frame, Reason
 from config.vehicle import ThrusterCurve
 from service.core.envelope import Directive, View
 from service.core.state import CoreState
@@ -24,7 +24,6 @@ from service.core.state import CoreState
 FAILSAFE = (Reason.DEPTH_STALE | Reason.OBSERVER_UNHEALTHY | Reason.AUTOPILOT_LOST
             | Reason.AUTOPILOT_DISARMED | Reason.TASK_FAILED | Reason.TICK_OVERRUN
             | Reason.DEPTH_FROZEN | Reason.AUTOPILOT_MODE)
-MAX_ALTITUDE_M = 1000.0  # no echo sounder ranges further: a larger altitude target is garbage
 
 
 def clamp_target(settings: SafetySettings, frame: Frame, value: float) -> tuple[float, int]:

@@ -12,12 +12,12 @@ Also here: bumpless transfer, the altitude → depth fallback, and handing a man
 from __future__ import annotations
 
 from config.settings import Settings
-from config.types import Estimate, Mode, Reason, Setpoint
+from config.types import AutopilotView, Estimate, Mode, Reason, Setpoint
 from service.core.controllers import Feedback, ManoeuvreController
 from service.core.envelope import View
 from service.core.excitation import Excitation, ExcitationPlan, band_refusal
 from service.core.governor import FAILSAFE, clamp_target, target_allowed
-from service.core.monitors import AutopilotView, health_reasons
+from service.core.monitors import health_reasons
 from service.core.state import CoreState, make_law
 
 # Runtime-supplied faults that refuse an engage (the ground station lost, and the failsafes)

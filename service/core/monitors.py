@@ -10,26 +10,21 @@ the memory they need lives in `CoreState.monitors`. Pure: no clock, no I/O.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 from config.settings import SafetySettings, Settings
-from config.types import Estimate, Measurement, Reason
+from config.types import (
+    ALTITUDE_PLAUSIBLE,
+    DEPTH_PLAUSIBLE,
+    AutopilotView,
+    Estimate,
+    Measurement,
+    Reason,
+)
 from service.core.state import CoreState
 
-DEPTH_PLAUSIBLE = (-2.0, 11000.0)  # m: readings outside are sensor garbage
-ALTITUDE_PLAUSIBLE = (0.0, 1000.0)  # m
 NO_RETURN_FRACTION = 0.98  # altimeter readings this close to its range are no echo
 FROZEN_THRUST_FRACTION = 0.1  # thrust above this share of full scale "acts" on the depth
 AT_SURFACE_M = 0.05  # readings this shallow: a vehicle floating at the surface cannot rise
-
-
-@dataclass(frozen=True)
-class AutopilotView:
-    """What the runtime knows of the autopilot, with times on the caller's monotonic clock."""
-
-    last_heartbeat_t: float | None
-    armed: bool
-    mode: int | None = None  # HEARTBEAT.custom_mode; a change while engaged fails safe
 
 
 def health_reasons(settings: SafetySettings, now: float, estimate: Estimate | None,

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 from config.settings import Settings
 from config.types import (
+    AutopilotView,
     Command,
     Estimate,
     Event,
@@ -38,13 +39,11 @@ from service.core.controllers import Controller, Feedback
 from service.core.envelope import Directive, Envelope
 from service.core.excitation import ExcitationPlan
 from service.core.governor import clamp_target
-from service.core.monitors import ALTITUDE_PLAUSIBLE, DEPTH_PLAUSIBLE, AutopilotView
 from service.core.observer import Observer
 from service.core.reference import ReferenceGenerator
 from service.core.state import FEED_FORWARD_HOLD_S, CoreState
 
-__all__ = ["ALTITUDE_PLAUSIBLE", "DEPTH_PLAUSIBLE", "FEED_FORWARD_HOLD_S", "ControlCore",
-           "CoreState", "TickInputs", "TickOutput", "advance", "tick"]
+__all__ = ["ControlCore", "TickInputs", "TickOutput", "advance", "tick"]
 
 
 @dataclass(frozen=True)

@@ -33,8 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from config.settings import Settings
-from config.types import Frame, Measurement, Mode, Reason, Setpoint
-from service.core.safety import AutopilotView
+from config.types import AutopilotView, Frame, Measurement, Mode, Reason, Setpoint
 from service.core.tick import ControlCore, TickInputs
 from sim.world import Altimeter, DepthSensor, Disturbance, Plant, SeaFloor
 

@@ -14,7 +14,8 @@ import numpy as np
 from config.settings import IdentificationSettings
 from config.vehicle import HeaveModel, ThrusterCurve
 from service.core.excitation import ExcitationPlan
-from service.core.rls import PARAMS, SYMBOLS, OnlineIdentifier, theta_of
+from service.core.ident.online import OnlineIdentifier
+from service.core.ident.regression import PARAMS, SYMBOLS, theta_of
 from service.offline.plots import plot_identification, plot_rls
 from service.offline.synthetic import TrialSetup, simulate_trial
 from service.offline.trial import Options, feed_online, identify_trial

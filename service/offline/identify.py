@@ -1,7 +1,7 @@
 """`fathom identify LOG`: heave-model identification from a trial log (SPEC §4, then output error).
 
 Reads a `.tlog` or CSV (`service.offline.logs`), fits θ = [α, β, γ, δ] (`service.offline.trial`
-on the math of `service.core.rls`), prints the parameters with standard errors, the derived
+on the math of `service.core.ident`), prints the parameters with standard errors, the derived
 physical parameters, the fit quality and the excitation warnings; optionally writes JSON, a
 plot (measured vs modelled acceleration, free-run simulation vs measured depth) and the
 `[vehicle.model]` section of a config file. `--manoeuvre URL` first flies the identification
@@ -21,7 +21,7 @@ from config.schema import ConfigError
 from config.settings import Settings
 from config.vehicle import HeaveModel
 from protocol.mavlink.commands import MANOEUVRE_DEFAULTS
-from service.core.rls import PARAMS, SYMBOLS, Fit, model_of
+from service.core.ident.regression import PARAMS, SYMBOLS, Fit, model_of
 from service.offline.logs import THRUST_SOURCES, LogError, TlogOptions, read_log
 from service.offline.plots import plot_identification
 from service.offline.trial import Identification, Options, identify_trial

@@ -3,7 +3,7 @@
 `Trial` holds what every reader produces: depth samples (s, m) and the thruster command
 history (s, rpm %, held until the next command). `identify_trial` resamples depth onto a uniform
 grid (split at gaps), removes spikes, builds the consistent Savitzky–Golay regression rows of
-`service.core.rls`, solves the least squares, refines it on the simulated depth (output error,
+`service.core.ident`, solves the least squares, refines it on the simulated depth (output error,
 far less sensitive to noise and smoothing) and says how well the trial excited the model.
 `simulate` free-runs an identified model on the trial's thrust for the comparison plot.
 """
@@ -18,16 +18,14 @@ import numpy.typing as npt
 from scipy.signal import savgol_filter
 
 from config.vehicle import HeaveModel, ThrusterCurve, heave_rk4_step
-from service.core.rls import (
+from service.core.ident.kernels import kernels, window_samples
+from service.core.ident.online import OnlineIdentifier, OnlineUpdate
+from service.core.ident.regression import (
     SYMBOLS,
     Fit,
-    OnlineIdentifier,
-    OnlineUpdate,
     interval_means,
-    kernels,
     least_squares,
     regression_rows,
-    window_samples,
 )
 from service.offline.output_error import SUBSTEPS, TIMING_LIMIT_S, OutputErrorFit, refine
 

@@ -20,14 +20,13 @@ from collections.abc import Sequence
 
 from config.load import digest
 from config.settings import Settings
-from config.types import Measurement, Severity
+from config.types import AutopilotView, Measurement, Severity
 from protocol.mavlink.commands import CommandService
 from protocol.mavlink.gcs_services import load_parameters, signing_guard
 from protocol.mavlink.link import Link, open_link
 from protocol.recorder import FlightRecorder
 from protocol.telemetry import TelemetryPublisher
 from service.core.profile import ProfileRunner
-from service.core.safety import AutopilotView
 from service.core.tick import ControlCore, TickInputs, TickOutput
 from service.runtime import calibration, status, ticklog
 from service.runtime.dispatch import Dispatch

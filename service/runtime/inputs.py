@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from config.settings import MavlinkSettings
-from config.types import Measurement, Severity
+from config.types import AutopilotView, Measurement, Severity, plausible
 from protocol.mavlink.autopilot import (  # decoding is protocol's; the old names still work here
     ATTITUDE_STALE_S as ATTITUDE_STALE_S,
 )
@@ -51,8 +51,6 @@ from protocol.mavlink.surface import SURFACE_FILE as SURFACE_FILE
 from protocol.mavlink.surface import SURFACE_HPA_RANGE as SURFACE_HPA_RANGE
 from protocol.mavlink.surface import SurfaceCalibration as SurfaceCalibration
 from protocol.mavlink.surface import surface_problem as surface_problem
-from service.core.safety import AutopilotView
-from service.core.tick import ALTITUDE_PLAUSIBLE, DEPTH_PLAUSIBLE
 
 KEEP_MIN = 4  # measurements of one kind kept per tick, at least
 KEEP_HEADROOM = 2.0  # ... and this many times the asked sensor rate's share of a tick
@@ -145,9 +143,8 @@ class Inputs:
         return self.decoder.last_altitude_valid_t
 
     def autopilot(self) -> AutopilotView:
-        """What the core needs to know of the autopilot."""
-        d = self.decoder
-        return AutopilotView(d.last_heartbeat_t, d.armed, d.mode)
+        """What the core needs to know of the autopilot (protocol's decoded view)."""
+        return self.decoder.view()
 
     # -- the tick's side ---------------------------------------------------------------------
     def handle(self, msg: Any, now: float) -> None:
@@ -168,8 +165,7 @@ class Inputs:
     def _queue(self, m: Measurement) -> None:
         """Buffer one measurement for the next tick, dropping (and counting) the oldest of
         its kind and usability when the tick's share is full."""
-        lo, hi = DEPTH_PLAUSIBLE if m.kind == "depth" else ALTITUDE_PLAUSIBLE
-        q = self._pending[m.kind, m.valid and math.isfinite(m.value) and lo <= m.value <= hi]
+        q = self._pending[m.kind, m.valid and plausible(m.kind, m.value)]
         if len(q) == q.maxlen:
             self._dropped(m.kind, m.t)
         q.append(m)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from config.types import TelemetryRecord
 from protocol.telemetry_schema import IdentificationMessage, LinkHealth, TelemetrySample
-from service.core.rls import OnlineEstimate
+from service.core.ident.online import OnlineEstimate
 
 
 def sample_from_record(record: TelemetryRecord, link_health: LinkHealth) -> TelemetrySample:
