@@ -197,18 +197,62 @@ def test_a_failing_tick_hook_is_a_failsafe_until_acknowledged(held: Loop) -> Non
 
     held.rt.add_tick_hook("broken", broken)
     held.run(0.2)
+    refusal = held.rt.port.engage()  # it raised in the latest tick: the cause persists
+    assert refusal is not None and refusal.kind == "temporarily_rejected"
+    assert "broken still failing" in refusal.text
     held.rt.tick_hooks.pop()
     held.run(1.0)
     assert held.rt.supervisor.faults & Reason.TASK_FAILED
     assert not held.rt.core.engaged
     assert held.log[-1][1] is None  # released
     assert any(t.startswith("FAILSAFE task broken failed") for t in held.texts())
-    refusal = held.rt.port.engage()
-    assert refusal is not None and refusal.kind == "temporarily_rejected"
-    assert held.rt.port.disengage("operator") is None  # the acknowledgement
-    assert held.rt.port.engage() is None
+    assert held.rt.port.disengage("operator") is None
+    assert held.rt.supervisor.faults & Reason.TASK_FAILED  # disengage acknowledges nothing
+    assert held.rt.heartbeat().system_status == 5  # CRITICAL until acknowledged
+    assert held.rt.port.engage() is None  # the one acknowledgement: the cause is gone
+    assert not held.rt.supervisor.faults
+    assert any(t.startswith("fault acknowledged: broken") for t in held.texts())
     held.run(1.0)
     assert held.log[-1][1] is not None
+
+
+def test_a_failed_task_is_acknowledged_by_engage_once_it_restarted(tmp_path: Path) -> None:
+    import asyncio
+
+    from service.runtime import supervisor
+
+    loop = Loop(tmp_path)
+    loop.run(2.0)
+    assert loop.rt.port.set_mode(2) is None
+    runs: list[int] = []
+
+    async def flaky() -> None:
+        runs.append(len(runs))
+        if len(runs) == 1:
+            raise RuntimeError("first run fails")
+        await asyncio.Event().wait()
+
+    async def scenario() -> list[str]:
+        loop.rt.spawn("flaky", flaky)
+        await asyncio.sleep(0)  # the task runs and raises
+        await asyncio.sleep(0)
+        assert loop.rt.supervisor.faults & Reason.TASK_FAILED
+        refusal = loop.rt.port.engage()  # not restarted yet: the cause persists
+        assert refusal is not None and "flaky still failing" in refusal.text
+        async def restarted() -> None:
+            while len(runs) < 2:
+                await asyncio.sleep(0.01)
+
+        await asyncio.wait_for(restarted(), supervisor.TASK_RESTART_S + 5.0)
+        still = loop.rt.supervisor.persisting()
+        await loop.rt.supervisor.stop()
+        return still
+
+    assert asyncio.run(scenario()) == [] and runs == [0, 1]  # restarted and running
+    loop.run(0.2)
+    assert loop.rt.supervisor.faults & Reason.TASK_FAILED and not loop.rt.core.engaged
+    assert loop.rt.port.engage() is None  # the same gesture acknowledges and engages
+    assert not loop.rt.supervisor.faults and loop.rt.core.engaged
 
 
 def test_refusals_map_to_ack_kinds(tmp_path: Path) -> None:

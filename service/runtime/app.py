@@ -1,11 +1,11 @@
 """The composition root of `fathom run`: builds the parts, registers the plug-ins, runs them.
 
-The autopilot link feeds `Inputs` (`dispatch`); the `scheduler` ticks the pure
-`ControlCore.tick` on the loop's monotonic clock; the `thrusters` stream its command while
-active and release as a level otherwise; the `supervisor` turns a task, hook or tick that
-raises into a release and a latched `Reason.TASK_FAILED` until the operator disengages; `rates`
-keeps the sensor streams coming; `status` says what the service is (heartbeat, status
-document, READY). Every feature beyond that is a `Plugin` (`service.runtime.host`) registered
+The autopilot link (`links`) feeds `Inputs` (`dispatch`); the `scheduler` runs each `step`
+(the pure `ControlCore.tick`) on the loop's monotonic clock; the `thrusters` stream its
+command while active and release as a level otherwise; the `supervisor` turns a task, hook
+or tick that raises into a release and a latched `Reason.TASK_FAILED` until the operator's
+engage; `rates` keeps the sensor streams coming; `status` says what the service is
+(heartbeat, status document, READY). Every feature beyond that is a `Plugin` registered
 here by name of its class, statically: the ground-station microservices, the reference
 profile, Zenoh telemetry, online identification, systemd's watchdog. The CLI is
 `service.runtime.cli`.
@@ -20,15 +20,14 @@ from collections.abc import Sequence
 
 from config.load import digest
 from config.settings import Settings
-from config.types import AutopilotView, Measurement, Severity
 from protocol.mavlink.commands import CommandService
 from protocol.mavlink.gcs_services import load_parameters, signing_guard
-from protocol.mavlink.link import Link, open_link
+from protocol.mavlink.link import Link
 from protocol.recorder import FlightRecorder
 from protocol.telemetry import TelemetryPublisher
 from service.core.profile import ProfileRunner
-from service.core.tick import ControlCore, TickInputs, TickOutput
-from service.runtime import calibration, status, ticklog
+from service.core.tick import ControlCore
+from service.runtime import calibration, links, status
 from service.runtime.dispatch import Dispatch
 from service.runtime.ground_station import GroundStation, Profile
 from service.runtime.host import MessageHandler, Plugin, TaskFactory, TickHook
@@ -41,6 +40,7 @@ from service.runtime.rates import Rates
 from service.runtime.recording import open_recorder
 from service.runtime.reloading import reload_config
 from service.runtime.scheduler import Scheduler
+from service.runtime.step import Step
 from service.runtime.supervisor import Supervisor
 from service.runtime.systemd import Watchdog
 from service.runtime.thrusters import Thrusters
@@ -92,11 +92,8 @@ class Runtime:
         calibration.SurfaceCommand(self)
         self.plugins = list(default_plugins() if plugins is None else plugins)
         self.installed: list[Plugin] = []
-        self.tick_hooks: list[tuple[str, TickHook]] = []
-        self.last: TickOutput | None = None
-        self.last_measurements: tuple[Measurement, ...] = ()
-        self.ticks = 0
-        self.ready = False
+        self.step = Step(self)
+        self.tick_hooks: list[tuple[str, TickHook]] = self.step.hooks
         self._stop = asyncio.Event()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._started = time.monotonic()
@@ -105,22 +102,6 @@ class Runtime:
     def now(self) -> float:
         """The runtime's monotonic clock (the loop's), s."""
         return self._loop.time() if self._loop is not None else time.monotonic()
-
-    def autopilot_view(self) -> AutopilotView | None:
-        """The autopilot as the core sees it."""
-        return self.inputs.autopilot()
-
-    def runtime_faults(self) -> int:
-        """Latched runtime faults."""
-        return self.supervisor.faults
-
-    def faults_now(self) -> int:
-        """The runtime's faults the tick sees (latched, ground station lost), for engage."""
-        return self.supervisor.faults | self.dispatch.gcs_fault(self.now())
-
-    def acknowledge_faults(self) -> None:
-        """Operator acknowledgement (disengage): clear latched runtime faults."""
-        self.supervisor.acknowledge()
 
     def settings_changed(self, settings: Settings) -> None:
         """New settings in force (parameters, reload)."""
@@ -152,18 +133,12 @@ class Runtime:
         self.installed.append(plugin)
 
     def say(self, text: str, severity: int, code: str = "status") -> None:
-        """Tell the operator: STATUSTEXT on the ground-station link, journal, Zenoh event."""
-        level = logging.WARNING if severity <= Severity.WARNING else logging.INFO
-        log.log(level, "%s", text, extra={"event": code, "fields": {"severity": severity}})
-        if self.gcs is not None:
-            status.statustext(self.gcs, text, severity)
-        if self.telemetry is not None:
-            self.telemetry.event(self.now(), code, text, severity)
-        self.notifier.status(text)  # `systemctl status` shows the latest
+        """Tell the operator: STATUSTEXT, journal, Zenoh event, `systemctl status`."""
+        status.say(self, text, severity, code)
 
     def status(self) -> dict[str, object]:
         """Counters and health for the status queryable."""
-        return status.document(self, self._started, self.ticks,
+        return status.document(self, self._started, self.step.ticks,
                                self.pilot_failsafe.result, self.installed)
 
     def heartbeat(self) -> object:
@@ -174,56 +149,23 @@ class Runtime:
         """SIGHUP: re-read the config; safe changes apply, the rest are refused (logged)."""
         reload_config(self, self.config_path, self.overrides)
 
-    # -- the tick --------------------------------------------------------------------------
     def tick_once(self, now: float, late: float) -> None:
-        """One control step: inputs → core → thrusters, recorder, events, hooks."""
-        out: TickOutput | None = None
-        try:
-            self.last_measurements = self.inputs.take()
-            faults = self.supervisor.faults | self.dispatch.gcs_fault(now)
-            out = self.core.tick(TickInputs(now, self.last_measurements, self.inputs.autopilot(),
-                                            faults, late))
-        except Exception as exc:
-            self.supervisor.fault("tick", exc)
-        self.thrusters.output(out.command if out is not None else None, self.supervisor.faults)
-        if out is None:
-            return
-        self.ticks += 1
-        self.last = out
-        if self.recorder is not None:
-            self.recorder.tick(ticklog.row(out, late))
-        for event in out.events:
-            self.say(event.text, event.severity, event.code)
-        if not self.ready:
-            self.ready = status.ready(self)
-        for name, hook in self.tick_hooks:
-            try:
-                hook(now, out)
-            except Exception as exc:
-                self.supervisor.fault(name, exc)
+        """One control step: inputs → core → thrusters, recorder, events, hooks (`Step`)."""
+        self.step(now, late)
 
     # -- life cycle ------------------------------------------------------------------------
     async def start(self) -> None:
         """Open the links, install the plug-ins, start the tasks (returns once running)."""
         self._loop = asyncio.get_running_loop()
-        m, guard = self.settings.mavlink, self.guard
-        self.autopilot = await open_link(m.autopilot_url, source_system=m.system_id,
-                                         source_component=m.component_id,
-                                         on_message=self.dispatch.on_autopilot)
-        self.autopilot.on_connect = self.thrusters.release_again  # a reconnect: release again
-        self.gcs = await open_link(m.gcs_url, source_system=m.system_id,
-                                   source_component=m.component_id,
-                                   on_message=self.dispatch.on_gcs,
-                                   signing_key=guard.key if guard is not None else None,
-                                   allow_unsigned=guard.allow_unsigned if guard else None)
-        if guard is not None:
-            guard.attach_link(self.gcs)
+        m = self.settings.mavlink
+        self.autopilot, self.gcs = await links.open_links(self)
         self.recorder = open_recorder(self)
         for plugin in self.plugins:
             self.install(plugin)
         calibration.say_if_uncalibrated(self)
-        log.info("fathom run: autopilot %s, ground station %s, %g Hz tick, sink %s",
-                 m.autopilot_url, m.gcs_url, m.tick_hz, m.sink,
+        log.info("fathom run: autopilot %s, ground station link on %s, %g Hz tick, sink %s",
+                 links.bound(self.autopilot, m.autopilot_url), links.bound(self.gcs, m.gcs_url),
+                 m.tick_hz, m.sink,
                  extra={"event": "started", "fields": {"digest": digest(self.settings)}})
         self.rates.request()
         self.spawn("tick", self.scheduler.run)
@@ -246,11 +188,7 @@ class Runtime:
         if self.core.engaged:
             self.core.disengage(self.now(), "service stopping")
         self.thrusters.release_burst()
-        log.info("fathom stopping: thrusters released", extra={"event": "stopping", "fields": {}})
-        if self.gcs is not None:
-            status.statustext(self.gcs, "fathom stopping: thrusters released", Severity.NOTICE)
-        if self.telemetry is not None:
-            self.telemetry.event(self.now(), "stopping", "service stopping", Severity.NOTICE)
+        status.goodbye(self)
         await asyncio.sleep(0.05)  # let the release leave the socket buffers
         for link in (self.autopilot, self.gcs):
             if link is not None:

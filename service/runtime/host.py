@@ -12,7 +12,6 @@ from collections.abc import Callable, Coroutine
 from typing import TYPE_CHECKING, Any, Protocol
 
 from config.settings import Settings
-from config.types import Measurement
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -30,6 +29,7 @@ if TYPE_CHECKING:
     from service.runtime.port import CorePort
     from service.runtime.rates import Rates
     from service.runtime.scheduler import Scheduler
+    from service.runtime.step import Step
     from service.runtime.supervisor import Supervisor
     from service.runtime.thrusters import Thrusters
 
@@ -69,15 +69,18 @@ class Host(Protocol):
     recorder: FlightRecorder | None
     telemetry: TelemetryPublisher | None
     notifier: SystemdNotifier
-    last_measurements: tuple[Measurement, ...]
     supervisor: Supervisor
     thrusters: Thrusters
     scheduler: Scheduler
     rates: Rates
     dispatch: Dispatch
+    step: Step
 
     def now(self) -> float:
         """The runtime's monotonic clock (the loop's), s."""
+
+    def settings_changed(self, settings: Settings) -> None:
+        """New settings in force (parameters, reload): what depends on them follows."""
 
     def say(self, text: str, severity: int, code: str = "status") -> None:
         """Tell the operator: STATUSTEXT, journal, Zenoh event, `systemctl status`."""

@@ -24,7 +24,7 @@ class Identification:
         ident = self.tracker = TickIdentifier(host.settings)
 
         def hook(now: float, out: TickOutput) -> None:
-            events, adapted = ident.on_tick(now, host.last_measurements, out, host.settings)
+            events, adapted = ident.on_tick(now, host.step.measurements, out, host.settings)
             for event in events:
                 host.say(event.text, event.severity, event.code)
             if adapted is not None:

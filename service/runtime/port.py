@@ -3,48 +3,23 @@
 The core answers operator requests with a refusal string or None; this port turns those into
 `Refusal(kind, text)` for the COMMAND_ACK (INTERFACES §2): a target outside the envelope or a
 mode that does not exist is DENIED, anything that is merely impossible now (no depth fix,
-autopilot disarmed, an unacknowledged task failure) is TEMPORARILY_REJECTED. It reads the
-runtime's monotonic clock, because the core itself reads none.
+autopilot disarmed, a task failure whose cause persists) is TEMPORARILY_REJECTED. It reads
+the runtime's monotonic clock, because the core itself reads none. Engage is the one
+acknowledgement: of the core's latches and of the runtime's latched task fault alike.
 """
 
 from __future__ import annotations
 
-from typing import Literal, Protocol
+from typing import Literal
 
 from config.settings import Settings
-from config.types import AutopilotView, Mode, Reason, Setpoint
+from config.types import Mode, Reason, Setpoint
 from protocol.mavlink.control_port import ManoeuvreRequest, Refusal
 from protocol.mavlink.identity import fit
 from service.core.excitation import ExcitationPlan, band_refusal
 from service.core.governor import target_allowed
 from service.core.tick import ControlCore
-
-
-class Host(Protocol):
-    """What the port needs of the runtime."""
-
-    core: ControlCore
-
-    def now(self) -> float:
-        """The runtime's monotonic clock (s)."""
-
-    def autopilot_view(self) -> AutopilotView | None:
-        """The autopilot as the tick sees it."""
-
-    def runtime_faults(self) -> int:
-        """Latched runtime fault bits (a task that raised), 0 when none."""
-
-    def faults_now(self) -> int:
-        """The runtime's fault bits the tick sees now (latched, ground station lost)."""
-
-    def acknowledge_faults(self) -> None:
-        """The operator has seen the latched runtime faults: clear them."""
-
-    def say(self, text: str, severity: int, code: str = "status") -> None:
-        """STATUSTEXT + log + Zenoh event."""
-
-    def settings_changed(self, settings: Settings) -> None:
-        """New settings are in force (the runtime updates what depends on them)."""
+from service.runtime.host import Host
 
 
 def _temporarily(text: str | None) -> Refusal | None:
@@ -63,18 +38,23 @@ class CorePort:
         return self.host.core
 
     def engage(self) -> Refusal | None:
-        """Start the vertical controller (refused while a runtime fault is latched)."""
-        faults = self.host.runtime_faults()
-        if faults:
+        """Start the vertical controller, or acknowledge: an accepted engage also clears the
+        runtime's latched task fault, so it is refused while that fault's cause persists."""
+        host, sup = self.host, self.host.supervisor
+        still = sup.persisting() if sup.faults else []
+        if still:
             return Refusal("temporarily_rejected",
-                           fit("fault latched: " + ",".join(Reason.names(faults)) +
-                               "; disengage to ack"))
-        return _temporarily(self.core.engage(self.host.now(), self.host.autopilot_view(),
-                                             self.host.faults_now()))
+                           fit("fault latched: " + ",".join(Reason.names(sup.faults)) +
+                               ": " + ", ".join(still) + " still failing"))
+        now = host.now()
+        faults = host.dispatch.gcs_fault(now)  # the latched fault is what this acknowledges
+        refusal = self.core.engage(now, host.inputs.autopilot(), faults)
+        if refusal is None:
+            sup.acknowledge()
+        return _temporarily(refusal)
 
     def disengage(self, why: str) -> Refusal | None:
-        """Stop and release the thrusters; also the operator's acknowledgement of faults."""
-        self.host.acknowledge_faults()
+        """Stop and release the thrusters (latched faults stay until the next engage)."""
         self.core.disengage(self.host.now(), why)
         return None
 

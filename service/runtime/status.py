@@ -1,10 +1,12 @@
-"""Status: what the service says about itself — the status document (Zenoh queryable,
-`systemctl status` on the way), component 191's HEARTBEAT, the link health of each telemetry
-sample, and READY once both links are up and depth arrived."""
+"""Status: what the service says about itself — the operator's messages (STATUSTEXT, journal,
+Zenoh event, `systemctl status`), the status document (Zenoh queryable), component 191's
+HEARTBEAT, the link health of each telemetry sample, READY once both links are up and depth
+arrived, and the goodbye when it stops."""
 
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import time
 from collections.abc import Iterable
@@ -24,7 +26,30 @@ from protocol.telemetry_schema import (
 )
 from service.runtime.host import Host, Plugin
 
+log = logging.getLogger("fathom.runtime")
+
 HEARTBEAT_PERIOD_S = 1.0
+
+
+def say(host: Host, text: str, severity: int, code: str = "status") -> None:
+    """Tell the operator: STATUSTEXT on the ground-station link, journal, Zenoh event."""
+    level = logging.WARNING if severity <= Severity.WARNING else logging.INFO
+    log.log(level, "%s", text, extra={"event": code, "fields": {"severity": severity}})
+    if host.gcs is not None:
+        statustext(host.gcs, text, severity)
+    if host.telemetry is not None:
+        host.telemetry.event(host.now(), code, text, severity)
+    host.notifier.status(text)  # `systemctl status` shows the latest
+
+
+def goodbye(host: Host) -> None:
+    """The thrusters are released and the service stops: journal, ground station, Zenoh."""
+    log.info("fathom stopping: thrusters released", extra={"event": "stopping", "fields": {}})
+    if host.gcs is not None:
+        statustext(host.gcs, "fathom stopping: thrusters released", Severity.NOTICE)
+    if host.telemetry is not None:
+        host.telemetry.event(host.now(), "stopping", "service stopping", Severity.NOTICE)
+
 
 def document(host: Host, started: float, ticks: int, autopilot_failsafe: dict[str, object],
              plugins: Iterable[Plugin]) -> dict[str, object]:

@@ -1,9 +1,11 @@
 """Supervision: a task, tick hook or the tick itself that raises is a fault.
 
 A fault releases the thrusters at once, latches `Reason.TASK_FAILED` (the core gets it every
-tick, the heartbeat says CRITICAL, engaging is refused) and tells the operator once; the
-failed background task is restarted after `TASK_RESTART_S`, the fault staying latched until
-the operator disengages (the acknowledgement).
+tick, the heartbeat says CRITICAL) and tells the operator once; the failed background task is
+restarted after `TASK_RESTART_S`. The latch stays until the operator's one acknowledgement,
+an engage, which is refused while the cause persists: a task not yet restarted, or the tick
+or a tick hook (or the autopilot's inputs) that raised since the latest tick began
+(`persisting`).
 """
 
 from __future__ import annotations
@@ -29,11 +31,26 @@ class Supervisor:
         self.faults = 0  # latched runtime fault bits (TASK_FAILED) until acknowledged
         self.fault_text = ""
         self.stopping = False
+        self.down: set[str] = set()  # failed tasks not restarted yet
+        self.raised: set[str] = set()  # what raised since the latest tick began
         self._tasks: dict[str, asyncio.Task[None]] = {}
         self._factories: dict[str, TaskFactory] = {}
 
     def fault(self, where: str, exc: BaseException | None) -> None:
-        """A task or hook raised: release the thrusters, latch TASK_FAILED, tell the operator."""
+        """The tick, a tick hook or the inputs raised: release, latch, tell the operator."""
+        self.raised.add(where)
+        self._latch(where, exc)
+
+    def tick_begins(self) -> None:
+        """A new tick judges its tick and hooks afresh (what raised before may run fine)."""
+        self.raised.clear()
+
+    def persisting(self) -> list[str]:
+        """Where a latched fault's cause is still present (empty: it may be acknowledged)."""
+        return sorted(self.down | self.raised)
+
+    def _latch(self, where: str, exc: BaseException | None) -> None:
+        """Release the thrusters, latch TASK_FAILED, tell the operator (once)."""
         first = not self.faults
         self.faults |= Reason.TASK_FAILED
         what = type(exc).__name__ if exc is not None else "stopped"
@@ -48,7 +65,7 @@ class Supervisor:
                           Severity.CRITICAL, "task_failed")
 
     def acknowledge(self) -> None:
-        """Operator acknowledgement (disengage): clear latched runtime faults."""
+        """The operator's acknowledgement (an accepted engage): clear the latched faults."""
         if self.faults:
             self.host.say(fit(f"fault acknowledged: {self.fault_text}"),
                           Severity.NOTICE, "acknowledged")
@@ -65,12 +82,14 @@ class Supervisor:
         if self.stopping or task.cancelled():
             return
         name = task.get_name()
-        self.fault(name, task.exception())
+        self.down.add(name)
+        self._latch(name, task.exception())
         asyncio.get_running_loop().call_later(TASK_RESTART_S, self._restart, name)
 
     def _restart(self, name: str) -> None:
         if not self.stopping:
             self.spawn(name, self._factories[name])
+            self.down.discard(name)
 
     async def stop(self) -> None:
         """Cancel every task and wait for them (service stopping; nothing is a fault now)."""
