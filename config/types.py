@@ -100,12 +100,13 @@ class AutopilotView:
 
 @dataclass(frozen=True)
 class Setpoint:
-    """What the operator asked for: a target value in a frame, optional feed-forward."""
+    """What the operator asked for: a target value in a frame, optional speed feed-forward (no
+    acceleration: the reference generator shapes r̈ itself; a stream's afz is refused at decode,
+    protocol/mavlink/setpoints.py)."""
 
     frame: Frame
     value: float
     velocity: float | None = None  # streaming feed-forward ṙ (m/s), if any
-    acceleration: float | None = None  # streaming feed-forward r̈ (m/s²), if any
 
 
 class Reason(IntEnum):

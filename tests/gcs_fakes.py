@@ -39,11 +39,11 @@ class FakeControl:
             return self.modes[-1]
         return ("simple", "precise", "altitude").index(self.current.controllers.default) + 1
 
-    def set_target(self, frame: str, value: float, velocity: float | None = None,
-                   acceleration: float | None = None) -> Refusal | None:
+    def set_target(self, frame: str, value: float, velocity: float | None = None
+                   ) -> Refusal | None:
         if frame == "depth" and not 0.0 <= value <= self.current.safety.max_depth_m:
             return Refusal("denied", f"depth {value:g} out of range")
-        self.targets.append((frame, value, velocity, acceleration))
+        self.targets.append((frame, value, velocity))
         return None
 
     def target_refusal(self, frame: str, value: float) -> Refusal | None:

@@ -44,8 +44,8 @@ class Control:
     def mode(self) -> int:
         return 2
 
-    def set_target(self, frame: str, value: float, velocity: float | None = None,
-                   acceleration: float | None = None) -> Refusal | None:
+    def set_target(self, frame: str, value: float, velocity: float | None = None
+                   ) -> Refusal | None:
         self.calls.append(("target", frame, value))
         return self.refuse
 

@@ -51,7 +51,7 @@ def test_messages_are_routed_to_their_service_and_counted(tmp_path: Path) -> Non
     assert svc.handle(wire.to_vehicle(wire.gcs.set_position_target_local_ned_encode(
         0, 1, 191, 1, 0b110111111011, 0, 0, 2.0, 0, 0, 0, 0, 0, 0, 0, 0)), 0.0)
     assert not svc.handle(wire.to_vehicle(wire.gcs.heartbeat_encode(6, 8, 0, 0, 4)), 0.0)
-    assert control.targets == [("depth", 2.0, None, None)]
+    assert control.targets == [("depth", 2.0, None)]
     assert guard is not None
     guard.allow_unsigned(76)
     est = Estimate(z=2.0, w=0.0, delta=0.0, z_std=0.01, healthy=True)

@@ -26,10 +26,12 @@ def test_z_becomes_the_depth_target_with_feed_forward_per_type_mask() -> None:
     assert stream.handle(_target(wire, 3.5, with_ff, vz=0.2, afz=0.01), 0.1)
     force = with_ff | sp.FORCE_SET
     assert stream.handle(_target(wire, 3.6, force, vz=0.2, afz=5.0), 0.2)
-    assert control.targets[0] == ("depth", 3.0, None, None)
-    frame, z, vz, az = control.targets[1]
-    assert (frame, z, round(vz, 5), az) == ("depth", 3.5, 0.2, None)  # afz is ignored
-    assert control.targets[2][3] is None  # a force neither
+    # set_target takes no acceleration (the fake would raise on a fourth argument): afz is
+    # ignored at decode, as feed-forward and as a force alike
+    assert control.targets[0] == ("depth", 3.0, None)
+    frame, z, vz = control.targets[1]
+    assert (frame, z, round(vz, 5)) == ("depth", 3.5, 0.2)
+    assert len(control.targets) == 3 and round(control.targets[2][1], 5) == 3.6
 
 
 def test_other_components_frames_and_z_less_setpoints_are_not_taken() -> None:
@@ -61,7 +63,7 @@ def test_a_stale_stream_holds_the_last_value_and_says_so_once() -> None:
     for t in (1.5, 2.0, 5.0):
         stream.poll(t)
     assert stream.stale
-    assert control.targets[-1] == ("depth", 4.0, None, None)
+    assert control.targets[-1] == ("depth", 4.0, None)
     assert [t for t, _ in control.texts] == ["setpoint stream stale: holding 4.00 m"]
     stream.handle(_target(wire, 4.2), 6.0)
     assert not stream.stale and control.texts[-1][0] == "setpoint stream resumed"

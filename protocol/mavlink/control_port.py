@@ -51,9 +51,9 @@ class VehicleControl(Protocol):
         """The Fathom mode in force now (what DO_SET_MODE, a setpoint or a fallback left)."""
 
     def set_target(self, frame: Literal["depth", "altitude"], value: float,
-                   velocity: float | None = None,
-                   acceleration: float | None = None) -> Refusal | None:
-        """A depth (m, down) or altitude (m above the floor) target, optional feed-forward."""
+                   velocity: float | None = None) -> Refusal | None:
+        """A depth (m, down) or altitude (m above the floor) target, optional speed
+        feed-forward (m/s)."""
 
     def target_refusal(self, frame: Literal["depth", "altitude"], value: float
                        ) -> Refusal | None:

@@ -38,7 +38,6 @@ class Targets:
     depth: float | None = None
     altitude: float | None = None
     velocity_ff: float = 0.0
-    accel_ff: float = 0.0
     set_t: float = -math.inf  # when the last setpoint arrived
     set_frame: Frame | None = None
     set_value: float = math.nan

@@ -55,8 +55,7 @@ class Profile:
         def step(now: float, out: TickOutput) -> None:
             sp = host.profile.step(now, out.record)
             if sp is not None:
-                refusal = host.port.set_target(sp.frame, sp.value, sp.velocity,
-                                               sp.acceleration)
+                refusal = host.port.set_target(sp.frame, sp.value, sp.velocity)
                 if refusal is not None:
                     host.say(fit(f"profile: {refusal.text}"), Severity.WARNING,
                              "profile")

@@ -71,14 +71,13 @@ class CorePort:
         return int(self.core.mode)
 
     def set_target(self, frame: Literal["depth", "altitude"], value: float,
-                   velocity: float | None = None,
-                   acceleration: float | None = None) -> Refusal | None:
+                   velocity: float | None = None) -> Refusal | None:
         """A depth or altitude target; outside the envelope is DENIED."""
         outside = self.target_refusal(frame, value)
         if outside is not None:
             return Refusal("denied", fit(outside.text))
         return _temporarily(self.core.set_setpoint(
-            self.host.now(), Setpoint(frame, value, velocity, acceleration)))
+            self.host.now(), Setpoint(frame, value, velocity)))
 
     def target_refusal(self, frame: Literal["depth", "altitude"], value: float
                        ) -> Refusal | None:
