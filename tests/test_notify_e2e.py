@@ -9,7 +9,6 @@ where systemd's StateDirectory=/LogsDirectory= say.
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import re
 import signal
@@ -30,12 +29,7 @@ STALL_S = 8.0  # how long SIGUSR1 blocks the service's loop
 QUIET_S = 4.0  # the part of the stall we check for silence (margin for signal latency)
 WATCHDOG_USEC = 2_000_000  # the service pings every 0.5 s (a quarter of the period)
 
-pytestmark = [
-    pytest.mark.e2e,
-    pytest.mark.skipif(importlib.util.find_spec("service.runtime.app") is None or
-                       importlib.util.find_spec("sim.autopilot") is None,
-                       reason="needs fathom run and fathom sitl"),
-]
+pytestmark = pytest.mark.e2e
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:
@@ -163,17 +157,17 @@ def test_ready_watchdog_stall_reload_and_stop_over_the_notify_socket(
         assert "event=reload_applied msg=\"reload: applied safety.max_depth_m: 15.0 -> 12.5\"" \
             in log.read_text()
 
-        # Stall the tick: the pings stop, then resume when the loop is free again.
+        # Stall the tick: the pings stop, then resume when the loop is free again. Pings
+        # before the stall and after the quiet window prove the watchdog ran on both sides.
         _until(lambda: len(notes.having("WATCHDOG", time.monotonic() - 1.0)) > 0,
                "pings flowing before the stall", proc, log)
         t_stall = time.monotonic()
         proc.send_signal(signal.SIGUSR1)
-        time.sleep(0.5 + QUIET_S)
+        _until(lambda: bool(notes.having("WATCHDOG", t_stall + 0.5 + QUIET_S)),
+               "WATCHDOG=1 after the quiet window", proc, log)
         quiet = [t for t, _ in notes.having("WATCHDOG", t_stall + 0.5)
                  if t <= t_stall + 0.5 + QUIET_S]
         assert quiet == [], "WATCHDOG=1 kept coming while the tick was stalled"
-        _until(lambda: bool(notes.having("WATCHDOG", t_stall + 0.5 + QUIET_S)),
-               "WATCHDOG=1 after the stall", proc, log)
 
         t_term = time.monotonic()
         proc.send_signal(signal.SIGTERM)

@@ -155,18 +155,21 @@ def test_autopilot_reboot_rates_requested_again(tmp_path: Path) -> None:
         t_boot = time.time()
         wait_for(lambda: any("autopilot" in t and "rates" in t for t in gcs.texts()), 30,
                  what="the reboot STATUSTEXT")
-        time.sleep(3.0)
 
         def sensor_rate_after_boot() -> float:
+            """Depth messages/s over ≥ 3 s recorded after the last rate request following the
+            reboot; 0 while the recording does not hold that much yet."""
             records = [(t, f) for p in sorted((state / "recordings").glob("*.tlog"))
                        for t, f in read_tlog(p)]
             asked = [t for t, f in records if _is_rate_request(f) and t > t_boot - 1.0]
-            assert asked, "no SET_MESSAGE_INTERVAL after the reboot"
+            if not asked:
+                return 0.0
             press = [t for t, f in records if _msg_id(f) == 137 and t > max(asked) + 0.5]
             span = (max(press) - min(press)) if len(press) > 1 else 0.0
-            return (len(press) - 1) / span if span > 1.0 else 0.0
+            return (len(press) - 1) / span if span >= 3.0 else 0.0
 
-        rate = wait_for(sensor_rate_after_boot, 20, step=0.5, what="depth stream after the reboot")
+        rate = wait_for(sensor_rate_after_boot, 30, step=0.5,
+                        what="a SET_MESSAGE_INTERVAL after the reboot, then 3 s of depth")
         assert rate > 7.0  # 10 Hz asked; ArduSub's default after boot is 2 Hz
         assert svc.stop() == 0
     finally:
