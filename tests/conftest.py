@@ -8,8 +8,9 @@ tests/ on sys.path, and the module is the same one pytest loaded as the conftest
 from __future__ import annotations
 
 import socket
+import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Literal, TypeVar
 
 import pytest
@@ -88,3 +89,16 @@ class RealTime:
 def realtime(request: pytest.FixtureRequest) -> RealTime:
     """The real-time checks of this test (see RealTime)."""
     return RealTime(_perf_on(request.config), request.node)
+
+
+@pytest.fixture
+def procs() -> Iterator[list[subprocess.Popen[bytes]]]:
+    """Processes a test starts (append them); all killed afterwards whatever happens."""
+    started: list[subprocess.Popen[bytes]] = []
+    try:
+        yield started
+    finally:
+        for p in started:
+            if p.poll() is None:
+                p.kill()
+            p.wait(timeout=10)

@@ -14,17 +14,17 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
 import zenoh
-from conftest import free_port
 from runtime_harness import ROOT, wait_for
 from test_telemetry import _sample
 
@@ -125,26 +125,16 @@ BAD_IDENTIFICATION: list[tuple[bytes, str]] = [
 # ------------------------------------------------------------------ decoding
 
 
-@pytest.mark.parametrize(("payload", "reason"), BAD_EVENTS)
-def test_event_decoder_refuses_hostile_payloads_with_a_reason(payload: bytes,
-                                                              reason: str) -> None:
+@pytest.mark.parametrize(("decode", "payload", "reason"),
+                         [(decode_event, p, r) for p, r in BAD_EVENTS]
+                         + [(decode_record, p, r) for p, r in BAD_RECORDS]
+                         + [(decode_identification, p, r) for p, r in BAD_IDENTIFICATION])
+def test_decoders_refuse_hostile_payloads_with_a_reason(decode: Callable[[bytes], object],
+                                                        payload: bytes, reason: str) -> None:
+    """Events, records and identification messages: non-finite, unknown, wrong-typed or
+    oversized values are refused with the reason the console counts them under."""
     with pytest.raises(SchemaError) as err:
-        decode_event(payload)
-    assert err.value.reason == reason
-
-
-@pytest.mark.parametrize(("payload", "reason"), BAD_RECORDS)
-def test_record_decoder_refuses_non_finite_and_unknown_values(payload: bytes,
-                                                              reason: str) -> None:
-    with pytest.raises(SchemaError) as err:
-        decode_record(payload)
-    assert err.value.reason == reason
-
-
-@pytest.mark.parametrize(("payload", "reason"), BAD_IDENTIFICATION)
-def test_identification_decoder_refuses_hostile_payloads(payload: bytes, reason: str) -> None:
-    with pytest.raises(SchemaError) as err:
-        decode_identification(payload)
+        decode(payload)
     assert err.value.reason == reason
 
 
@@ -288,19 +278,6 @@ def _vehicle(connect: list[str], stats: Path) -> list[str]:
             "--set", "telemetry.scouting=false"]
 
 
-@pytest.fixture
-def procs() -> Iterator[list[subprocess.Popen[bytes]]]:
-    """Processes a test starts; all killed afterwards whatever happens."""
-    started: list[subprocess.Popen[bytes]] = []
-    try:
-        yield started
-    finally:
-        for p in started:
-            if p.poll() is None:
-                p.kill()
-            p.wait(timeout=10)
-
-
 def _probe_until_heard(peer: zenoh.Session, refused: Callable[[], object],
                        name: str) -> None:
     """Put malformed probes until the console counts them: the hostile link is up."""
@@ -332,11 +309,12 @@ def test_a_hostile_peer_cannot_crash_flood_or_forge_the_console(
         tmp_path: Path, procs: list[subprocess.Popen[bytes]],
         capfd: pytest.CaptureFixture[str]) -> None:
     """Real vehicle, real console subscriber, a hostile session: all on one listening console."""
-    ep = f"tcp/127.0.0.1:{free_port()}"
     view = FleetView()
     shore = with_overrides(Settings(), {"telemetry.scouting": False})
-    sub = ConsoleSubscriber(view, console_config(shore.telemetry, "peer", [ep], None))
+    sub = ConsoleSubscriber(view, console_config(shore.telemetry, "peer",
+                                                 ["tcp/127.0.0.1:0"], None))
     sub.open()
+    ep = sub.listening()[0]  # the port the OS picked
     peer = None
     status_q = None
     try:
@@ -417,20 +395,24 @@ def test_fathom_console_once_stays_strict_and_warns_under_a_hostile_peer(
         tmp_path: Path, procs: list[subprocess.Popen[bytes]]) -> None:
     """`fathom console --once` (JSON and text) with the real vehicle and a hostile peer: no
     traceback, strict JSON, the refusals and the unauthenticated banner on screen."""
-    eps = [f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"]
     outs = [tmp_path / "json.out", tmp_path / "text.out"]
     errs = [tmp_path / "json.err", tmp_path / "text.err"]
     consoles = []
-    for ep, out, err, extra in zip(eps, outs, errs, (["--json"], []), strict=True):
+    for out, err, extra in zip(outs, errs, (["--json"], []), strict=True):
         with out.open("wb") as o, err.open("wb") as e:
             consoles.append(subprocess.Popen(
-                [sys.executable, "-m", "service", "console", "--listen", ep, "--once", *extra,
-                 "--wait", "12"], cwd=ROOT, stdout=o, stderr=e))
+                [sys.executable, "-m", "service", "console", "--listen", "tcp/127.0.0.1:0",
+                 "--once", *extra, "--wait", "12"], cwd=ROOT, stdout=o, stderr=e))
     procs.extend(consoles)
+    eps = [wait_for(lambda err=err: re.search(r"listening on (\S+)", err.read_text()),
+                    HEARD_S, f"{err.name}: the endpoint bound").group(1) for err in errs]
     procs.append(subprocess.Popen(_vehicle(eps, tmp_path / "v.json"), cwd=ROOT))
     peer = _zenoh(eps)
     try:
-        time.sleep(4.0)  # the --once consoles listen for 12 s: link up, vehicle heard
+        # the --once consoles listen for 12 s: the barrage goes once the hostile peer's links
+        # to both are up (before, its puts would go nowhere)
+        wait_for(lambda: len(list(peer.info.peers_zid())) >= 2, HEARD_S,
+                 "the hostile peer's links to both consoles")
         _barrage(peer, flood=5_000)
         # events that would go straight into the snapshot, one carrying 1e400 as inf
         peer.put(f"fathom/{REAL}/events", _event(n=0, run="inf00000", t=1e300))

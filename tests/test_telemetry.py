@@ -15,7 +15,6 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -180,19 +179,6 @@ def _read_jsonl(path: Path) -> list[dict[str, object]]:
     return out
 
 
-@pytest.fixture
-def procs() -> Iterator[list[subprocess.Popen[bytes]]]:
-    """Processes a test starts; all killed afterwards whatever happens."""
-    started: list[subprocess.Popen[bytes]] = []
-    try:
-        yield started
-    finally:
-        for p in started:
-            if p.poll() is None:
-                p.kill()
-            p.wait(timeout=10)
-
-
 def _vehicle(port: int, stats: Path, rate_hz: float = 5.0) -> list[str]:
     return [sys.executable, str(VEHICLE), "--stats", str(stats), "--event-period", "0.5",
             "--set", f'telemetry.listen=["tcp/127.0.0.1:{port}"]',
@@ -326,9 +312,8 @@ def test_history_replay_returns_every_missing_event_not_only_the_last() -> None:
     the same key, so a default-consolidated query would return only the end marker."""
     from service.console.subscriber import ConsoleSubscriber, console_config
 
-    port = free_port()
     settings = with_overrides(Settings(), {
-        "telemetry.listen": [f"tcp/127.0.0.1:{port}"], "telemetry.connect": [],
+        "telemetry.listen": ["tcp/127.0.0.1:0"], "telemetry.connect": [],
         "telemetry.scouting": False})
     pub = TelemetryPublisher(settings, dict)
     pub.start()
@@ -338,10 +323,12 @@ def test_history_replay_returns_every_missing_event_not_only_the_last() -> None:
             pub.event(float(i), "test", f"event {i}", 6)
         wait_for(lambda: len(pub._sent) >= 5, 30, "five events sent", step=0.05)
         assert len(pub._sent) == 5
+        endpoint = wait_for(lambda: pub.listening, 30, "the publisher's bound endpoint")[0]
         sub = ConsoleSubscriber(FleetView(), console_config(
-            settings.telemetry, "peer", [], [f"tcp/127.0.0.1:{port}"]), "*")
+            settings.telemetry, "peer", [], [endpoint]), "*")
         sub.open()
-        time.sleep(1.0)
+        wait_for(lambda: settings.vehicle.name in sub.view.names(), 30,
+                 "the publisher's liveliness token heard (the link is up)")
         # a console that heard only the last event: seq 0..3 missing
         sub.view = gap = FleetView()
         last = decode_event(pub._sent[-1][1])

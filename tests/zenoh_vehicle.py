@@ -4,6 +4,8 @@ ticked at 10 Hz by an asyncio loop on the monotonic clock, feeding the real Tele
 It measures what the issue asks about the tick (lateness of each tick, cost of each `offer()`)
 and writes them with the publisher's counters to `--stats FILE` when it stops (SIGTERM/SIGINT
 or `--duration`). Run: python3 tests/zenoh_vehicle.py --set telemetry.listen='["tcp/…"]' …
+With listen endpoints it prints `listening on ENDPOINT …` once its session is up (port 0 there
+is the OS's pick, printed resolved).
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ async def vehicle(args: argparse.Namespace) -> dict[str, object]:
     tick_times: list[float] = []
     events_sent: list[tuple[int, float]] = []
     next_event = args.event_period
+    told = False  # "listening on …" printed (the ports bound, as `fathom sitl` prints its own)
     k = 0
     while not stop.is_set():
         due = t0 + k * TICK_S
@@ -76,6 +79,9 @@ async def vehicle(args: argparse.Namespace) -> dict[str, object]:
             core.engage(t)
         if k % 100 == 50:
             core.set_setpoint(t, Setpoint("depth", 1.0 + (k // 100) % 2))
+        if pub and not told and pub.listening:
+            print(f"listening on {' '.join(pub.listening)}", flush=True)
+            told = True
         if pub:
             a0 = time.perf_counter_ns()
             pub.offer(sample_from_record(out.record, LinkHealth(LINK_AUTOPILOT | LINK_DEPTH,
