@@ -16,13 +16,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from gcs_fakes import FakeControl
 
 from config.load import load, with_overrides
+from protocol.mavlink.commands import RESULTS
 from protocol.mavlink.control_port import Refusal
+from protocol.mavlink.dialect import (
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_CHANGE_ALTITUDE,
+    MAV_CMD_DO_SET_MODE,
+    MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    MAV_RESULT_ACCEPTED,
+)
 from protocol.mavlink.gcs_services import GcsServices, load_parameters, signing_guard
+from protocol.mavlink.identity import heartbeat, statustext_frames
 from protocol.mavlink.link import open_link
-from protocol.mavlink.messages import statustext_frames
 from service.core.profile import ProfileRunner
-
-ACK = {"denied": 2, "temporarily_rejected": 1, "failed": 4, "unsupported": 3}
 
 
 class StandIn(FakeControl):
@@ -74,12 +80,12 @@ async def main() -> None:
         if services.handle(msg, now) or msg.get_type() != "COMMAND_LONG":  # type: ignore[attr-defined]
             return
         cmd, params = msg.command, [msg.param1, msg.param2]  # type: ignore[attr-defined]
-        if cmd == 400:
+        if cmd == MAV_CMD_COMPONENT_ARM_DISARM:
             refusal = control.engage() if params[0] == 1 else control.disengage("operator")
-        elif cmd == 186:
-            frame = "altitude" if params[1] == 10 else "depth"
+        elif cmd == MAV_CMD_DO_CHANGE_ALTITUDE:
+            frame = "altitude" if params[1] == MAV_FRAME_GLOBAL_TERRAIN_ALT else "depth"
             refusal = control.set_target(frame, params[0])
-        elif cmd == 176:
+        elif cmd == MAV_CMD_DO_SET_MODE:
             refusal = control.set_mode(int(params[1]))
         elif cmd in services.COMMANDS:
             refusal = services.command(cmd, params, now)
@@ -87,7 +93,8 @@ async def main() -> None:
             refusal = Refusal("unsupported", f"command {cmd} unsupported")
         if refusal is not None:
             control.status_text(refusal.text, 4)
-        link.send(link.mav.command_ack_encode(cmd, 0 if refusal is None else ACK[refusal.kind],
+        result = MAV_RESULT_ACCEPTED if refusal is None else RESULTS[refusal.kind]
+        link.send(link.mav.command_ack_encode(cmd, result,
                                               0, 0, msg.get_srcSystem(),  # type: ignore[attr-defined]
                                               msg.get_srcComponent()))  # type: ignore[attr-defined]
 
@@ -104,8 +111,7 @@ async def main() -> None:
         now = time.monotonic()
         if now - last_hb >= 1.0:
             last_hb = now
-            status = 4 if control.engaged else 3
-            link.send(link.mav.heartbeat_encode(18, 8, 0, control.live_mode, status))
+            link.send(heartbeat(link.mav, control.live_mode, control.engaged, False))
         services.poll(now, None)
         await asyncio.sleep(0.05)
 
