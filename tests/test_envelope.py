@@ -396,7 +396,7 @@ def test_engage_while_the_ground_station_is_lost_is_refused_and_nothing_rearms()
     p.run(8.0)
     p.faults = Reason.GCS_LOST
     p.run(1.0)
-    hold = p.core.envelope._gcs.hold
+    hold = p.core.state.envelope._gcs.hold
     start = len(p.outputs)
     refusal = p.core.engage(p.t)  # the old callers' form: no faults argument
     assert refusal is not None and "gcs_lost" in refusal
@@ -404,7 +404,7 @@ def test_engage_while_the_ground_station_is_lost_is_refused_and_nothing_rearms()
     assert p.core.engage(p.t, faults=int(Reason.GCS_LOST)) is not None
     p.run(5.0)
     assert "gcs_lost" not in p.codes(start) and "ack" not in p.codes(start)  # nothing re-arms
-    assert p.core.envelope._gcs.hold == hold and p.core.engaged
+    assert p.core.state.envelope._gcs.hold == hold and p.core.engaged
     assert reasons(p.outputs[-1]) & Reason.GCS_LOST
     p.faults = 0
     p.run(1.0)

@@ -75,10 +75,10 @@ def test_a_wrong_sounder_reading_does_not_move_the_floor(reading: float) -> None
                                        Measurement(t, "altitude", reading))))
         events += [e.code for e in out.events]
         t += 0.1
-    est = core.observer.estimate()
+    est = core.state.observer.estimate()
     assert est is not None and est.floor is not None
     assert abs(est.floor - 10.0) < 0.2
-    assert core.observer.floor_channel.floor_resets == 0
+    assert core.state.observer.floor_channel.floor_resets == 0
     assert "floor_reset" not in events
 
 
@@ -90,7 +90,7 @@ def test_a_deeper_floor_is_confirmed_then_approached_at_the_rate_limit() -> None
         out = core.tick(TickInputs(t, (Measurement(t, "depth", 5.0),
                                        Measurement(t, "altitude", 8.0))))
         codes += [e.code for e in out.events]
-        est = core.observer.estimate()
+        est = core.state.observer.estimate()
         assert est is not None and est.floor is not None
         floors.append(est.floor)
         t += 0.1
@@ -108,9 +108,9 @@ def test_a_closer_floor_is_taken_after_max_rejects() -> None:
         core.tick(TickInputs(t, (Measurement(t, "depth", 5.0),
                                  Measurement(t, "altitude", 2.0))))
         t += 0.1
-    est = core.observer.estimate()
+    est = core.state.observer.estimate()
     assert est is not None and est.floor is not None and abs(est.floor - 7.0) < 0.2
-    assert core.observer.floor_channel.floor_resets == 1
+    assert core.state.observer.floor_channel.floor_resets == 1
 
 
 def test_a_stuck_sounder_is_ignored_once_the_vehicle_moved() -> None:
@@ -119,7 +119,7 @@ def test_a_stuck_sounder_is_ignored_once_the_vehicle_moved() -> None:
     loop.run(1.0)
     assert loop.core.engage(loop.t) is None
     loop.core.set_setpoint(loop.t, Setpoint("depth", 6.0))
-    rejected0 = loop.core.observer.altitude_stats.rejected
+    rejected0 = loop.core.state.observer.altitude_stats.rejected
     codes = []
     for _ in range(300):
         out = loop.core.tick(TickInputs(loop.t, (Measurement(loop.t, "depth", loop.z),
@@ -127,7 +127,7 @@ def test_a_stuck_sounder_is_ignored_once_the_vehicle_moved() -> None:
         codes += [e.text for e in out.events]
         loop.run(0.1)
     assert "altimeter frozen: readings ignored" in codes
-    assert loop.core.observer.altitude_stats.rejected > rejected0
+    assert loop.core.state.observer.altitude_stats.rejected > rejected0
 
 
 def test_frozen_depth_fails_safe_within_seconds_of_thrust() -> None:

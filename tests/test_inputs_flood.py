@@ -64,13 +64,13 @@ def test_the_observer_is_fed_the_bounded_batch(tmp_path: Path) -> None:
     rig = Rig(tmp_path)
     core = ControlCore(load(None))
     fed: list[int] = []
-    add = core.observer.add_depth
+    add = core.state.observer.add_depth
 
     def counting(t: float, z: float, thrust: float) -> bool:
         fed[-1] += 1
         return bool(add(t, z, thrust))
 
-    core.observer.add_depth = counting  # type: ignore[method-assign]
+    core.state.observer.add_depth = counting  # type: ignore[method-assign]
     t = 0.0
     for _ in range(30):
         fed.append(0)

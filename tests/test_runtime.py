@@ -158,7 +158,7 @@ def test_plus_50m_spike_is_gated_and_commands_stay_bounded(held: Loop) -> None:
     us = held.commands_since(t0)
     assert len(us) == 53 and max(abs(u - u0) for u in us) < 3.0
     assert held.rt.core.engaged and abs(held.z - 2.0) < 0.05
-    assert held.rt.core.observer.depth.primary.rejected >= 3
+    assert held.rt.core.state.observer.depth.primary.rejected >= 3
 
 
 def test_depth_silence_releases_and_does_not_reengage(held: Loop) -> None:

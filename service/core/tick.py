@@ -26,7 +26,6 @@ from config.types import (
     Command,
     Estimate,
     Event,
-    Frame,
     Measurement,
     Mode,
     Reason,
@@ -35,12 +34,10 @@ from config.types import (
     TelemetryRecord,
 )
 from service.core import governor, modes, monitors
-from service.core.controllers import Controller, Feedback
-from service.core.envelope import Directive, Envelope
+from service.core.controllers import Feedback
+from service.core.envelope import Directive
 from service.core.excitation import ExcitationPlan
 from service.core.governor import clamp_target
-from service.core.observer import Observer
-from service.core.reference import ReferenceGenerator
 from service.core.state import FEED_FORWARD_HOLD_S, CoreState
 
 __all__ = ["ControlCore", "TickInputs", "TickOutput", "advance", "tick"]
@@ -226,11 +223,6 @@ class ControlCore:
         """Whether the identification manoeuvre drives the thrusters."""
         return self.state.manoeuvre is not None
 
-    @property
-    def frame(self) -> Frame:
-        """The frame the current mode regulates."""
-        return self.state.frame
-
     def target(self) -> float | None:
         """The current target in the current frame."""
         return self.state.target()
@@ -249,32 +241,3 @@ class ControlCore:
     def latched(self) -> int:
         """Failsafe reasons that disengaged us, until the next engage."""
         return self.state.latched
-
-    @property
-    def applied_thrust(self) -> float:
-        """The thrust of the last command (N): what the observer predicts with."""
-        return self.state.applied_thrust
-
-    @applied_thrust.setter
-    def applied_thrust(self, thrust: float) -> None:
-        self.state.applied_thrust = thrust
-
-    @property
-    def observer(self) -> Observer:
-        """The state's observer."""
-        return self.state.observer
-
-    @property
-    def reference(self) -> ReferenceGenerator:
-        """The state's reference generator."""
-        return self.state.reference
-
-    @property
-    def envelope(self) -> Envelope:
-        """The state's envelope latches."""
-        return self.state.envelope
-
-    @property
-    def controller(self) -> Controller | None:
-        """The controller in force (the manoeuvre while it flies)."""
-        return self.state.controller

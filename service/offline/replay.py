@@ -227,7 +227,7 @@ def _tick(core: ControlCore, op: _Operator, r: TickRow, cols: _Columns, i: int) 
         core.disengage(r.t, "as recorded")
     op.was_engaged = r.engaged
     out = core.tick(TickInputs(r.t, tuple(meas)))
-    core.applied_thrust = r.thrust_n  # the observer predicts with what the vehicle got
+    core.state.applied_thrust = r.thrust_n  # the observer predicts with what the vehicle got
     cols.rec[i], cols.rec_on[i] = (r.rpm_pct if r.active else 0.0), r.active
     cols.rep[i] = out.command.rpm_pct if out.command.active else 0.0
     cols.rep_on[i] = out.command.active
