@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from config.settings import MavlinkSettings
-from config.types import AutopilotView, Measurement, Severity
+from config.types import AutopilotView, Measurement, MeasurementKind, Severity
 from protocol.mavlink import messages
 from protocol.mavlink.dialect import MAV_CMD_SET_MESSAGE_INTERVAL
 
@@ -107,12 +107,21 @@ class AutopilotDecoder:
         self.last_heartbeat_t: float | None = None
         self.armed = False
         self.mode: int | None = None
-        self.last_depth_t: float | None = None
-        self.last_altitude_valid_t: float | None = None
+        self.last_valid_t: dict[MeasurementKind, float] = {}  # when each kind was last usable
         self.reboot_t = -math.inf  # when the last reboot was seen
         self._roll_pitch: tuple[float, float] | None = None
         self._attitude_t = -math.inf
         self._boot_ms: dict[str, int] = {}
+
+    @property
+    def last_depth_t(self) -> float | None:
+        """When the last valid depth sample came (None: never)."""
+        return self.last_valid_t.get("depth")
+
+    @property
+    def last_altitude_valid_t(self) -> float | None:
+        """When the last valid altitude sample came (None: never)."""
+        return self.last_valid_t.get("altitude")
 
     def view(self) -> AutopilotView:
         """What the core needs to know of the autopilot, as its heartbeats told it."""
@@ -192,13 +201,8 @@ class AutopilotDecoder:
             press = getattr(msg, "press_abs", math.nan)
             if isinstance(press, int | float) and math.isfinite(press) and press > 0:
                 self.on_pressure(now, float(press))
-        depth = messages.depth_from(msg, self.settings, self.surface_hpa())
-        if depth is None:
-            self.stats.depth_invalid += 1
-            return Measurement(now, "depth", math.nan, valid=False)
-        self.stats.depth += 1
-        self.last_depth_t = now
-        return Measurement(now, "depth", depth)
+        return self._measured("depth", now,
+                              messages.depth_from(msg, self.settings, self.surface_hpa()))
 
     def _distance(self, msg: Any, now: float) -> Measurement | None:
         if getattr(msg, "orientation", None) != messages.ORIENTATION_DOWN:
@@ -206,10 +210,14 @@ class AutopilotDecoder:
         roll, pitch = (0.0, 0.0)
         if self._roll_pitch is not None and now - self._attitude_t <= ATTITUDE_STALE_S:
             roll, pitch = self._roll_pitch
-        h = messages.altitude_from_distance_sensor(msg, roll, pitch)
-        if h is None:
-            self.stats.altitude_invalid += 1
-            return Measurement(now, "altitude", math.nan, valid=False)
-        self.stats.altitude += 1
-        self.last_altitude_valid_t = now
-        return Measurement(now, "altitude", h)
+        return self._measured("altitude", now,
+                              messages.altitude_from_distance_sensor(msg, roll, pitch))
+
+    def _measured(self, kind: MeasurementKind, now: float, value: float | None) -> Measurement:
+        """The measurement of one decoded reading, counted (None: the reading is unusable)."""
+        counter = kind if value is not None else f"{kind}_invalid"
+        setattr(self.stats, counter, getattr(self.stats, counter) + 1)
+        if value is None:
+            return Measurement(now, kind, math.nan, valid=False)
+        self.last_valid_t[kind] = now
+        return Measurement(now, kind, value)

@@ -427,9 +427,7 @@ class Serial(Transport):
         except BlockingIOError:
             return
         except OSError as exc:
-            log.warning("%s: serial read failed: %s", self.link.url, exc)
-            self._close_port()
-            self._lost.set()
+            self._failed("read", exc)
             return
         if data:
             self.link.deliver(self._splitter, data)
@@ -449,9 +447,7 @@ class Serial(Transport):
         except BlockingIOError:
             n = 0
         except OSError as exc:
-            log.warning("%s: serial write failed: %s", self.link.url, exc)
-            self._close_port()
-            self._lost.set()
+            self._failed("write", exc)
             return False
         if n < len(buf):
             self._pending.extend(buf[n:])
@@ -467,13 +463,17 @@ class Serial(Transport):
         except BlockingIOError:
             return
         except OSError as exc:
-            log.warning("%s: serial write failed: %s", self.link.url, exc)
-            self._close_port()
-            self._lost.set()
+            self._failed("write", exc)
             return
         del self._pending[:n]
         if not self._pending:
             self._loop.remove_writer(fd)
+
+    def _failed(self, what: str, exc: OSError) -> None:
+        """The port failed (unplugged, hung up): close it and wake the reopen loop."""
+        log.warning("%s: serial %s failed: %s", self.link.url, what, exc)
+        self._close_port()
+        self._lost.set()
 
     def _close_port(self) -> None:
         fd = self.fd
