@@ -18,12 +18,12 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from conftest import free_port
+from conftest import free_port, wait_for
 
 from protocol.mavlink.dialect import (
     MAV_CMD_COMPONENT_ARM_DISARM,
@@ -40,6 +40,7 @@ ROOT = Path(__file__).resolve().parent.parent
 FAULT_AT = 20.0  # SITL seconds: every rig is engaged and settled well before this
 RUN_FOR = FAULT_AT + 14.0  # SITL seconds each rig lives
 NEUTRAL_PCT = 0.5  # |rpm %| at or below this is neutral
+START_DEADLINE_S = 90.0  # wall seconds for every process to come up on a loaded machine
 
 
 @dataclass
@@ -213,12 +214,12 @@ class Rig:
         while not self.stop.is_set() and self.engaged_at is None:
             if self.status and self.truth.get("SIM_Z"):
                 self._command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
-            time.sleep(0.5)
+            self.stop.wait(0.5)  # the ARM again until its ACK says engaged
         frame, value = self.row.target
         self._command(MAV_CMD_DO_CHANGE_ALTITUDE, value, frame)
         for at, action in sorted(self.row.actions):
-            while not self.stop.is_set() and self.t() < at:
-                time.sleep(0.02)
+            if self.stop.wait(max(at - self.t(), 0.0)):  # until the action's SITL time
+                return
             self._act(action)
 
     def _act(self, action: str) -> None:
@@ -307,3 +308,24 @@ def _toml(v: object) -> str:
     return repr(v)
 
 
+
+
+@contextlib.contextmanager
+def running(rigs: Mapping[str, Rig], until: float) -> Iterator[None]:
+    """Every rig started together and run for `until` SITL seconds; closed afterwards."""
+    try:
+        for rig in rigs.values():
+            rig.start()
+        wait_for(lambda: all(rig.poll_ready() for rig in rigs.values()), START_DEADLINE_S,
+                 "every rig ready")
+
+        def ran() -> bool:
+            for rig in rigs.values():
+                rig.poll_ready()  # a process that died fails here
+            return min(rig.t() for rig in rigs.values()) >= until
+
+        wait_for(ran, START_DEADLINE_S + until, f"every rig at {until:g} SITL s", step=0.2)
+        yield
+    finally:
+        for rig in rigs.values():
+            rig.close()

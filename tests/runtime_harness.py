@@ -14,6 +14,7 @@ import sys
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -188,20 +189,30 @@ def ticks(state: Path) -> list[dict[str, str]]:
     return out
 
 
-def sitl_command(port: int, cmd: int, *params: float, timeout: float = 15.0) -> int:
-    """A command to the SITL autopilot (component 1) as a second TCP ground station."""
-    conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255,
-                                      source_component=190)
+def ask_sitl(port: int, ask: Callable[[Any], None], kind: str,
+             answers: Callable[[Any], bool], what: str, timeout: float = 15.0,
+             source: tuple[int, int] = (255, 190)) -> Any:
+    """Ask the SITL autopilot over a TCP connection of our own (`ask(mav)`, again every
+    second) until a `kind` message that `answers` comes back; that message."""
+    conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=source[0],
+                                      source_component=source[1])
     try:
-        p = [float(x) for x in params] + [0.0] * (7 - len(params))
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            conn.mav.command_long_send(1, 1, cmd, 0, *p)
+            ask(conn.mav)
             t0 = time.monotonic()
             while time.monotonic() - t0 < 1.0:
-                ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
-                if ack is not None and ack.command == cmd:
-                    return int(ack.result)
-        raise AssertionError(f"SITL gave no COMMAND_ACK for {cmd}")
+                m = conn.recv_match(type=kind, blocking=True, timeout=0.5)
+                if m is not None and answers(m):
+                    return m
+        raise AssertionError(f"the SITL never answered {what}")
     finally:
         conn.close()
+
+
+def sitl_command(port: int, cmd: int, *params: float, timeout: float = 15.0) -> int:
+    """A command to the SITL autopilot (component 1) as a second TCP ground station."""
+    p = [float(x) for x in params] + [0.0] * (7 - len(params))
+    ack = ask_sitl(port, lambda mav: mav.command_long_send(1, 1, cmd, 0, *p), "COMMAND_ACK",
+                   lambda m: bool(m.command == cmd), f"COMMAND_LONG {cmd}", timeout)
+    return int(ack.result)

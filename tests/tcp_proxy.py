@@ -21,8 +21,9 @@ from pathlib import Path
 from typing import Any
 
 from conftest import free_port
-from fault_rig import MAV_FRAME_LOCAL_NED, Rig, Row
+from fault_rig import Rig, Row, running
 
+from protocol.mavlink.dialect import MAV_FRAME_LOCAL_NED
 from protocol.mavlink.link import new_mavlink
 
 
@@ -169,12 +170,7 @@ def proxied_rig(tmp: Path, name: str, settle_s: float, sitl: list[str] | None = 
     rig = Rig(row, tmp)
     proxy = TcpProxy(rig.port, proxy_port)
     try:
-        rig.start()
-        deadline = time.monotonic() + 90.0
-        while not rig.poll_ready() or rig.t() < settle_s:
-            assert time.monotonic() < deadline, f"rig did not start: {rig.log('service')[-2000:]}"
-            time.sleep(0.1)
-        yield rig, proxy
+        with running({name: rig}, settle_s):
+            yield rig, proxy
     finally:
         proxy.close()
-        rig.close()

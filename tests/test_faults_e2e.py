@@ -9,22 +9,16 @@ nothing unsafe reached the thrusters (the rpm % the SITL reports acting on its t
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
 
 import pytest
-from fault_rig import (
-    FAULT_AT,
+from fault_rig import FAULT_AT, NEUTRAL_PCT, RUN_FOR, Rig, Row, running
+
+from protocol.mavlink.dialect import (
     MAV_FRAME_GLOBAL_TERRAIN_ALT,
     MAV_FRAME_LOCAL_NED,
     MAV_STATE_ACTIVE,
-    NEUTRAL_PCT,
-    RUN_FOR,
-    Rig,
-    Row,
 )
-
-START_DEADLINE_S = 90.0  # wall seconds for every process to come up on a loaded machine
 
 pytestmark = pytest.mark.e2e
 
@@ -67,21 +61,8 @@ def rigs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Rig]]:
     """Every row's rig, started together and run for RUN_FOR SITL seconds."""
     tmp = tmp_path_factory.mktemp("faults")
     all_rigs = {row.name: Rig(row, tmp) for row in ROWS}
-    try:
-        for rig in all_rigs.values():
-            rig.start()
-        deadline = time.monotonic() + START_DEADLINE_S
-        while not all(rig.poll_ready() for rig in all_rigs.values()):
-            assert time.monotonic() < deadline, "rigs did not start"
-            time.sleep(0.1)
-        while min(rig.t() for rig in all_rigs.values()) < RUN_FOR:
-            for rig in all_rigs.values():
-                rig.poll_ready()
-            time.sleep(0.2)
+    with running(all_rigs, RUN_FOR):
         yield all_rigs
-    finally:
-        for rig in all_rigs.values():
-            rig.close()
 
 
 # -- depth sensor ------------------------------------------------------------------------------

@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import pytest
 from test_runtime import FakeLink
 
 from config.load import load, with_overrides
@@ -55,12 +56,16 @@ def _others(mav_gcs: Any = GCS) -> list[Any]:
             mav_gcs.param_request_list_encode(1, 191)]
 
 
-def test_only_a_gcs_heartbeat_counts_as_heard(tmp_path: Path) -> None:
+@pytest.mark.parametrize("link", ["gcs", "autopilot"])
+def test_only_a_gcs_heartbeat_counts_as_heard(tmp_path: Path, link: str) -> None:
+    """On the ground-station link, and by the same rule from a ground station behind the
+    autopilot's router."""
     rt = _runtime(tmp_path)
+    feed = rt.dispatch.on_gcs if link == "gcs" else rt.dispatch.on_autopilot
     for msg, sender in zip(_others(), (RADIO, OTHER, GCS), strict=True):
-        rt.dispatch.on_gcs(_wire(msg, sender))
+        feed(_wire(msg, sender))
     assert rt.dispatch.gcs_last_heard is None
-    rt.dispatch.on_gcs(_wire(GCS.heartbeat_encode(6, 8, 0, 0, 4), GCS))
+    feed(_wire(GCS.heartbeat_encode(6, 8, 0, 0, 4), GCS))
     assert rt.dispatch.gcs_last_heard == 100.0
     assert rt.dispatch.gcs_fault(103.5) == int(Reason.GCS_LOST)
 
@@ -71,16 +76,6 @@ def test_a_configured_gcs_system_id_must_match(tmp_path: Path) -> None:
     assert rt.dispatch.gcs_last_heard is None
     ours = _sender(250, 190)
     rt.dispatch.on_gcs(_wire(ours.heartbeat_encode(6, 8, 0, 0, 4), ours))
-    assert rt.dispatch.gcs_last_heard == 100.0
-
-
-def test_a_ground_station_behind_the_autopilot_counts_by_the_same_rule(tmp_path: Path
-                                                                        ) -> None:
-    rt = _runtime(tmp_path)
-    for msg, sender in zip(_others(), (RADIO, OTHER, GCS), strict=True):
-        rt.dispatch.on_autopilot(_wire(msg, sender))
-    assert rt.dispatch.gcs_last_heard is None
-    rt.dispatch.on_autopilot(_wire(GCS.heartbeat_encode(6, 8, 0, 0, 4), GCS))
     assert rt.dispatch.gcs_last_heard == 100.0
 
 

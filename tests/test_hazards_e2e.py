@@ -20,14 +20,13 @@ import time
 from collections.abc import Iterator
 
 import pytest
-from fault_rig import FAULT_AT, MAV_FRAME_LOCAL_NED, Rig, Row
+from fault_rig import FAULT_AT, Rig, Row, running
 
-from protocol.mavlink.dialect import MAV_FRAME_GLOBAL_TERRAIN_ALT
+from protocol.mavlink.dialect import MAV_FRAME_GLOBAL_TERRAIN_ALT, MAV_FRAME_LOCAL_NED
 
 pytestmark = pytest.mark.e2e
 
 F = FAULT_AT
-START_DEADLINE_S = 90.0  # wall seconds for every process to come up on a loaded machine
 STREAM_FOR = 20.0  # SITL seconds of setpoint stream
 STREAM_HZ = 4.0
 END = F + STREAM_FOR + 4.0  # SITL seconds every rig lives
@@ -86,21 +85,8 @@ def rigs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Rig]]:
     """Every scenario's rig, started together and run for END SITL seconds."""
     tmp = tmp_path_factory.mktemp("hazards")
     all_rigs: dict[str, Rig] = {row.name: HazardRig(row, tmp) for row in ROWS}
-    try:
-        for rig in all_rigs.values():
-            rig.start()
-        deadline = time.monotonic() + START_DEADLINE_S
-        while not all(rig.poll_ready() for rig in all_rigs.values()):
-            assert time.monotonic() < deadline, "rigs did not start"
-            time.sleep(0.1)
-        while min(rig.t() for rig in all_rigs.values()) < END:
-            for rig in all_rigs.values():
-                rig.poll_ready()
-            time.sleep(0.2)
+    with running(all_rigs, END):
         yield all_rigs
-    finally:
-        for rig in all_rigs.values():
-            rig.close()
 
 
 def _min_altitude(rig: Rig, t0: float, t1: float) -> float:

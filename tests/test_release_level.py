@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from test_runtime import Loop
+from test_runtime import Loop, holding
 
 from service.runtime.thrusters import RELEASE_REASSERTS, RELEASE_REPEATS
 
@@ -15,18 +15,9 @@ def releases(loop: Loop, since: int) -> int:
     return sum(1 for m in loop.ap.of("RC_CHANNELS_OVERRIDE")[since:] if m.chan3_raw == 0)
 
 
-def engaged(tmp_path: Path) -> Loop:
-    loop = Loop(tmp_path)
-    loop.run(2.0)
-    assert loop.rt.port.engage() is None
-    assert loop.rt.port.set_target("depth", 2.0) is None
-    loop.run(10.0)
-    return loop
-
-
 def test_a_release_into_a_dead_link_is_sent_again_when_the_autopilot_is_back(
         tmp_path: Path) -> None:
-    loop = engaged(tmp_path)
+    loop = holding(tmp_path, 10.0)
     loop.ap.connected = False  # the TCP link drops: sends go nowhere
     loop.depth_fault = "silent"
     mark = len(loop.ap.of("RC_CHANNELS_OVERRIDE"))
@@ -42,7 +33,7 @@ def test_a_release_into_a_dead_link_is_sent_again_when_the_autopilot_is_back(
 
 
 def test_the_release_is_bounded_and_restarts_after_a_heartbeat_gap(tmp_path: Path) -> None:
-    loop = engaged(tmp_path)
+    loop = holding(tmp_path, 10.0)
     assert loop.rt.port.disengage("test") is None
     mark = len(loop.ap.of("RC_CHANNELS_OVERRIDE"))
     loop.run(15.0)

@@ -110,14 +110,20 @@ class Loop:
         return [u for t, u in self.log if t > t0 and u is not None]
 
 
-@pytest.fixture()
-def held(tmp_path: Path) -> Loop:
-    """A loop engaged and holding 2 m."""
-    loop = Loop(tmp_path)
+def holding(tmp: Path, seconds: float) -> Loop:
+    """A loop engaged on a 2 m target `seconds` ago."""
+    loop = Loop(tmp)
     loop.run(2.0)
     assert loop.rt.port.engage() is None
     assert loop.rt.port.set_target("depth", 2.0) is None
-    loop.run(40.0)
+    loop.run(seconds)
+    return loop
+
+
+@pytest.fixture()
+def held(tmp_path: Path) -> Loop:
+    """A loop engaged and holding 2 m."""
+    loop = holding(tmp_path, 40.0)
     assert abs(loop.z - 2.0) < 0.05
     return loop
 

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import pytest
 from conftest import RealTime, free_port, wait_for
-from fault_rig import MAV_FRAME_LOCAL_NED, MAV_STATE_ACTIVE, Rig, Row
+from fault_rig import Rig, Row, running
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from tcp_proxy import TcpProxy as FuzzProxy
@@ -35,6 +35,7 @@ from tcp_proxy import TcpProxy as FuzzProxy
 from config.settings import MavlinkSettings, Settings
 from config.types import Measurement, Setpoint
 from protocol.mavlink import messages as mm
+from protocol.mavlink.dialect import MAV_FRAME_LOCAL_NED, MAV_STATE_ACTIVE
 from protocol.mavlink.link import new_mavlink
 from service.core.tick import ControlCore, TickInputs
 
@@ -180,15 +181,10 @@ def fuzzed(tmp_path: Path) -> Iterator[tuple[Rig, FuzzProxy, Path]]:
     rig = Rig(row, tmp_path)
     proxy = FuzzProxy(rig.port, proxy_port)
     try:
-        rig.start()
-        deadline = time.monotonic() + 90.0
-        while not rig.poll_ready() or rig.t() < SETTLE_S:
-            assert time.monotonic() < deadline, "rig did not start"
-            time.sleep(0.1)
-        yield rig, proxy, recordings
+        with running({row.name: rig}, SETTLE_S):
+            yield rig, proxy, recordings
     finally:
         proxy.close()
-        rig.close()
 
 
 def ticks_between(recordings: Path, t0: float, t1: float) -> list[dict[str, str]]:
