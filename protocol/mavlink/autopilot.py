@@ -221,3 +221,29 @@ class AutopilotDecoder:
             return Measurement(now, kind, math.nan, valid=False)
         self.last_valid_t[kind] = now
         return Measurement(now, kind, value)
+
+
+class AutopilotTap:
+    """The autopilot link's `on_message`, the first stop of every message it carries: decoded
+    here, the measurement goes to `measured` (the tick's buffer) and the message on to
+    `served` (recording, commands to 191, ACKs); a message that breaks the decoder goes to
+    `failed` instead — our view of the vehicle is broken, and that is a fault."""
+
+    def __init__(self, decoder: AutopilotDecoder, clock: Callable[[], float],
+                 measured: Callable[[Measurement], None],
+                 served: Callable[[Any, float], None],
+                 failed: Callable[[Any, BaseException], None]) -> None:
+        self.decoder, self.clock = decoder, clock
+        self.measured, self.served, self.failed = measured, served, failed
+
+    def __call__(self, msg: Any) -> None:
+        """Decode one message, then hand on what it carries."""
+        now = self.clock()
+        try:
+            m = self.decoder.decode(msg, now)
+        except Exception as exc:  # any decoder failure: the caller's fault to handle
+            self.failed(msg, exc)
+            return
+        if m is not None:
+            self.measured(m)
+        self.served(msg, now)

@@ -15,6 +15,7 @@ from collections.abc import Callable
 from typing import Any
 
 from config.types import Reason
+from protocol.mavlink.autopilot import AutopilotTap
 from protocol.mavlink.dialect import MAV_TYPE_GCS
 from service.runtime.host import Host, MessageHandler
 
@@ -29,6 +30,7 @@ class Dispatch:
         self.handlers: dict[str, list[MessageHandler]] = {}
         self.handler_errors = 0
         self.gcs_last_heard: float | None = None
+        self._tap: AutopilotTap | None = None
 
     def on_message(self, kind: str, handler: MessageHandler) -> None:
         """Serve messages of type `kind` ("*": all) from the ground-station link."""
@@ -38,16 +40,29 @@ class Dispatch:
         if self.host.recorder is not None:
             self.host.recorder.message(msg.get_msgbuf())
 
-    def on_autopilot(self, msg: Any) -> None:
-        """A message from the autopilot link."""
+    def tap(self) -> AutopilotTap:
+        """The autopilot link's `on_message`: protocol decodes first, the measurement goes to
+        the tick's buffer, the message on to `autopilot_served`."""
         host = self.host
-        now = host.now()
+        return AutopilotTap(host.inputs.decoder, host.now, host.inputs.put,
+                            self.autopilot_served, self._autopilot_broke)
+
+    def on_autopilot(self, msg: Any) -> None:
+        """A message from the autopilot link, through the same tap the link uses."""
+        if self._tap is None:
+            self._tap = self.tap()
+        self._tap(msg)
+
+    def _autopilot_broke(self, msg: Any, exc: BaseException) -> None:
         self._record(msg)
-        try:
-            host.inputs.handle(msg, now)
-        except Exception as exc:  # our view of the vehicle is broken: fail safe
-            host.supervisor.fault("autopilot inputs", exc)
-            return
+        self.host.supervisor.fault("autopilot inputs", exc)  # our view is broken: fail safe
+
+    def autopilot_served(self, msg: Any, now: float) -> None:
+        """A decoded autopilot message: recorded; wakes a depth-synchronised tick; commands
+        to 191 served (signed when a key is set); rate ACKs counted; a ground station
+        behind the router heard."""
+        host = self.host
+        self._record(msg)
         kind = msg.get_type()
         if kind == host.inputs.depth_message:
             host.scheduler.depth_arrived.set()

@@ -148,11 +148,15 @@ class Inputs:
 
     # -- the tick's side ---------------------------------------------------------------------
     def handle(self, msg: Any, now: float) -> None:
-        """Take one message from the autopilot link: its measurement, if any, waits for the
-        next tick."""
+        """Decode one autopilot message and buffer its measurement (tests and tools; the
+        service's link decodes in protocol's `AutopilotTap`, which calls `put`)."""
         m = self.decoder.decode(msg, now)
         if m is not None:
-            self._queue(m)
+            self.put(m)
+
+    def put(self, m: Measurement) -> None:
+        """Buffer one decoded measurement for the next tick."""
+        self._queue(m)
 
     def take(self) -> tuple[Measurement, ...]:
         """The measurements since the last call (the next tick's): per kind at most

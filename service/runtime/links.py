@@ -21,7 +21,7 @@ async def open_links(host: Host) -> tuple[Link, Link]:
     m, guard = host.settings.mavlink, host.guard
     autopilot = await open_link(m.autopilot_url, source_system=m.system_id,
                                 source_component=m.component_id,
-                                on_message=host.dispatch.on_autopilot)
+                                on_message=host.dispatch.tap())
     autopilot.on_connect = host.thrusters.release_again  # a reconnect: release again
     gcs = await open_link(m.gcs_url, source_system=m.system_id,
                           source_component=m.component_id, on_message=host.dispatch.on_gcs,
