@@ -12,7 +12,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from protocol.mavlink.link import FrameSplitter, LinkStats, new_mavlink, open_link
+from protocol.mavlink.frames import FrameSplitter, LinkStats, new_mavlink
+from protocol.mavlink.link import open_link
 
 ROOT = Path(__file__).resolve().parent.parent
 

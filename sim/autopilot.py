@@ -42,9 +42,11 @@ from config.load import load, with_overrides
 from config.schema import ConfigError
 from config.settings import Settings
 from protocol.mavlink.dialect import mavlink2
-from protocol.mavlink.link import new_mavlink, open_link, parse_url
+from protocol.mavlink.frames import new_mavlink
+from protocol.mavlink.link import open_link
 from protocol.mavlink.messages import STANDARD_SURFACE_HPA, depth_to_pressure
 from protocol.mavlink.sinks import rpm_from_manual_control, rpm_from_rc_override
+from protocol.mavlink.url import parse_url
 from sim import scenarios
 from sim.faults import FaultedDisturbance, FaultSet, load_scenario_file, parse_spec
 from sim.scenarios import Scenario

@@ -59,7 +59,7 @@ class _PlainProvider:
 with atheris.instrument_imports() if atheris else contextlib.nullcontext():
     from config.settings import Settings
     from protocol.mavlink import messages
-    from protocol.mavlink.link import FrameSplitter, LinkStats, new_mavlink
+    from protocol.mavlink.frames import FrameSplitter, LinkStats, new_mavlink
     from service.core.tick import ControlCore, TickInputs
     from service.runtime.inputs import Inputs, SurfaceCalibration
     from sim.autopilot import SitlAutopilot, SitlOptions, _default_world

@@ -24,7 +24,7 @@ from conftest import free_port
 from fault_rig import Rig, Row, running
 
 from protocol.mavlink.dialect import MAV_FRAME_LOCAL_NED
-from protocol.mavlink.link import new_mavlink
+from protocol.mavlink.frames import new_mavlink
 
 
 class TcpProxy:

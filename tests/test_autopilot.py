@@ -10,7 +10,7 @@ import pytest
 
 from config.settings import Settings
 from protocol.mavlink import messages as mm
-from protocol.mavlink.link import new_mavlink
+from protocol.mavlink.frames import new_mavlink
 from protocol.mavlink.sinks import ManualControlSink, RcOverrideSink
 from sim import scenarios
 from sim.autopilot import SitlAutopilot, SitlOptions, _default_world

@@ -14,7 +14,7 @@ from protocol.mavlink.autopilot import (
     rate_requests,
 )
 from protocol.mavlink.dialect import MAV_CMD_SET_MESSAGE_INTERVAL
-from protocol.mavlink.link import new_mavlink
+from protocol.mavlink.frames import new_mavlink
 from protocol.mavlink.messages import sensor_intervals_us
 
 S = MavlinkSettings()

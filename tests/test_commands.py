@@ -18,7 +18,7 @@ from protocol.mavlink.commands import (
     CommandService,
 )
 from protocol.mavlink.control_port import ManoeuvreRequest, Refusal
-from protocol.mavlink.link import new_mavlink
+from protocol.mavlink.frames import new_mavlink
 
 
 class Control:

@@ -16,7 +16,7 @@ from test_runtime import FakeLink
 from config.load import load, with_overrides
 from config.types import Reason
 from protocol.mavlink.dialect import mavlink2 as mavlink
-from protocol.mavlink.link import new_mavlink
+from protocol.mavlink.frames import new_mavlink
 from protocol.mavlink.signing import enable_signing
 from service.runtime.app import Runtime
 

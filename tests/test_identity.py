@@ -13,7 +13,7 @@ from protocol.mavlink.dialect import (
     MAV_STATE_STANDBY,
     MAV_TYPE_ONBOARD_CONTROLLER,
 )
-from protocol.mavlink.link import new_mavlink
+from protocol.mavlink.frames import new_mavlink
 
 
 def test_heartbeat_says_mode_and_health() -> None:

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from config.settings import MavlinkSettings
-from protocol.mavlink.link import new_mavlink
+from protocol.mavlink.frames import new_mavlink
 from protocol.mavlink.messages import depth_to_pressure
 from service.runtime.inputs import (
     AUTO_SURFACE_HOLD_S,

@@ -11,7 +11,9 @@ from typing import Any
 
 import pytest
 
-from protocol.mavlink.link import FrameSplitter, LinkStats, new_mavlink, open_link, parse_url
+from protocol.mavlink.frames import FrameSplitter, LinkStats, new_mavlink
+from protocol.mavlink.link import open_link
+from protocol.mavlink.url import parse_url
 
 WAIT_S = 20.0  # generous: the machine is shared
 

@@ -19,7 +19,9 @@ from hypothesis import strategies as st
 
 from config.settings import MavlinkSettings, Settings
 from protocol.mavlink import messages as mm
-from protocol.mavlink.link import FrameSplitter, LinkStats, mavlink2, new_mavlink, open_link
+from protocol.mavlink.dialect import mavlink2
+from protocol.mavlink.frames import FrameSplitter, LinkStats, new_mavlink
+from protocol.mavlink.link import open_link
 from sim.autopilot import SitlAutopilot, SitlOptions, _default_world
 from sim.faults import FaultSet
 

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from config.settings import MavlinkSettings
 from protocol.mavlink import messages as mm
-from protocol.mavlink.link import new_mavlink
+from protocol.mavlink.frames import new_mavlink
 from protocol.mavlink.sinks import (
     UINT16_MAX,
     ManualControlSink,

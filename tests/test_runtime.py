@@ -12,7 +12,7 @@ import pytest
 
 from config.load import load, with_overrides
 from config.types import Reason
-from protocol.mavlink.link import LinkStats, new_mavlink
+from protocol.mavlink.frames import LinkStats, new_mavlink
 from protocol.mavlink.messages import depth_to_pressure
 from protocol.mavlink.sinks import rpm_from_rc_override
 from service.runtime.app import Runtime

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from config.load import load, with_overrides
-from protocol.mavlink.link import LinkStats, new_mavlink
+from protocol.mavlink.frames import LinkStats, new_mavlink
 from protocol.mavlink.messages import depth_to_pressure
 from protocol.mavlink.sinks import rpm_from_rc_override
 from service.runtime.app import Runtime

@@ -19,7 +19,8 @@ import pytest
 
 from config.settings import MavlinkSettings
 from protocol.mavlink import messages as mm
-from protocol.mavlink.link import FrameSplitter, Link, LinkStats, new_mavlink, open_link
+from protocol.mavlink.frames import FrameSplitter, LinkStats, new_mavlink
+from protocol.mavlink.link import Link, open_link
 from protocol.mavlink.sinks import RcOverrideSink
 
 ROOT = Path(__file__).resolve().parent.parent

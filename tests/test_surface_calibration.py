@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from config.settings import MavlinkSettings
-from protocol.mavlink.link import new_mavlink
+from protocol.mavlink.frames import new_mavlink
 from service.runtime.inputs import (
     AUTO_SURFACE_HOLD_S,
     SURFACE_FILE,

@@ -36,7 +36,7 @@ from config.settings import MavlinkSettings, Settings
 from config.types import Measurement, Setpoint
 from protocol.mavlink import messages as mm
 from protocol.mavlink.dialect import MAV_FRAME_LOCAL_NED, MAV_STATE_ACTIVE
-from protocol.mavlink.link import new_mavlink
+from protocol.mavlink.frames import new_mavlink
 from service.core.tick import ControlCore, TickInputs
 
 FRAMES_PER_LINK = 50_000

@@ -22,21 +22,9 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from protocol.mavlink.dialect import mavlink2 as mavlink2
-from protocol.mavlink.frames import FrameSplitter as FrameSplitter
-from protocol.mavlink.frames import LinkStats as LinkStats
-from protocol.mavlink.frames import new_mavlink as new_mavlink
-from protocol.mavlink.transports import (
-    BACKOFF_MAX_S as BACKOFF_MAX_S,
-)
-from protocol.mavlink.transports import BACKOFF_MIN_S as BACKOFF_MIN_S
-from protocol.mavlink.transports import MAX_PEERS as MAX_PEERS
-from protocol.mavlink.transports import SLICE_BYTES as SLICE_BYTES
-from protocol.mavlink.transports import WRITE_BUFFER_LIMIT as WRITE_BUFFER_LIMIT
+from protocol.mavlink.frames import FrameSplitter, LinkStats, new_mavlink
 from protocol.mavlink.transports import Transport, transport_for
-from protocol.mavlink.url import URL_FORMS as URL_FORMS
-from protocol.mavlink.url import Endpoint as Endpoint
-from protocol.mavlink.url import parse_url as parse_url
+from protocol.mavlink.url import Endpoint, parse_url
 
 log = logging.getLogger("fathom.link")
 

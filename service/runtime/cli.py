@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from config.load import DEFAULT_CONFIG, load, with_overrides
 from config.schema import ConfigError
 from config.settings import Settings
-from protocol.mavlink.link import parse_url
+from protocol.mavlink.url import parse_url
 from service.runtime import journal
 from service.runtime.app import Runtime
 from service.runtime.host import Plugin
