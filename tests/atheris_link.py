@@ -60,8 +60,9 @@ with atheris.instrument_imports() if atheris else contextlib.nullcontext():
     from config.settings import Settings
     from protocol.mavlink import messages
     from protocol.mavlink.frames import FrameSplitter, LinkStats, new_mavlink
+    from protocol.mavlink.surface import SurfaceCalibration
     from service.core.tick import ControlCore, TickInputs
-    from service.runtime.inputs import Inputs, SurfaceCalibration
+    from service.runtime.inputs import Inputs
     from sim.autopilot import SitlAutopilot, SitlOptions, _default_world
     from sim.faults import FaultSet
 

@@ -10,12 +10,8 @@ from typing import Any
 from config.settings import MavlinkSettings
 from protocol.mavlink.frames import new_mavlink
 from protocol.mavlink.messages import depth_to_pressure
-from service.runtime.inputs import (
-    AUTO_SURFACE_HOLD_S,
-    SURFACE_FILE,
-    Inputs,
-    SurfaceCalibration,
-)
+from protocol.mavlink.surface import AUTO_SURFACE_HOLD_S, SURFACE_FILE, SurfaceCalibration
+from service.runtime.inputs import Inputs
 
 AP = new_mavlink(1, 1)
 OTHER = new_mavlink(1, 42)

@@ -13,13 +13,13 @@ import pytest
 
 from config.settings import MavlinkSettings
 from protocol.mavlink.frames import new_mavlink
-from service.runtime.inputs import (
+from protocol.mavlink.surface import (
     AUTO_SURFACE_HOLD_S,
     SURFACE_FILE,
     SURFACE_HPA_RANGE,
-    Inputs,
     SurfaceCalibration,
 )
+from service.runtime.inputs import Inputs
 
 AP = new_mavlink(1, 1)
 LO, HI = SURFACE_HPA_RANGE

@@ -23,6 +23,7 @@ from config.settings import Settings
 from protocol.mavlink.commands import CommandService
 from protocol.mavlink.gcs_services import load_parameters, signing_guard
 from protocol.mavlink.link import Link
+from protocol.mavlink.surface import SURFACE_FILE, SurfaceCalibration
 from protocol.recorder import FlightRecorder
 from protocol.telemetry import TelemetryPublisher
 from service.core.profile import ProfileRunner
@@ -32,7 +33,7 @@ from service.runtime.dispatch import Dispatch
 from service.runtime.ground_station import GroundStation, Profile
 from service.runtime.host import MessageHandler, Plugin, TaskFactory, TickHook
 from service.runtime.identification import Identification
-from service.runtime.inputs import SURFACE_FILE, Inputs, SurfaceCalibration, default_state_dir
+from service.runtime.inputs import Inputs, default_state_dir
 from service.runtime.notify import SystemdNotifier
 from service.runtime.pilot_failsafe import PilotFailsafeCheck
 from service.runtime.port import CorePort

@@ -64,7 +64,7 @@ class Dispatch:
         host = self.host
         self._record(msg)
         kind = msg.get_type()
-        if kind == host.inputs.depth_message:
+        if kind == host.inputs.decoder.depth_message:
             host.scheduler.depth_arrived.set()
         guard = host.guard
         if kind in ("COMMAND_LONG", "COMMAND_INT"):

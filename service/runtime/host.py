@@ -19,12 +19,13 @@ if TYPE_CHECKING:
     from protocol.mavlink.commands import CommandService
     from protocol.mavlink.link import Link
     from protocol.mavlink.signing import SigningGuard
+    from protocol.mavlink.surface import SurfaceCalibration
     from protocol.recorder import FlightRecorder
     from protocol.telemetry import TelemetryPublisher
     from service.core.profile import ProfileRunner
     from service.core.tick import ControlCore, TickOutput
     from service.runtime.dispatch import Dispatch
-    from service.runtime.inputs import Inputs, SurfaceCalibration
+    from service.runtime.inputs import Inputs
     from service.runtime.notify import SystemdNotifier
     from service.runtime.port import CorePort
     from service.runtime.rates import Rates

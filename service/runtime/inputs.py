@@ -13,7 +13,8 @@ and a sustained flood is said at most every `FLOOD_NOTICE_S` ("depth flood: N/s 
 WARNING).
 
 The surface calibration (the pressure datum, on command and automatic) is protocol's too
-(`protocol.mavlink.surface`); its names are re-exported here.
+(`protocol.mavlink.surface`). What is known of the autopilot is the decoder's: read
+`inputs.decoder` (or `inputs.autopilot()`, the core's view).
 """
 
 from __future__ import annotations
@@ -27,30 +28,8 @@ from typing import Any
 
 from config.settings import MavlinkSettings
 from config.types import AutopilotView, Measurement, Severity, plausible
-from protocol.mavlink.autopilot import (  # decoding is protocol's; the old names still work here
-    ATTITUDE_STALE_S as ATTITUDE_STALE_S,
-)
-from protocol.mavlink.autopilot import BOOT_BACKWARDS_MS as BOOT_BACKWARDS_MS
-from protocol.mavlink.autopilot import FS_PILOT_INPUT_DISABLED as FS_PILOT_INPUT_DISABLED
-from protocol.mavlink.autopilot import PILOT_FAILSAFE_PARAMS as PILOT_FAILSAFE_PARAMS
-from protocol.mavlink.autopilot import PILOT_TIMEOUT_MAX_S as PILOT_TIMEOUT_MAX_S
-from protocol.mavlink.autopilot import REBOOT_GAP_S as REBOOT_GAP_S
-from protocol.mavlink.autopilot import SENSOR_MESSAGES as SENSOR_MESSAGES
 from protocol.mavlink.autopilot import AutopilotDecoder, InputStats, Notice
-from protocol.mavlink.autopilot import pilot_failsafe_problem as pilot_failsafe_problem
-from protocol.mavlink.surface import AUTO_AFTER_REBOOT_S as AUTO_AFTER_REBOOT_S
-from protocol.mavlink.surface import AUTO_MAX_SHIFT_M as AUTO_MAX_SHIFT_M
-from protocol.mavlink.surface import AUTO_MIN_CHANGE_HPA as AUTO_MIN_CHANGE_HPA
-from protocol.mavlink.surface import AUTO_MIN_INTERVAL_S as AUTO_MIN_INTERVAL_S
-from protocol.mavlink.surface import AUTO_STEADY_HPA as AUTO_STEADY_HPA
-from protocol.mavlink.surface import AUTO_SURFACE_BAND_M as AUTO_SURFACE_BAND_M
-from protocol.mavlink.surface import AUTO_SURFACE_HOLD_S as AUTO_SURFACE_HOLD_S
-from protocol.mavlink.surface import CALIBRATION_WINDOW_S, SurfaceZero
-from protocol.mavlink.surface import PRESSURE_SPACING_S as PRESSURE_SPACING_S
-from protocol.mavlink.surface import SURFACE_FILE as SURFACE_FILE
-from protocol.mavlink.surface import SURFACE_HPA_RANGE as SURFACE_HPA_RANGE
-from protocol.mavlink.surface import SurfaceCalibration as SurfaceCalibration
-from protocol.mavlink.surface import surface_problem as surface_problem
+from protocol.mavlink.surface import CALIBRATION_WINDOW_S, SurfaceCalibration, SurfaceZero
 
 KEEP_MIN = 4  # measurements of one kind kept per tick, at least
 KEEP_HEADROOM = 2.0  # ... and this many times the asked sensor rate's share of a tick
@@ -91,7 +70,6 @@ class Inputs:
         self.decoder.on_reboot = self.surface.forget
         self.decoder.on_pressure = self.surface.pressure_sample
         self.decoder.on_autopilot_depth = self.surface.autopilot_depth
-        self.depth_message = self.decoder.depth_message
         self.keep_per_tick = keep_per_tick(settings)
         # per kind, usable and unusable apart: a flood of garbage cannot crowd out the one
         # good sample of a tick (the core still sees enough bad ones to flag them)
@@ -110,37 +88,6 @@ class Inputs:
     @calibration.setter
     def calibration(self, calibration: SurfaceCalibration) -> None:
         self.surface.calibration = calibration
-
-    # -- the decoder's view, as before ---------------------------------------------------------
-    @property
-    def autopilot_params(self) -> dict[str, float]:
-        """The autopilot's PILOT_FAILSAFE_PARAMS as answered."""
-        return self.decoder.autopilot_params
-
-    @property
-    def last_heartbeat_t(self) -> float | None:
-        """When the autopilot's heartbeat was last heard (None: never)."""
-        return self.decoder.last_heartbeat_t
-
-    @property
-    def armed(self) -> bool:
-        """The autopilot's armed flag from its last heartbeat."""
-        return self.decoder.armed
-
-    @property
-    def mode(self) -> int | None:
-        """The autopilot's custom mode from its last heartbeat."""
-        return self.decoder.mode
-
-    @property
-    def last_depth_t(self) -> float | None:
-        """When the last valid depth sample came."""
-        return self.decoder.last_depth_t
-
-    @property
-    def last_altitude_valid_t(self) -> float | None:
-        """When the last valid altitude sample came."""
-        return self.decoder.last_altitude_valid_t
 
     def autopilot(self) -> AutopilotView:
         """What the core needs to know of the autopilot (protocol's decoded view)."""

@@ -11,8 +11,8 @@ import asyncio
 import logging
 
 from config.types import Severity
+from protocol.mavlink.autopilot import PILOT_FAILSAFE_PARAMS, pilot_failsafe_problem
 from service.runtime.host import Host
-from service.runtime.inputs import PILOT_FAILSAFE_PARAMS, pilot_failsafe_problem
 from service.runtime.thrusters import autopilot_heard
 
 log = logging.getLogger("fathom.runtime")
@@ -33,7 +33,7 @@ class PilotFailsafeCheck:
     def again(self) -> None:
         """The autopilot came back (a reboot may have changed them): check once more."""
         self.attempts, self.done = 0, False
-        self.host.inputs.autopilot_params.clear()
+        self.host.inputs.decoder.autopilot_params.clear()
 
     async def run(self) -> None:
         """The check, forever (a supervised task)."""
@@ -43,7 +43,7 @@ class PilotFailsafeCheck:
             link = host.autopilot
             if self.done or link is None or not autopilot_heard(host, host.now()):
                 continue
-            params = host.inputs.autopilot_params
+            params = host.inputs.decoder.autopilot_params
             missing = [n for n in PILOT_FAILSAFE_PARAMS if n not in params]
             if not missing or self.attempts >= PARAM_ATTEMPTS:
                 self.done = True

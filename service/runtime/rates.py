@@ -69,7 +69,7 @@ class Rates:
             stats = self.host.inputs.stats
             n = stats.depth + stats.depth_invalid
             self._depth_count_mark = (now, n)
-            hb = self.host.inputs.last_heartbeat_t
+            hb = self.host.inputs.decoder.last_heartbeat_t
             rate = self.host.settings.mavlink.sensor_rate_hz
             if hb is not None and now - hb < 2.0 and n - n0 < RATE_MIN_FRACTION * rate * (now - t0):
                 log.info("depth at %.1f Hz, asked %.1f Hz", (n - n0) / (now - t0), rate)

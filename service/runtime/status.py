@@ -91,20 +91,20 @@ def heartbeat(host: Host) -> Any:
 def link_health(host: Host, now: float) -> LinkHealth:
     """Which links and sensors are fresh now (the telemetry sample's `link`)."""
     s = host.settings.safety
-    inputs = host.inputs
+    decoder = host.inputs.decoder
     heard = host.dispatch.gcs_last_heard
     bits = 0
-    hb = inputs.last_heartbeat_t
+    hb = decoder.last_heartbeat_t
     if hb is not None and now - hb <= s.autopilot_timeout_s:
         bits |= LINK_AUTOPILOT
-    if inputs.armed:
+    if decoder.armed:
         bits |= LINK_ARMED
     if heard is not None and now - heard <= s.gcs_timeout_s:
         bits |= LINK_GCS
-    d = inputs.last_depth_t
+    d = decoder.last_depth_t
     if d is not None and now - d <= s.depth_timeout_s:
         bits |= LINK_DEPTH
-    a = inputs.last_altitude_valid_t
+    a = decoder.last_altitude_valid_t
     if a is not None and now - a <= s.altitude_timeout_s:
         bits |= LINK_ALTIMETER
     return LinkHealth(bits, math.nan if hb is None else now - hb,
@@ -115,7 +115,8 @@ def ready(host: Host) -> bool:
     """READY once both links are up and the first depth sample arrived (said once, with
     the surface pressure in force, and told to systemd)."""
     ap = host.autopilot
-    if ap is None or host.gcs is None or not ap.connected or host.inputs.last_depth_t is None:
+    if ap is None or host.gcs is None or not ap.connected or \
+            host.inputs.decoder.last_depth_t is None:
         return False
     cal = host.calibration
     text = (f"ready: surface {cal.hpa:.1f} hPa ({cal.source})" if cal.calibrated else

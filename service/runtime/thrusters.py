@@ -22,7 +22,7 @@ RELEASE_REASSERTS = 5  # ... this many times (bounded: see the module's docstrin
 
 def autopilot_heard(host: Host, now: float) -> bool:
     """Whether a message sent now reaches an autopilot we hear (link up, heartbeat fresh)."""
-    link, hb = host.autopilot, host.inputs.last_heartbeat_t
+    link, hb = host.autopilot, host.inputs.decoder.last_heartbeat_t
     return bool(link is not None and link.connected and hb is not None
                 and now - hb <= host.settings.safety.autopilot_timeout_s)
 
