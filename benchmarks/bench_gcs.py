@@ -12,7 +12,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from gcs_fakes import FakeControl, Wire
 
-from protocol.mavlink import mission as m
+from protocol.mavlink import dialect
 from protocol.mavlink.mission import MissionServer
 from protocol.mavlink.params import PARAMS, ParamService, write_persisted
 from protocol.mavlink.signing import SigningGuard, enable_signing
@@ -56,15 +56,15 @@ def upload_cost(items: int = 100, repeats: int = 20) -> float:
         control, wire = FakeControl(), Wire()
         srv = MissionServer(wire.vehicle, wire.send, control, ProfileRunner())
         msgs = [wire.to_vehicle(wire.gcs.mission_item_int_encode(
-            1, 191, seq, m.MAV_FRAME_LOCAL_NED, m.MAV_CMD_NAV_LOITER_TIME, 0, 1, 1.0, 0, 0, 0,
-            0, 0, 1.0 + (seq % 10) * 0.5, 0)) for seq in range(items)]
+            1, 191, seq, dialect.MAV_FRAME_LOCAL_NED, dialect.MAV_CMD_NAV_LOITER_TIME, 0, 1,
+            1.0, 0, 0, 0, 0, 0, 1.0 + (seq % 10) * 0.5, 0)) for seq in range(items)]
         count = wire.to_vehicle(wire.gcs.mission_count_encode(1, 191, items, 0))
         t0 = time.perf_counter()
         srv.handle(count, 0.0)
         for msg in msgs:
             srv.handle(msg, 0.0)
         costs.append((time.perf_counter() - t0) / items)
-        assert wire.sent[-1].type == m.MAV_MISSION_ACCEPTED
+        assert wire.sent[-1].type == dialect.MAV_MISSION_ACCEPTED
     return _median_us(costs)
 
 

@@ -5,7 +5,9 @@ from __future__ import annotations
 from typing import Any
 
 from config.settings import Settings
-from protocol.mavlink.commands import (
+from protocol.mavlink.commands import CommandService
+from protocol.mavlink.control_port import ManoeuvreRequest, Refusal
+from protocol.mavlink.dialect import (
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_CHANGE_ALTITUDE,
     MAV_CMD_DO_SET_MODE,
@@ -15,9 +17,7 @@ from protocol.mavlink.commands import (
     MAV_RESULT_FAILED,
     MAV_RESULT_TEMPORARILY_REJECTED,
     MAV_RESULT_UNSUPPORTED,
-    CommandService,
 )
-from protocol.mavlink.control_port import ManoeuvreRequest, Refusal
 from protocol.mavlink.frames import new_mavlink
 
 

@@ -7,18 +7,19 @@ from pathlib import Path
 import pytest
 
 from config.schema import ConfigError
+from protocol.mavlink import dialect
 from protocol.mavlink import mission as m
 from service.gcs.profile_file import load_profile, parse_csv, parse_waypoints
 
 
 def test_csv_rows_become_items_behind_a_home_item_with_holds_from_the_time_gaps() -> None:
     items = parse_csv("time,value\n0,1.5\n10,2.5,depth\n25,4,altitude\n")
-    assert items[0].home and items[0].seq == 0 and items[0].frame == m.MAV_FRAME_GLOBAL
+    assert items[0].home and items[0].seq == 0 and items[0].frame == dialect.MAV_FRAME_GLOBAL
     body = items[1:]
     assert [(i.seq, i.frame, i.command, i.z, i.param1) for i in body] == [
-        (1, m.MAV_FRAME_LOCAL_NED, m.MAV_CMD_NAV_LOITER_TIME, 1.5, 10.0),
-        (2, m.MAV_FRAME_LOCAL_NED, m.MAV_CMD_NAV_LOITER_TIME, 2.5, 15.0),
-        (3, m.MAV_FRAME_GLOBAL_TERRAIN_ALT, m.MAV_CMD_NAV_LOITER_TIME, 4.0, 0.0)]
+        (1, dialect.MAV_FRAME_LOCAL_NED, dialect.MAV_CMD_NAV_LOITER_TIME, 1.5, 10.0),
+        (2, dialect.MAV_FRAME_LOCAL_NED, dialect.MAV_CMD_NAV_LOITER_TIME, 2.5, 15.0),
+        (3, dialect.MAV_FRAME_GLOBAL_TERRAIN_ALT, dialect.MAV_CMD_NAV_LOITER_TIME, 4.0, 0.0)]
     assert m.profile_items(items) == [("depth", 1.5, 10.0), ("depth", 2.5, 15.0),
                                       ("altitude", 4.0, 0.0)]
 

@@ -24,30 +24,23 @@ from typing import Any
 
 from config.types import Severity
 from protocol.mavlink.control_port import ManoeuvreRequest, Refusal, VehicleControl
-from protocol.mavlink.dialect import (  # re-exported: callers that import them from here
-    MAV_CMD_COMPONENT_ARM_DISARM as MAV_CMD_COMPONENT_ARM_DISARM,
-)
-from protocol.mavlink.dialect import MAV_CMD_DO_CHANGE_ALTITUDE as MAV_CMD_DO_CHANGE_ALTITUDE
-from protocol.mavlink.dialect import MAV_CMD_DO_PAUSE_CONTINUE as MAV_CMD_DO_PAUSE_CONTINUE
-from protocol.mavlink.dialect import MAV_CMD_DO_SET_MODE as MAV_CMD_DO_SET_MODE
-from protocol.mavlink.dialect import MAV_CMD_MISSION_START as MAV_CMD_MISSION_START
-from protocol.mavlink.dialect import MAV_CMD_PREFLIGHT_CALIBRATION as MAV_CMD_PREFLIGHT_CALIBRATION
-from protocol.mavlink.dialect import MAV_CMD_USER_1 as MAV_CMD_USER_1
 from protocol.mavlink.dialect import (
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_CHANGE_ALTITUDE,
+    MAV_CMD_DO_SET_MODE,
+    MAV_CMD_USER_1,
     MAV_FRAME_GLOBAL,
     MAV_FRAME_GLOBAL_RELATIVE_ALT,
     MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
     MAV_FRAME_GLOBAL_TERRAIN_ALT,
     MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
     MAV_FRAME_LOCAL_NED,
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_DENIED,
+    MAV_RESULT_FAILED,
+    MAV_RESULT_TEMPORARILY_REJECTED,
+    MAV_RESULT_UNSUPPORTED,
 )
-from protocol.mavlink.dialect import MAV_RESULT_ACCEPTED as MAV_RESULT_ACCEPTED
-from protocol.mavlink.dialect import MAV_RESULT_DENIED as MAV_RESULT_DENIED
-from protocol.mavlink.dialect import MAV_RESULT_FAILED as MAV_RESULT_FAILED
-from protocol.mavlink.dialect import (
-    MAV_RESULT_TEMPORARILY_REJECTED as MAV_RESULT_TEMPORARILY_REJECTED,
-)
-from protocol.mavlink.dialect import MAV_RESULT_UNSUPPORTED as MAV_RESULT_UNSUPPORTED
 from protocol.mavlink.identity import fit
 
 log = logging.getLogger("fathom.commands")

@@ -14,10 +14,6 @@ from typing import Any
 
 from config.settings import MavlinkSettings
 from protocol.mavlink.dialect import mavlink2
-from protocol.mavlink.identity import (  # moved to identity; the old names still work
-    STATUSTEXT_LEN as STATUSTEXT_LEN,
-)
-from protocol.mavlink.identity import statustext_frames as statustext_frames
 
 ORIENTATION_DOWN = mavlink2.MAV_SENSOR_ROTATION_PITCH_270  # 25: a downward rangefinder
 NO_RETURN_FRACTION = 0.98  # a range this close to max_distance is the sounder's "no echo"

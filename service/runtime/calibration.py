@@ -5,8 +5,9 @@ a start with no usable stored value says so once."""
 from __future__ import annotations
 
 from config.types import Severity
-from protocol.mavlink.commands import MAV_CMD_PREFLIGHT_CALIBRATION, CommandRequest
+from protocol.mavlink.commands import CommandRequest
 from protocol.mavlink.control_port import Refusal
+from protocol.mavlink.dialect import MAV_CMD_PREFLIGHT_CALIBRATION
 from protocol.mavlink.identity import fit
 from service.runtime.host import Host
 
