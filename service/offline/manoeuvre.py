@@ -1,16 +1,19 @@
 """The identification manoeuvre flown over MAVLink: `fathom identify --manoeuvre URL`.
 
-Acts as the pilot's ground station would (the thruster sink's source id, `[mavlink].sink`):
-streams the excitation of `service.core.excitation` as throttle commands at the tick rate,
-inside the depth band, and records every message received and sent in a `.tlog` that
-`fathom identify` then reads. The envelope is checked every tick, above the band guard:
-depth deeper than `[safety].max_depth_m` climbs at full upward command until
-`surface_margin_m` shallower and ends the run; stale depth (`depth_timeout_s`), a lost or
-disarmed autopilot, or Ctrl-C neutral and release the channel and end the run. The Fathom
-service must be disengaged meanwhile (it would fight for the same channel).
+Acts as the pilot's ground station would (the thruster sink's source id, `[mavlink].sink`), but
+the manoeuvre is flown by the real control core: the autopilot link is decoded by protocol's
+`AutopilotTap` into measurements, a `ControlCore` ticks at the tick rate (engaged in the
+default depth mode, then `start_manoeuvre` with the excitation of `service.core.excitation`),
+and its commands go out through the same thruster sink `fathom run` uses. So the envelope is
+the core's governor — observer, max depth (surfacing), floor and bottom clearance, vertical
+speed, and the failsafes (stale depth, a lost or disarmed autopilot). The run ends when the
+core ends the manoeuvre (complete, or aborted: why is printed); Ctrl-C releases the channel
+at once. Every message received and sent goes into a `.tlog` that `fathom identify` then
+reads. The Fathom service must be disengaged meanwhile (it would fight for the same channel).
 
-Times in the log are the autopilot's (`time_boot_ms`), so a SITL run faster than real time
-(`fathom sitl --speed N`, here `--time-scale N`) still gives a trial in vehicle seconds.
+Times in the log and the core's clock are the autopilot's (`time_boot_ms`), so a SITL run
+faster than real time (`fathom sitl --speed N`, here `--time-scale N`) still gives a trial in
+vehicle seconds, and the envelope's timeouts are vehicle seconds too.
 """
 
 from __future__ import annotations
@@ -22,29 +25,30 @@ import math
 import signal
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
 from config.schema import ConfigError
 from config.settings import Settings
+from config.types import Command, Event, Measurement, Reason
+from protocol.mavlink.autopilot import AutopilotDecoder, AutopilotTap, rate_requests
 from protocol.mavlink.dialect import mavlink2
 from protocol.mavlink.link import Link, open_link
-from protocol.mavlink.messages import (
-    DEPTH_MESSAGES,
-    MSG_ID,
-    STANDARD_SURFACE_HPA,
-    depth_from,
-    is_armed,
-    is_autopilot_heartbeat,
-)
+from protocol.mavlink.messages import DEPTH_MESSAGES, MSG_ID, STANDARD_SURFACE_HPA
 from protocol.mavlink.sinks import make_sink
 from protocol.recorder import tlog_record
-from service.core.excitation import Excitation, ExcitationPlan, band_refusal
+from service.core.controllers import ManoeuvreController
+from service.core.excitation import ExcitationPlan, band_refusal
+from service.core.modes import default_depth_mode
+from service.core.tick import ControlCore, TickInputs
 
 EPOCH0 = 1.7e9  # tlog timestamps: this Unix time is the autopilot's boot
 HEARTBEAT_WAIT_S = 30.0
-SURFACING_LIMIT_S = 60.0
+ENGAGE_WAIT_S = 20.0  # vehicle seconds for the core to hear depth and accept the engage
+RECOVERY_LIMIT_S = 60.0  # after an envelope abort, the core's recovery is flown this long
+SILENCE_S = 1.0  # wall seconds without an autopilot stamp: the core's clock runs on
+RELEASES = 3  # release messages sent when the core stops commanding
 
 
 @dataclass
@@ -56,6 +60,7 @@ class AutopilotClock:
     scale: float = 1.0
     _boot: float | None = None
     _wall: float = 0.0
+    _tick_t: float = 0.0
 
     def observe(self, boot_ms: int, wall: float) -> None:
         """A message stamped `boot_ms` arrived at wall time `wall`."""
@@ -67,6 +72,17 @@ class AutopilotClock:
             return 0.0
         return self._boot + (wall - self._wall) * self.scale
 
+    def tick_time(self, wall: float, lead_s: float) -> float:
+        """The core's clock at wall time `wall`: at most `lead_s` past the newest stamp while
+        stamps keep coming (a SITL slower than its nominal speed must not put the observer
+        ahead of its samples), the full extrapolation once they stop for `SILENCE_S` of
+        wall time (so the core's timeouts still fire), never going back."""
+        t = self.now(wall)
+        if self._boot is not None and wall - self._wall < SILENCE_S:
+            t = min(t, self._boot + lead_s)
+        self._tick_t = max(t, self._tick_t)
+        return self._tick_t
+
 
 def unwrap_usec(usec: int, near_s: float) -> float:
     """A uint32 µs-since-boot stamp (it wraps every 71.6 min) as the seconds nearest
@@ -76,19 +92,9 @@ def unwrap_usec(usec: int, near_s: float) -> float:
     return t + period * round((near_s - t) / period)
 
 
-@dataclass
-class ManoeuvreState:
-    """What the manoeuvre knows of the vehicle."""
-
-    armed: bool = False
-    heartbeat_t: float | None = None  # autopilot time of the last heartbeat
-    depth: float | None = None
-    depth_t: float | None = None  # autopilot time of the last depth sample
-    clock: AutopilotClock = field(default_factory=AutopilotClock)
-
-
 class Manoeuvre:
-    """One identification run on one link; `run()` flies it and returns why it ended."""
+    """One identification run on one link, flown by a `ControlCore`; `run()` flies it and
+    returns why it ended."""
 
     def __init__(self, settings: Settings, plan: ExcitationPlan, tlog: IO[bytes],
                  surface_hpa: float, scale: float = 1.0, depth_rate_hz: float = 20.0) -> None:
@@ -99,17 +105,31 @@ class Manoeuvre:
             raise ConfigError(f"--band: {refusal} (safety.max_depth_m, surface_margin_m)")
         self.settings = settings
         self.plan = plan
-        self.excitation = Excitation(plan)
+        self.core = ControlCore(settings)
+        self.controller: ManoeuvreController | None = None  # the core's, once started
         self.sink = make_sink(settings.mavlink)
         self.tlog = tlog
         self.surface_hpa = surface_hpa
-        self.state = ManoeuvreState(clock=AutopilotClock(scale))
+        self.clock = AutopilotClock(scale)
         self.scale = scale
         self.depth_rate_hz = depth_rate_hz  # asked of the depth stream: a stream slower
         # than the sensor delays each sample by up to one stream period (timing error)
+        self.decoder = AutopilotDecoder(settings.mavlink, lambda: self.surface_hpa,
+                                        self._notice, self._ask_rates)
+        self._msg_t = 0.0  # autopilot time of the message being decoded
+        self.buffer: list[Measurement] = []  # the samples since the last tick
+        self._last_value: dict[str, float] = {}
+        self.tap = AutopilotTap(self.decoder, lambda: self._msg_t, self.buffer_put,
+                                self._served, self._failed)
         self.link: Link | None = None
         self.stop = asyncio.Event()
         self.commands = 0
+        self.active = False  # the last command sent commanded thrust (not a release)
+
+    @property
+    def guard_events(self) -> int:
+        """Band turns of the excitation flown so far."""
+        return 0 if self.controller is None else self.controller.excitation.guard_events
 
     # -- the link's side -----------------------------------------------------------------
     def _stamp(self, msg: Any | None = None) -> float:
@@ -119,37 +139,53 @@ class Manoeuvre:
                 self.settings.mavlink.autopilot_component_id:
             boot = getattr(msg, "time_boot_ms", None)
             if isinstance(boot, int):
-                self.state.clock.observe(boot, wall)
+                self.clock.observe(boot, wall)
                 return boot / 1000.0
             usec = getattr(msg, "time_usec", None)
             if msg.get_type() == "SERVO_OUTPUT_RAW" and isinstance(usec, int):
-                return unwrap_usec(usec, self.state.clock.now(wall))
-        return self.state.clock.now(wall)
+                return unwrap_usec(usec, self.clock.now(wall))
+        return self.clock.now(wall)
 
     def on_message(self, msg: Any) -> None:
-        """Record and interpret one received message."""
-        t = self._stamp(msg)
+        """Stamp one received message with the autopilot's time, then decode it (the tap)."""
+        self._msg_t = self._stamp(msg)
+        self.tap(msg)
+
+    def buffer_put(self, m: Measurement) -> None:
+        """One decoded sample for the next tick. A stream asked faster than its sensor
+        (`--depth-rate`) repeats each reading; a repeat of the last value of its kind is not
+        a new sample, and fed again it would make the observer overconfident in a held
+        reading (a frozen sensor still ends the run: its depth goes stale)."""
+        if m.valid and self._last_value.get(m.kind) == m.value:
+            return
+        self._last_value[m.kind] = m.value
+        self.buffer.append(m)
+
+    def _served(self, msg: Any, t: float) -> None:
         self.tlog.write(tlog_record(EPOCH0 + t, msg.get_msgbuf()))
-        mav = self.settings.mavlink
-        if msg.get_srcSystem() != mav.system_id:
-            return
-        if is_autopilot_heartbeat(msg, mav):
-            self.state.armed = is_armed(msg)
-            self.state.heartbeat_t = t
-            return
-        z = depth_from(msg, mav, self.surface_hpa)
-        if z is not None:
-            self.state.depth, self.state.depth_t = z, t
+
+    def _failed(self, msg: Any, exc: BaseException) -> None:
+        """A message that broke the decoder is still recorded; the core sees no sample."""
+        self._served(msg, self._msg_t)
+        print(f"manoeuvre: undecodable {msg.get_type()}: {exc}", file=sys.stderr, flush=True)
+
+    def _notice(self, text: str, severity: int) -> None:
+        print(f"manoeuvre: {text}", file=sys.stderr, flush=True)
 
     def on_sent(self, frame: bytes) -> None:
         """Record one sent frame."""
         self.tlog.write(tlog_record(EPOCH0 + self._stamp(), frame))
 
-    # -- the run -------------------------------------------------------------------------
-    def _request_rates(self, link: Link) -> None:
-        """Ask the autopilot for the depth message and the thruster outputs
-        (SERVO_OUTPUT_RAW, for `--thrust-source servo`) at `depth_rate_hz`."""
+    def _ask_rates(self) -> None:
+        """Ask the autopilot for the sensor streams the core needs (depth, attitude, the
+        altimeter: the floor and clearance checks), the depth message and the thruster
+        outputs (SERVO_OUTPUT_RAW, for `--thrust-source servo`) at `depth_rate_hz`."""
+        link = self.link
+        if link is None:
+            return
         mav = self.settings.mavlink
+        for msg in rate_requests(link.mav, mav):
+            link.send(msg)
         interval_us = int(1e6 / self.depth_rate_hz)
         for name in (DEPTH_MESSAGES[mav.depth_source], "SERVO_OUTPUT_RAW"):
             link.send(link.mav.command_long_encode(
@@ -157,10 +193,30 @@ class Manoeuvre:
                 mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0, MSG_ID[name], interval_us,
                 0, 0, 0, 0, 0))
 
+    # -- the run -------------------------------------------------------------------------
     async def _sleep(self, autopilot_s: float) -> None:
         """Sleep `autopilot_s` of vehicle time, waking early on stop."""
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(self.stop.wait(), autopilot_s / self.scale)
+
+    def _tick(self) -> tuple[Command, tuple[Event, ...], float]:
+        """One core tick on the samples since the last; the command goes to the sink (a
+        release once, when the core stops commanding)."""
+        now = self.clock.tick_time(time.monotonic(), 1.0 / self.settings.mavlink.tick_hz)
+        batch, self.buffer = tuple(self.buffer), []
+        out = self.core.tick(TickInputs(now, batch, self.decoder.view()))
+        if self.link is not None:
+            if out.command.active:
+                self.sink.send(self.link, out.command.rpm_pct)
+                self.commands += 1
+            elif self.active:
+                for _ in range(RELEASES):
+                    self.sink.send_release(self.link)
+            self.active = out.command.active
+        for ev in out.events:
+            if ev.code not in ("manoeuvre", "engaged", "mode"):
+                print(f"manoeuvre: core: {ev.text}", file=sys.stderr, flush=True)
+        return out.command, out.events, now
 
     async def run(self, url: str, arm: bool, progress: bool = False) -> str:
         """Fly the manoeuvre; returns the reason it ended ("completed" or the abort)."""
@@ -175,73 +231,106 @@ class Manoeuvre:
             if not await link.wait_connected(HEARTBEAT_WAIT_S):
                 return f"no connection to {url}"
             waited = 0.0
-            while self.state.heartbeat_t is None and waited < HEARTBEAT_WAIT_S:
+            while self.decoder.last_heartbeat_t is None and waited < HEARTBEAT_WAIT_S:
                 await asyncio.sleep(0.1)
                 waited += 0.1
-            if self.state.heartbeat_t is None:
+            if self.decoder.last_heartbeat_t is None:
                 return "no autopilot heartbeat"
-            self._request_rates(link)
-            if not self.state.armed and arm:
+            self._ask_rates()  # (the first heartbeat may have come before `self.link`)
+            if not self.decoder.armed and arm:
                 link.send(link.mav.command_long_encode(
                     mav.system_id, mav.autopilot_component_id,
                     mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
                 for _ in range(100):
-                    if self.state.armed:
+                    if self.decoder.armed:
                         break
                     await asyncio.sleep(0.05)
-            if not self.state.armed:
+            if not self.decoder.armed:
                 return "autopilot not armed (arm it, or pass --arm)"
+            refusal = await self._start()
+            if refusal is not None:
+                return refusal
             if progress:
                 from tqdm import tqdm
                 bar = tqdm(total=int(self.plan.duration_s), unit="s", desc="manoeuvre",
                            leave=False)
-            return await self._fly(link, bar)
+            return await self._fly(bar)
         finally:
-            for _ in range(3):
+            for _ in range(RELEASES):
                 self.sink.send_release(link)
             await asyncio.sleep(0.05)
             if bar is not None:
                 bar.close()
             await link.close()
 
-    async def _fly(self, link: Link, bar: Any) -> str:
-        """The command loop: envelope first, then the excitation, until done."""
-        s = self.settings.safety
+    async def _start(self) -> str | None:
+        """Tick the core until it engages in the default depth mode and takes the manoeuvre
+        (None), or say why it would not."""
+        core = self.core
         period = 1.0 / self.settings.mavlink.tick_hz
-        t0 = self._stamp()
+        _, _, start = self._tick()
+        refusal: str | None = core.set_mode(start, default_depth_mode(self.settings))
+        while refusal is None and not self.stop.is_set():
+            _, _, now = self._tick()
+            refusal = core.engage(now, self.decoder.view())
+            if refusal is None:
+                break
+            if now - start > ENGAGE_WAIT_S:
+                return f"the core would not engage: {refusal}"
+            refusal = None
+            await self._sleep(period)
+        if self.stop.is_set():
+            return "interrupted"
+        if refusal is None:
+            refusal = core.start_manoeuvre(core.state.monitors.last_t or 0.0, self.plan)
+        if refusal is not None:
+            return f"the core refused the manoeuvre: {refusal}"
+        self.controller = core.state.manoeuvre
+        return None
+
+    async def _fly(self, bar: Any) -> str:
+        """Tick the core until it ends the manoeuvre; after an envelope abort, fly its
+        recovery (surfacing, the clearance climb) before the channel is released."""
+        period = 1.0 / self.settings.mavlink.tick_hz
+        m = self.controller
+        assert m is not None
         while not self.stop.is_set():
-            now = self._stamp()
-            t = now - t0
-            st = self.state
-            if self.excitation.done(t):
-                return "completed"
-            if st.heartbeat_t is None or now - st.heartbeat_t > s.autopilot_timeout_s:
-                return "autopilot heartbeat lost"
-            if not st.armed:
-                return "autopilot disarmed"
-            if st.depth_t is None or now - st.depth_t > s.depth_timeout_s:
-                return "depth stale"
-            if st.depth is not None and st.depth > s.max_depth_m:
-                return await self._surface(link)
-            u = self.excitation.command(t, st.depth)
-            self.sink.send(link, u)
-            self.commands += 1
+            command, events, now = self._tick()
+            ended = [ev.text for ev in events if ev.code == "manoeuvre"
+                     and ev.text.startswith("manoeuvre ") and " after " in ev.text]
+            if ended:
+                why = ended[-1].removeprefix("manoeuvre ").rsplit(" after ", 1)[0]
+                if why == "complete":
+                    return "completed"
+                failsafe = [ev.text for ev in events if ev.code == "failsafe"]
+                if failsafe:
+                    return f"{why} ({failsafe[-1]})"
+                return await self._recover(why, command)
             if bar is not None:
-                bar.update(int(t) - bar.n)
+                bar.update(int(m.elapsed(now)) - bar.n)
             await self._sleep(period)
         return "interrupted"
 
-    async def _surface(self, link: Link) -> str:
-        """Full upward command until `surface_margin_m` shallower than max depth."""
+    async def _recover(self, why: str, command: Command) -> str:
+        """The core's envelope took over: keep ticking while it surfaces (deeper than
+        max depth − surface margin) or climbs off the floor (min-altitude breach)."""
         s = self.settings.safety
-        start = self._stamp()
-        while self._stamp() - start < SURFACING_LIMIT_S and not self.stop.is_set():
-            z = self.state.depth
-            if z is not None and z < s.max_depth_m - s.surface_margin_m:
+        period = 1.0 / self.settings.mavlink.tick_hz
+        start = self.core.state.monitors.last_t or 0.0
+        reasons = command.reasons
+        while not self.stop.is_set() and command.active:
+            est = self.core.state.observer.estimate()
+            deep = est is not None and est.z > s.max_depth_m - s.surface_margin_m
+            if not deep and not reasons & Reason.MIN_ALTITUDE_BREACH:
                 break
-            self.sink.send(link, -100.0)
-            await self._sleep(1.0 / self.settings.mavlink.tick_hz)
-        return "max depth breached: surfaced and ended"
+            await self._sleep(period)
+            command, _, now = self._tick()
+            if now - start > RECOVERY_LIMIT_S:
+                break
+            reasons |= command.reasons
+        names = reasons & (Reason.MAX_DEPTH_BREACH | Reason.MIN_ALTITUDE_BREACH
+                           | Reason.BOTTOM_CLEARANCE)
+        return f"{why} ({', '.join(Reason.names(names))})" if names else why
 
 
 def plan_from(args: argparse.Namespace) -> ExcitationPlan:
@@ -281,7 +370,7 @@ def fly(args: argparse.Namespace, settings: Settings) -> str:
                     loop.add_signal_handler(sig, m.stop.set)
             why = await m.run(args.manoeuvre, args.arm, progress=sys.stderr.isatty())
             print(f"manoeuvre: {why} after {m.commands} commands, "
-                  f"{m.excitation.guard_events} band turns; log {path}", flush=True)
+                  f"{m.guard_events} band turns; log {path}", flush=True)
             return why
 
     asyncio.run(main())
