@@ -21,10 +21,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a source checkout
 
-from service.runtime.host import Host
+from service.runtime.host import Host, PluginBase
 
 
-class TaskFault:
+class TaskFault(PluginBase):
     """A supervised task whose first run raises after `delay_s`; restarted, it idles."""
 
     name = "rehearsal task fault"
@@ -44,13 +44,6 @@ class TaskFault:
 
         host.spawn("injected", injected)
 
-    def status(self) -> object | None:
-        """No entry."""
-        return None
-
-    async def close(self) -> None:
-        """Nothing held."""
-
 
 def install_stall_hook(loop: asyncio.AbstractEventLoop, seconds: float) -> float | None:
     """SIGUSR1 blocks `loop` for `seconds` (the handler sleeps on the loop); None if it
@@ -64,7 +57,7 @@ def install_stall_hook(loop: asyncio.AbstractEventLoop, seconds: float) -> float
     return seconds
 
 
-class Stall:
+class Stall(PluginBase):
     """The stall hook, installed inside the service's loop."""
 
     name = "rehearsal stall"
@@ -75,13 +68,6 @@ class Stall:
     def install(self, host: Host) -> None:
         """SIGUSR1 → block the loop."""
         install_stall_hook(asyncio.get_running_loop(), self.seconds)
-
-    def status(self) -> object | None:
-        """No entry."""
-        return None
-
-    async def close(self) -> None:
-        """Nothing held."""
 
 
 def main(argv: Sequence[str] | None = None) -> int:

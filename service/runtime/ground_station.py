@@ -10,10 +10,10 @@ from protocol.mavlink.control_port import Refusal
 from protocol.mavlink.gcs_services import GcsServices
 from protocol.mavlink.identity import fit
 from service.core.tick import TickOutput
-from service.runtime.host import Host
+from service.runtime.host import Host, PluginBase
 
 
-class GroundStation:
+class GroundStation(PluginBase):
     """`GcsServices` on the ground-station link; its counters under "gcs" in status."""
 
     name = "gcs"
@@ -40,11 +40,8 @@ class GroundStation:
         """Refused parameter sets, failed uploads, setpoints, signing drops."""
         return None if self.services is None else self.services.counters()
 
-    async def close(self) -> None:
-        """Nothing held."""
 
-
-class Profile:
+class Profile(PluginBase):
     """The uploaded reference profile's next setpoint, after each tick."""
 
     name = "profile"
@@ -61,10 +58,3 @@ class Profile:
                              "profile")
 
         host.add_tick_hook("profile", step)
-
-    def status(self) -> object | None:
-        """No entry."""
-        return None
-
-    async def close(self) -> None:
-        """Nothing held."""

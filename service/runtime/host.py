@@ -115,3 +115,18 @@ class Plugin(Protocol):
 
     async def close(self) -> None:
         """Release what it holds (service stopping)."""
+
+
+class PluginBase:
+    """What most plug-ins share: no status entry and nothing to release. A plug-in derives
+    from it and writes `name` and `install`, overriding `status`/`close` only when it has
+    something to say or to release."""
+
+    name: str
+
+    def status(self) -> object | None:
+        """No entry."""
+        return None
+
+    async def close(self) -> None:
+        """Nothing held."""

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 from service.core.ident.online import TickIdentifier
 from service.core.tick import TickOutput
-from service.runtime.host import Host
+from service.runtime.host import Host, PluginBase
 
 
-class Identification:
+class Identification(PluginBase):
     """The tick identifier; its status under "identification"."""
 
     name = "identification"
@@ -35,6 +35,3 @@ class Identification:
     def status(self) -> object | None:
         """The estimate, its confidence and drift."""
         return None if self.tracker is None else self.tracker.status()
-
-    async def close(self) -> None:
-        """Nothing held."""

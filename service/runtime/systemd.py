@@ -5,10 +5,10 @@ STOPPING and STATUS go through `Host.notifier` where they happen."""
 from __future__ import annotations
 
 from service.core.tick import TickOutput
-from service.runtime.host import Host
+from service.runtime.host import Host, PluginBase
 
 
-class Watchdog:
+class Watchdog(PluginBase):
     """WATCHDOG=1 from a tick hook, when systemd watches us."""
 
     name = "watchdog"
@@ -30,10 +30,3 @@ class Watchdog:
                 notifier.watchdog()
 
         host.add_tick_hook("watchdog", ping)
-
-    def status(self) -> object | None:
-        """No entry."""
-        return None
-
-    async def close(self) -> None:
-        """Nothing held."""

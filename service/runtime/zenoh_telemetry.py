@@ -9,12 +9,12 @@ import asyncio
 from protocol.telemetry import TelemetryPublisher
 from service.core.tick import TickOutput
 from service.runtime import status
-from service.runtime.host import Host
+from service.runtime.host import Host, PluginBase
 from service.runtime.identification import Identification
 from service.runtime.telemetry_adapter import identification_from_estimate, sample_from_record
 
 
-class Telemetry:
+class Telemetry(PluginBase):
     """The Zenoh publisher ([telemetry]): a sample per tick, events, the status queryable."""
 
     name = "telemetry"
@@ -35,17 +35,13 @@ class Telemetry:
 
         host.add_tick_hook("zenoh telemetry", offer)
 
-    def status(self) -> object | None:
-        """No entry (the publisher is the status queryable)."""
-        return None
-
     async def close(self) -> None:
         """Flush and close the session off the loop."""
         if self.publisher is not None:
             await asyncio.get_running_loop().run_in_executor(None, self.publisher.close)
 
 
-class IdentificationTelemetry:
+class IdentificationTelemetry(PluginBase):
     """The estimates on `fathom/<vehicle>/identification` at [telemetry].identification_hz;
     built only when one is due. Installed after `Telemetry` and `Identification`."""
 
@@ -67,10 +63,3 @@ class IdentificationTelemetry:
                     identification_from_estimate(est, tracker.identifier.rows))
 
         host.add_tick_hook("zenoh identification", offer)
-
-    def status(self) -> object | None:
-        """No entry."""
-        return None
-
-    async def close(self) -> None:
-        """Nothing held."""
