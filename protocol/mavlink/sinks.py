@@ -44,16 +44,40 @@ def _clamp_u(u: float) -> float:
     return min(max(u, -100.0), 100.0)
 
 
-class RcOverrideSink:
-    """RC_CHANNELS_OVERRIDE on one throttle channel."""
+class _GcsSink:
+    """What both sinks share: they speak as the GCS (`sink_system_id`, component 190) with
+    their own encoder; a sink writes `encode` and `release`."""
 
-    name = "rc_override"
+    name: str
 
     def __init__(self, settings: MavlinkSettings) -> None:
         self.settings = settings
         self.source_system = settings.sink_system_id
         self.source_component = GCS_COMPONENT
         self._mav = mavlink2.MAVLink(None, settings.sink_system_id, GCS_COMPONENT)
+
+    def encode(self, u: float) -> Any:
+        """The message that commands u."""
+        raise NotImplementedError
+
+    def release(self) -> list[Any]:
+        """Messages that hand the thrust back to the autopilot (on disengage)."""
+        raise NotImplementedError
+
+    def send(self, link: Sender, u: float) -> None:
+        """Command u through `link` as the GCS."""
+        link.send_as(self.encode(u), self.source_system, self.source_component)
+
+    def send_release(self, link: Sender) -> None:
+        """Release through `link` as the GCS."""
+        for msg in self.release():
+            link.send_as(msg, self.source_system, self.source_component)
+
+
+class RcOverrideSink(_GcsSink):
+    """RC_CHANNELS_OVERRIDE on one throttle channel."""
+
+    name = "rc_override"
 
     def pwm(self, u: float) -> int:
         """Throttle PWM (µs) for command u: neutral − u·span/100."""
@@ -76,26 +100,11 @@ class RcOverrideSink:
         ch = self.settings.throttle_channel
         return [self._override(0 if ch <= 8 else RELEASE_EXT)]
 
-    def send(self, link: Sender, u: float) -> None:
-        """Command u through `link` as the GCS."""
-        link.send_as(self.encode(u), self.source_system, self.source_component)
 
-    def send_release(self, link: Sender) -> None:
-        """Release through `link` as the GCS."""
-        for msg in self.release():
-            link.send_as(msg, self.source_system, self.source_component)
-
-
-class ManualControlSink:
+class ManualControlSink(_GcsSink):
     """MANUAL_CONTROL with only z (vertical) non-neutral."""
 
     name = "manual_control"
-
-    def __init__(self, settings: MavlinkSettings) -> None:
-        self.settings = settings
-        self.source_system = settings.sink_system_id
-        self.source_component = GCS_COMPONENT
-        self._mav = mavlink2.MAVLink(None, settings.sink_system_id, GCS_COMPONENT)
 
     @staticmethod
     def z(u: float) -> int:
@@ -113,15 +122,6 @@ class ManualControlSink:
         """One neutral message; the runtime repeats it a bounded number of times, then stops
         (the autopilot's pilot input ends)."""
         return [self._manual(MANUAL_NEUTRAL)]
-
-    def send(self, link: Sender, u: float) -> None:
-        """Command u through `link` as the GCS."""
-        link.send_as(self.encode(u), self.source_system, self.source_component)
-
-    def send_release(self, link: Sender) -> None:
-        """Release through `link` as the GCS."""
-        for msg in self.release():
-            link.send_as(msg, self.source_system, self.source_component)
 
 
 Sink = RcOverrideSink | ManualControlSink
