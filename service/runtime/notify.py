@@ -75,12 +75,15 @@ class SystemdNotifier:
         self.sent += 1
         return True
 
+    def _state(self, field: str, status: str | None) -> bool:
+        """A state change (`READY=1`, `STOPPING=1`), with `STATUS=` when one is given."""
+        if status:
+            return self.notify(field, f"STATUS={_single_line(status)}")
+        return self.notify(field)
+
     def ready(self, status: str | None = None) -> bool:
         """Start-up finished (or a reload finished): `READY=1`, optionally with a status."""
-        fields = ["READY=1"]
-        if status:
-            fields.append(f"STATUS={_single_line(status)}")
-        return self.notify(*fields)
+        return self._state("READY=1", status)
 
     def watchdog(self) -> bool:
         """Keep-alive ping `WATCHDOG=1`; send it from the work loop, not from a timer thread."""
@@ -104,10 +107,7 @@ class SystemdNotifier:
 
     def stopping(self, status: str | None = None) -> bool:
         """Orderly shutdown has begun: `STOPPING=1`."""
-        fields = ["STOPPING=1"]
-        if status:
-            fields.append(f"STATUS={_single_line(status)}")
-        return self.notify(*fields)
+        return self._state("STOPPING=1", status)
 
     def reloading(self) -> bool:
         """A reload has begun: `RELOADING=1` with `MONOTONIC_USEC` (systemd ≥ 253 protocol).
