@@ -166,6 +166,19 @@ class Gcs:
         self.conn.close()
 
 
+def stop_rig(sitl: Proc, service: Proc | None, gcs: Gcs,
+             watcher: subprocess.Popen[bytes] | None = None) -> None:
+    """The end of a rig, whatever failed: the watching console, the service, the SITL, the
+    ground station's socket."""
+    if watcher is not None:
+        watcher.kill()
+        watcher.wait(timeout=10)
+    if service is not None:
+        service.stop()
+    sitl.stop()
+    gcs.close()
+
+
 def truth(path: Path) -> list[dict[str, float]]:
     """The SITL truth rows so far (t_s, depth_m, rpm_pct, armed, …) as floats."""
     if not path.exists():

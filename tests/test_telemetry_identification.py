@@ -19,7 +19,15 @@ from typing import Any
 
 import pytest
 from conftest import free_port
-from runtime_harness import ROOT, Gcs, sitl_command, start_service, start_sitl, wait_for
+from runtime_harness import (
+    ROOT,
+    Gcs,
+    sitl_command,
+    start_service,
+    start_sitl,
+    stop_rig,
+    wait_for,
+)
 from test_telemetry import _read_jsonl, _sample
 
 from config.load import with_overrides
@@ -293,10 +301,4 @@ def test_the_running_service_sends_estimates_only_with_the_identifier_on(
         assert service.stop() == 0
         service = None
     finally:
-        if watcher is not None:
-            watcher.kill()
-            watcher.wait(timeout=10)
-        if service is not None:
-            service.stop()
-        sitl.stop()
-        gcs.close()
+        stop_rig(sitl, service, gcs, watcher)

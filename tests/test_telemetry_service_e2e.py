@@ -15,7 +15,15 @@ from pathlib import Path
 
 import pytest
 from conftest import free_port
-from runtime_harness import ROOT, Gcs, sitl_command, start_service, start_sitl, wait_for
+from runtime_harness import (
+    ROOT,
+    Gcs,
+    sitl_command,
+    start_service,
+    start_sitl,
+    stop_rig,
+    wait_for,
+)
 
 
 @pytest.mark.e2e
@@ -62,10 +70,4 @@ def test_console_sees_the_running_service_engage(tmp_path: Path) -> None:
         wait_for(lambda: '"kind":"alive","vehicle":"medusa","data":false' in rec.read_text(),
                  30, what="the watching console to see the vehicle leave")
     finally:
-        if watcher is not None:
-            watcher.kill()
-            watcher.wait(timeout=10)
-        if service is not None:
-            service.stop()
-        sitl.stop()
-        gcs.close()
+        stop_rig(sitl, service, gcs, watcher)

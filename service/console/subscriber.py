@@ -210,26 +210,27 @@ class ConsoleSubscriber:
         self._guarded(sample, self._telemetry)
 
     def _telemetry(self, sample: zenoh.Sample) -> None:
-        got = self._decoded(sample, decode_record)
-        if got is None:
-            return
-        name, record = got
-        self.view.on_telemetry(name, record, time.monotonic())
-        if self._rec:
-            self._rec.write("telemetry", name, record_dict(record))
+        self._take(sample, decode_record, self.view.on_telemetry, "telemetry", record_dict)
 
     def _on_identification(self, sample: zenoh.Sample) -> None:
         """An estimate of the online identifier: into the view and the recording."""
         self._guarded(sample, self._identification)
 
     def _identification(self, sample: zenoh.Sample) -> None:
-        got = self._decoded(sample, decode_identification)
+        self._take(sample, decode_identification, self.view.on_identification,
+                   "identification", identification_dict)
+
+    def _take(self, sample: zenoh.Sample, decode: Callable[[bytes], T],
+              show: Callable[[str, T, float], object], kind: str,
+              as_dict: Callable[[T], dict[str, Any]]) -> None:
+        """Decode one sample strictly, hand it to the view, and record it."""
+        got = self._decoded(sample, decode)
         if got is None:
             return
-        name, m = got
-        self.view.on_identification(name, m, time.monotonic())
+        name, value = got
+        show(name, value, time.monotonic())
         if self._rec:
-            self._rec.write("identification", name, identification_dict(m))
+            self._rec.write(kind, name, as_dict(value))
 
     def _on_event(self, sample: zenoh.Sample) -> None:
         self._guarded(sample, self._event)

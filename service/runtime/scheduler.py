@@ -55,4 +55,4 @@ class Scheduler:
                 slot += math.floor(late / period) * period
             last = now
             self.max_late_s = max(self.max_late_s, late)
-            self.host.tick_once(now, late)
+            self.host.step(now, late)
