@@ -235,7 +235,7 @@ def _console_once(port: int) -> dict[str, Any]:
     once = subprocess.run(
         [sys.executable, "-m", "service", "console", "--connect", f"tcp/127.0.0.1:{port}",
          "--once", "--json", "--wait", "3"], cwd=ROOT, capture_output=True, timeout=60)
-    assert once.returncode == 0, once.stderr
+    assert once.returncode == 0 or b"no vehicle seen" in once.stderr, once.stderr
     found: dict[str, Any] = json.loads(once.stdout)["vehicles"].get(VEHICLE, {})
     return found
 

@@ -309,7 +309,7 @@ def test_fathom_console_with_a_tls_config_file_sees_the_vehicle(pki: Pki,
             [sys.executable, "-m", "service", "console", "--config", str(shore_toml),
              "--connect", ep, "--once", "--json", "--wait", "3"],
             cwd=ROOT, capture_output=True, timeout=120, check=False)
-        assert once.returncode == 0, once.stderr
+        assert once.returncode == 0 or b"no vehicle seen" in once.stderr, once.stderr
         v: dict[str, object] | None = json.loads(once.stdout)["vehicles"].get(VEHICLE)
         return v if v and v.get("records") and v.get("status") and v.get("events") else None
 
@@ -353,7 +353,7 @@ def test_the_documented_one_command_set_up_authenticates_and_clears_the_banner(
             [sys.executable, "-m", "service", "console", *config, "--connect", ep, "--once",
              "--wait", "3"], cwd=ROOT, capture_output=True, text=True, timeout=120,
             check=False)
-        assert once.returncode == 0, once.stderr
+        assert once.returncode == 0 or "no vehicle seen" in once.stderr, once.stderr
         return once.stdout
 
     with _vehicles(vehicle):

@@ -13,6 +13,7 @@ import argparse
 import contextlib
 import curses
 import os
+import re
 import signal
 import sys
 import threading
@@ -33,6 +34,9 @@ from service.console.subscriber import (
 STATUS_PERIOD_S = 5.0
 CLOSE_TIMEOUT_S = 5.0  # the longest Ctrl-C waits for zenoh to close the session
 FRAME_S = 0.25
+ENDPOINT_FORM = "PROTOCOL/ADDRESS[?METADATA][#CONFIG], e.g. tcp/192.168.2.2:7447"
+_ENDPOINT = re.compile(r"[A-Za-z][A-Za-z0-9+.-]*/[^?#]+(\?[^#]*)?(#.*)?")
+_HOST_PORT = ("tcp", "udp", "tls", "quic", "ws")  # the protocols whose address is HOST:PORT
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -68,12 +72,20 @@ def run(args: argparse.Namespace) -> int:
     if args.json and not args.once:
         sys.stderr.write("fathom console: --json needs --once\n")
         return 2
+    bad = _bad_endpoint(args.connect, args.listen)
+    if bad:
+        sys.stderr.write(f"fathom console: {bad}\n")
+        return 2
     settings = load(args.config)
     view = FleetView(window_s=args.window, stale_s=args.stale,
                      warning=session_warning(settings.telemetry, args.mode, args.listen,
                                              args.connect))
+    try:
+        conf = console_config(settings.telemetry, args.mode, args.listen, args.connect)
+    except Exception as exc:  # zenoh refused the config (an endpoint of the config file)
+        sys.stderr.write(f"fathom console: bad zenoh configuration: {_zenoh_reason(exc)}\n")
+        return 2
     rec = Recording(args.record) if args.record else None
-    conf = console_config(settings.telemetry, args.mode, args.listen, args.connect)
     sub = ConsoleSubscriber(view, conf, args.vehicle, rec)
     try:
         sub.open()
@@ -116,6 +128,29 @@ def run(args: argparse.Namespace) -> int:
             os._exit(rc)
 
 
+def _bad_endpoint(connect: list[str] | None, listen: list[str] | None) -> str | None:
+    """What is wrong with the first malformed --connect/--listen endpoint, or None."""
+    for flag, endpoints in (("--connect", connect), ("--listen", listen)):
+        for ep in endpoints or []:
+            if not _ENDPOINT.fullmatch(ep):
+                return f"{flag} {ep!r} is not a zenoh endpoint; expected {ENDPOINT_FORM}"
+            proto, _, rest = ep.partition("/")
+            host, sep, port = re.split(r"[?#]", rest, maxsplit=1)[0].rpartition(":")
+            if proto in _HOST_PORT and not (sep and host and port.isdigit()
+                                            and int(port) <= 65535):
+                return (f"{flag} {ep!r}: {proto} needs HOST:PORT (port 0..65535); "
+                        f"expected {ENDPOINT_FORM}")
+    return None
+
+
+def _zenoh_reason(exc: Exception) -> str:
+    """zenoh's own sentence from its error, without the Rust source locations."""
+    text = str(exc)
+    found = re.search(r'msg: "(.*?)"', text)
+    reason = found.group(1) if found else text.splitlines()[0] if text else type(exc).__name__
+    return re.sub(r" at /\S+\.rs:\d+\.?", "", reason)
+
+
 def _interrupt(signum: int, frame: object) -> None:
     """SIGTERM ends the console like Ctrl-C."""
     raise KeyboardInterrupt
@@ -152,6 +187,10 @@ def _once(sub: ConsoleSubscriber, view: FleetView, args: argparse.Namespace) -> 
     else:
         hist = {n: view.history(n) for n in view.names()}
         print(plain(snapshot_lines(snap, hist, 100, 4, args.window)))
+    if not view.names():  # the (empty) snapshot is printed all the same, for scripts
+        sys.stdout.flush()
+        sys.stderr.write(f"fathom console: no vehicle seen in {args.wait:g} s\n")
+        return 1
     return 0
 
 

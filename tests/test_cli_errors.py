@@ -1,0 +1,59 @@
+"""Errors a user meets at the command line (issue #15): each is one line on stderr, the right
+exit code (1 runtime failure, 2 usage or configuration error) and no traceback. The CLIs run
+as real processes, as a user starts them."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def fathom(*argv: str, cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:
+    """`python3 -m service ARGV…`, finished."""
+    return subprocess.run([sys.executable, "-m", "service", *argv], cwd=cwd,
+                          capture_output=True, text=True, timeout=120, check=False)
+
+
+def one_line(done: subprocess.CompletedProcess[str], code: int, *words: str) -> str:
+    """The run exited `code` with exactly one line on stderr, no traceback, naming `words`."""
+    lines = done.stderr.splitlines()
+    assert done.returncode == code, (done.returncode, done.stderr)
+    assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    return lines[0]
+
+
+@pytest.mark.parametrize("flag,endpoint", [
+    ("--connect", "notanendpoint"), ("--connect", "tcp/127.0.0.1:notaport"),
+    ("--listen", "udp/nohostport")])
+def test_console_refuses_a_malformed_endpoint_before_opening_zenoh(flag: str,
+                                                                   endpoint: str) -> None:
+    line = one_line(fathom("console", flag, endpoint, "--once", "--wait", "0"), 2,
+                    flag, endpoint)
+    assert "tcp/192.168.2.2:7447" in line  # what a valid one looks like
+
+
+def test_console_says_zenohs_reason_for_a_bad_endpoint_in_the_config(tmp_path: Path) -> None:
+    cfg = tmp_path / "shore.toml"
+    cfg.write_text('[telemetry]\nconnect = ["bad"]\n', encoding="utf-8")
+    line = one_line(fathom("console", "--config", str(cfg), "--once", "--wait", "0"), 2,
+                    "bad zenoh configuration", "<protocol>/<address>")
+    assert ".rs:" not in line
+
+
+def test_console_once_that_saw_no_vehicle_fails() -> None:
+    # a private listener no vehicle knows of: nothing can be heard in 0.5 s
+    done = fathom("console", "--listen", "tcp/127.0.0.1:0", "--once", "--json",
+                  "--wait", "0.5")
+    assert done.returncode == 1, done.stderr
+    lines = [ln for ln in done.stderr.splitlines() if not ln.startswith(
+        "fathom console: listening on")]
+    assert lines == ["fathom console: no vehicle seen in 0.5 s"], done.stderr
+    assert json.loads(done.stdout)["vehicles"] == {}  # the snapshot is printed all the same
