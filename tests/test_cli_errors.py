@@ -57,3 +57,21 @@ def test_console_once_that_saw_no_vehicle_fails() -> None:
         "fathom console: listening on")]
     assert lines == ["fathom console: no vehicle seen in 0.5 s"], done.stderr
     assert json.loads(done.stdout)["vehicles"] == {}  # the snapshot is printed all the same
+
+
+@pytest.mark.parametrize("url", ["badurl", "udpout:127.0.0.1:0", "tcp:127.0.0.1:99999"])
+def test_gcs_refuses_a_malformed_url(url: str) -> None:
+    line = one_line(fathom("gcs", "--url", url, "status"), 2, url, "udpin:HOST:PORT")
+    assert "Mav" not in line and "mavsdk" not in line.lower()
+
+
+def test_gcs_says_when_its_link_cannot_open() -> None:
+    # 192.0.2.1 (TEST-NET-1) is no address of this machine: the bind fails at once
+    one_line(fathom("gcs", "--url", "udpin:192.0.2.1:14550", "--timeout", "1", "status"), 1,
+             "cannot open udpin:192.0.2.1:14550")
+
+
+def test_gcs_profile_upload_of_a_missing_file_is_a_usage_error(tmp_path: Path) -> None:
+    missing = tmp_path / "nope.csv"
+    one_line(fathom("gcs", "--timeout", "1", "profile", "upload", str(missing)), 2,
+             str(missing))

@@ -14,6 +14,7 @@ import argparse
 import asyncio
 import sys
 
+from config.schema import ConfigError
 from protocol.mavlink.commands import MANOEUVRE_DEFAULTS
 from protocol.mavlink.dialect import (
     MAV_CMD_COMPONENT_ARM_DISARM,
@@ -26,6 +27,7 @@ from protocol.mavlink.dialect import (
     MAV_FRAME_LOCAL_NED,
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
 )
+from protocol.mavlink.url import parse_url
 from service.gcs.client import (
     MISSION_RESULT_NAMES,
     MISSION_STATES,
@@ -223,6 +225,11 @@ def run(args: argparse.Namespace) -> int:
     from protocol.mavlink.signing import load_key
 
     key = load_key(args.signing_key_file) if args.signing_key_file else None
+    try:
+        parse_url(args.url)  # before anything opens: a bad --url is a usage error
+    except ValueError as exc:
+        sys.stderr.write(f"fathom gcs: --url: {exc}\n")
+        return 2
     if args.backend == "mavsdk":
         sys.stderr.write("fathom gcs: --backend mavsdk: MAVSDK is no longer a backend (every "
                          "action uses the one client, which also signs); use auto\n")
@@ -242,7 +249,10 @@ def run(args: argparse.Namespace) -> int:
             "--signing-key-file)"
         sys.stderr.write(f"fathom gcs: {exc}{hint}\n")
         return 1
-    except ValueError as exc:  # a bad --url
+    except OSError as exc:  # the link would not open: no such address or device here
+        sys.stderr.write(f"fathom gcs: cannot open {args.url}: {exc.strerror or exc}\n")
+        return 1
+    except ConfigError as exc:  # a profile file that cannot be read or is malformed
         sys.stderr.write(f"fathom gcs: {exc}\n")
         return 2
 
