@@ -108,8 +108,19 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the `fathom` console script."""
+    """Entry point of the `fathom` console script. Ctrl-C at any point before the command
+    takes SIGINT over (the subcommand's imports included) is one line and exit 130."""
     args_list = list(sys.argv[1:] if argv is None else argv)
+    try:
+        return _dispatch(args_list)
+    except KeyboardInterrupt:
+        command = next((a for a in args_list if a in COMMANDS), None)
+        sys.stderr.write(f"fathom{' ' + command if command else ''}: interrupted\n")
+        return 130
+
+
+def _dispatch(args_list: list[str]) -> int:
+    """Parse, import the subcommand's module, run it."""
     command = next((a for a in args_list if not a.startswith("-")), None)
     if command not in COMMANDS:
         command = None
@@ -124,8 +135,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         sys.stderr.write(f"fathom {args.command}: config error: {exc}\n")
         return 2
-    except KeyboardInterrupt:
-        return 130
 
 
 if __name__ == "__main__":
