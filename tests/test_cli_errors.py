@@ -75,3 +75,29 @@ def test_gcs_profile_upload_of_a_missing_file_is_a_usage_error(tmp_path: Path) -
     missing = tmp_path / "nope.csv"
     one_line(fathom("gcs", "--timeout", "1", "profile", "upload", str(missing)), 2,
              str(missing))
+
+
+@pytest.mark.parametrize("argv", [
+    ["identify", "{tmp}/LOG.tlog"], ["replay", "{tmp}/LOG.ticks.csv"],
+    ["replay", "{tmp}/LOG.tlog"], ["sim", "--scenario-file", "{tmp}/LOG.toml"],
+    ["identify", "{tmp}"]])
+def test_a_missing_input_file_is_a_usage_error(argv: list[str], tmp_path: Path) -> None:
+    args = [a.format(tmp=tmp_path) for a in argv]
+    one_line(fathom(*args), 2, f"fathom {argv[0]}: ", args[-1])
+
+
+@pytest.mark.parametrize("argv", [
+    ["sim", "quick-steps", "--plot", "{out}.png"], ["sim", "quick-steps", "--json", "{out}.json"],
+    ["sim", "quick-steps", "--csv", "{out}.csv"], ["gains", "--json", "{out}.json"],
+    ["gains", "--write", "{out}.toml"], ["identify", "{log}", "--plot", "{out}.png"],
+    ["identify", "{log}", "--write-config", "{out}.toml"],
+    ["replay", "{log}", "--json", "{out}.json"],
+    ["demo", "--plot", "{out}.png", "--out", "{tmp}/demo"]])
+def test_an_output_into_a_missing_folder_is_refused_not_created(argv: list[str],
+                                                                tmp_path: Path) -> None:
+    log = tmp_path / "flight.ticks.csv"
+    log.write_text("time_s\n", encoding="utf-8")  # exists: refused before it is read
+    out = tmp_path / "no" / "such" / "out"
+    args = [a.format(out=out, log=log, tmp=tmp_path) for a in argv]
+    one_line(fathom(*args), 2, f"fathom {argv[0]}: ", f"no folder {out.parent}")
+    assert not (tmp_path / "no").exists() and not (tmp_path / "demo").exists()

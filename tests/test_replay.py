@@ -96,7 +96,7 @@ def test_replay_refuses_a_file_that_is_not_a_tick_log(tmp_path: Path) -> None:
     bad.write_text("time_s,depth_m,rpm_pct\n0,1,0\n0.1,1,0\n")
     with pytest.raises(ReplayError, match="not a tick log"):
         read_ticks([bad])
-    assert main(["replay", str(tmp_path / "none.tlog")]) == 1
+    assert main(["replay", str(tmp_path / "none.tlog")]) == 2  # a missing input: usage
 
 
 def test_identify_reads_the_tick_log_of_a_flight(flight: Path) -> None:

@@ -97,7 +97,8 @@ def test_montecarlo_is_reproducible_and_pool_equals_serial() -> None:
     assert drawn.plant.alpha_scale == a.runs[0].draw.alpha
 
 
-def test_an_unwritable_output_is_one_line_and_exit_1(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["sim", "step", "--duration", "5", "--json", "/proc/nope/run.json"]) == 1
+def test_an_output_into_a_missing_folder_is_one_line_and_exit_2(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim", "step", "--duration", "5", "--json", "/proc/nope/run.json"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("fathom sim: ") and "\n" not in err

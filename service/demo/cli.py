@@ -17,6 +17,7 @@ from service.demo.flight import fly
 from service.demo.summary import add_truth, rows_of, summarize
 from service.offline.plots import plot_flight
 from service.offline.replay import ReplayError, read_ticks
+from service.paths import first_problem
 
 DEFAULT_DURATION_S = 90.0
 
@@ -41,6 +42,10 @@ def run(args: argparse.Namespace) -> int:
     """`fathom demo`: fly, summarize, plot."""
     if not (math.isfinite(args.duration) and 20.0 <= args.duration <= 3600.0):
         raise ConfigError(f"--duration: got {args.duration!r}; expected 20..3600 s")
+    why = first_problem(outputs=(args.plot,))  # the --out folder is the demo's: made below
+    if why:
+        sys.stderr.write(f"fathom demo: {why}\n")
+        return 2
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     for old in (out / "recordings").glob("*"):

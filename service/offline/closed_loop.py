@@ -50,7 +50,6 @@ class Trace:
     def write_csv(self, path: str | Path) -> Path:
         """Write the trace as CSV (header = COLUMNS)."""
         p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
         with p.open("w", newline="", encoding="utf-8") as fh:
             w = csv.writer(fh)
             w.writerow(COLUMNS)

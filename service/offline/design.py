@@ -24,6 +24,7 @@ import numpy.typing as npt
 from config.load import load, update_file
 from config.settings import CONTROLLERS, LqrWeights, PreciseGains, Settings
 from config.vehicle import HeaveModel
+from service.paths import first_problem
 
 Matrix = npt.NDArray[np.float64]
 
@@ -151,6 +152,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Print the designs; optionally write them."""
     settings = load(args.config)
+    why = first_problem(outputs=(args.json, args.write))
+    if why:
+        sys.stderr.write(f"fathom gains: {why}\n")
+        return 2
     names = CONTROLLERS if args.controller == "all" else (args.controller,)
     designs = [design(settings, n) for n in names]
     sys.stdout.write("\n\n".join(render(d) for d in designs) + "\n")

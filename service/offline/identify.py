@@ -25,6 +25,7 @@ from service.core.ident.regression import PARAMS, SYMBOLS, Fit, model_of
 from service.offline.logs import THRUST_SOURCES, LogError, TlogOptions, read_log
 from service.offline.plots import plot_identification
 from service.offline.trial import Identification, Options, identify_trial
+from service.paths import first_problem
 
 UNITS = ("1/s", "1/m", "1/kg", "m/s²")
 # the manoeuvre's defaults are the wire's (MAV_CMD_USER_1 with zeros flies the same run)
@@ -193,6 +194,10 @@ def write_model(path: str, model: HeaveModel) -> None:
 def run(args: argparse.Namespace) -> int:
     """Entry point of `fathom identify`."""
     settings = load(args.config)
+    why = first_problem(args.log, (args.json, args.plot, args.write_config))
+    if why:  # before any manoeuvre flies: a usage error
+        sys.stderr.write(f"fathom identify: {why}\n")
+        return 2
     log: list[str] = list(args.log)
     surface_hpa = args.surface_hpa
     if args.manoeuvre:

@@ -39,10 +39,10 @@ def _pyplot() -> Any:
 
 
 def _save(fig: Any, path: str | Path, dpi: int = DPI) -> Path:
-    """Lay out, write the PNG (creating its folder) and free the figure."""
+    """Lay out, write the PNG (into a folder that exists: the commands check theirs) and
+    free the figure."""
     fig.tight_layout()
     out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=dpi)
     _pyplot().close(fig)
     return out

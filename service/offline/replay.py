@@ -32,6 +32,7 @@ from config.settings import Settings
 from config.types import Measurement, Mode, Setpoint
 from service.core.tick import ControlCore, TickInputs
 from service.offline.plots import plot_replay
+from service.paths import first_problem
 
 Vector = npt.NDArray[np.float64]
 
@@ -283,6 +284,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Entry point of `fathom replay`."""
     settings = load(args.config)
+    try:
+        why = first_problem(args.logs, (args.json, args.plot)) \
+            or first_problem(tick_log_for(Path(p)) for p in args.logs)
+    except ReplayError as exc:  # not a recording, or a .tlog without its tick CSV
+        why = str(exc)
+    if why:
+        sys.stderr.write(f"fathom replay: {why}\n")
+        return 2
     try:
         rows = read_ticks([Path(p) for p in args.logs])
     except (ReplayError, OSError) as exc:

@@ -17,6 +17,7 @@ from pathlib import Path
 from config.load import load
 from config.schema import ConfigError
 from service.offline import closed_loop, hazards, metrics, montecarlo, plots
+from service.paths import first_problem
 from sim import scenarios
 
 TABLE_KEYS = ("rms_error_m", "max_abs_error_m", "overshoot_m", "overshoot_pct",
@@ -106,10 +107,8 @@ def table(docs: list[dict[str, object]]) -> str:
 
 
 def _write_json(path: str, doc: object) -> None:
-    """Write a JSON document, creating its folder."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+    """Write a JSON document (its folder was checked by `run`)."""
+    Path(path).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
 
 
 def _list() -> int:
@@ -209,7 +208,12 @@ def _hazards(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Entry point of `fathom sim`; a file that cannot be written is one line, exit 1."""
+    """Entry point of `fathom sim`; a missing input or an output into a missing folder is one
+    line, exit 2; a file that then cannot be written is one line, exit 1."""
+    why = first_problem((args.scenario_file,), (args.json, args.csv, args.plot))
+    if why:
+        sys.stderr.write(f"fathom sim: {why}\n")
+        return 2
     try:
         return _run(args)
     except OSError as exc:
