@@ -1,5 +1,6 @@
 """What `fathom run` and `fathom sitl` say to the user who meets an error (issue #15): Ctrl-C
-in the first second is one line and exit 130, never a traceback from inside the imports."""
+in the first second is one line and exit 130, never a traceback from inside the imports; a
+`fathom run` whose autopilot is not listening says so, and says when it connects."""
 
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ import threading
 from pathlib import Path
 
 import pytest
+from conftest import free_port, wait_for
+from runtime_harness import start_service, start_sitl
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -51,3 +54,25 @@ def test_ctrl_c_during_the_imports_is_one_line_and_130(command: str, trigger: st
     assert not any("Traceback" in line for line in lines), "\n".join(said)
     assert said == [f"fathom {command}: interrupted"], said
     assert code == 130
+
+
+def test_run_says_the_autopilot_is_not_connected_then_connected(tmp_path: Path) -> None:
+    """`fathom run` against a closed loopback port says `autopilot tcp:…: not connected,
+    retrying` (not silence after the rate request); once a SITL listens on that port it
+    says `autopilot tcp:…: connected`."""
+    port = free_port("tcp")  # nothing listens there
+    url = f"tcp:127.0.0.1:{port}"
+    service = start_service(tmp_path, port, free_port("udp"), tmp_path / "state")
+    sitl = None
+    try:
+        wait_for(lambda: f"autopilot {url}: not connected, retrying" in service.text(), 30,
+                 what="the service to say the autopilot is not connected")
+        assert "Traceback" not in service.text()
+        sitl, _, _ = start_sitl(tmp_path, port=port)
+        wait_for(lambda: f"autopilot {url}: connected" in service.text(), 30,
+                 what="the service to say the autopilot is connected")
+    finally:
+        if sitl is not None:
+            sitl.stop()
+        assert service.stop() == 0
+    assert "Traceback" not in service.text()

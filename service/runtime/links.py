@@ -1,11 +1,23 @@
 """The two MAVLink links of `fathom run`: the autopilot's and the ground station's (signed
 when configured), opened with component 191's identity; a listening link says the address it
-bound, so a port 0 in the config (tests) is told as the port it got, as `fathom sitl` does."""
+bound, so a port 0 in the config (tests) is told as the port it got, as `fathom sitl` does.
+While the autopilot link has no peer (a `tcp:` autopilot not listening, a `udpin:` one not
+heard yet) the service says so, at once and then every 10 s backing off to 60 s, and says
+when it is connected again (`watch_autopilot`)."""
 
 from __future__ import annotations
 
+import asyncio
+import logging
+
 from protocol.mavlink.link import Link, open_link
 from service.runtime.host import Host
+
+log = logging.getLogger("fathom.runtime")
+
+CONNECT_GRACE_S = 1.0  # a link that connects within this is not reported as not connected
+NOT_CONNECTED_FIRST_S = 10.0  # "not connected" again after this, doubling ...
+NOT_CONNECTED_MAX_S = 60.0  # ... up to this
 
 
 def bound(link: Link, url: str) -> str:
@@ -29,4 +41,38 @@ async def open_links(host: Host) -> tuple[Link, Link]:
                           allow_unsigned=guard.allow_unsigned if guard else None)
     if guard is not None:
         guard.attach_link(gcs)
+    url = bound(autopilot, m.autopilot_url)
+    host.spawn("autopilot link", lambda: watch_autopilot(autopilot, url))
     return autopilot, gcs
+
+
+async def watch_autopilot(link: Link, url: str) -> None:
+    """Say `autopilot URL: not connected, retrying` while the link has no peer (after
+    `CONNECT_GRACE_S`, then every `NOT_CONNECTED_FIRST_S` doubling to `NOT_CONNECTED_MAX_S`)
+    and `autopilot URL: connected` when it gets one after that."""
+    loop = asyncio.get_running_loop()
+    await link.wait_connected(CONNECT_GRACE_S)
+    said_down = False
+    period = NOT_CONNECTED_FIRST_S
+    next_say = loop.time()
+    while True:  # a supervised task: it ends only when cancelled at stop
+        if link.closed:
+            await asyncio.sleep(1.0)
+        elif link.connected:
+            if said_down:
+                log.info("autopilot %s: connected", url,
+                         extra={"event": "autopilot_connected", "fields": {}})
+            said_down = False
+            period = NOT_CONNECTED_FIRST_S
+            while link.connected:
+                await asyncio.sleep(0.5)
+            next_say = loop.time() + CONNECT_GRACE_S
+        elif loop.time() >= next_say:
+            log.warning("autopilot %s: not connected, retrying", url,
+                        extra={"event": "autopilot_not_connected",
+                               "fields": {"next_s": period}})
+            said_down = True
+            next_say = loop.time() + period
+            period = min(period * 2.0, NOT_CONNECTED_MAX_S)
+        else:
+            await link.wait_connected(min(max(next_say - loop.time(), 0.1), 1.0))
