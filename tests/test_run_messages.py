@@ -4,6 +4,7 @@ in the first second is one line and exit 130, never a traceback from inside the 
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -76,3 +77,46 @@ def test_run_says_the_autopilot_is_not_connected_then_connected(tmp_path: Path) 
             sitl.stop()
         assert service.stop() == 0
     assert "Traceback" not in service.text()
+
+
+def _demo(tmp: Path, *args: str, env: dict[str, str] | None = None
+          ) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "service", "demo", "--out", str(tmp / "d"),
+                           "--quiet", "--no-telemetry", *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120, env=env)
+
+
+def test_demo_with_a_bad_config_is_one_line_and_2_before_starting_anything(
+        tmp_path: Path) -> None:
+    """`fathom demo --config typo.toml` names the field and what it allows, exit 2, at once:
+    no SITL or service is started (no sitl.log)."""
+    typo = tmp_path / "typo.toml"
+    typo.write_text("[mavlink]\ntick_hz = -3\n")
+    done = _demo(tmp_path, "--config", str(typo))
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2, done.stderr
+    assert len(lines) == 1 and lines[0].startswith("fathom demo: config error: "), lines
+    assert "tick_hz" in lines[0]
+    assert "Traceback" not in done.stderr + done.stdout
+    assert not (tmp_path / "d" / "sitl.log").exists()
+
+
+def test_demo_says_the_line_a_child_died_with(tmp_path: Path) -> None:
+    """A child that dies at start (here `fathom sitl`, made to fail by a sitecustomize on
+    its PYTHONPATH) ends the demo at once, exit 1, with the child's own error line."""
+    hook = tmp_path / "hook"
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text(
+        "import os, sys\n"
+        "if sys.argv[1:2] == ['sitl']:\n"
+        "    sys.stderr.write('fathom sitl: error: injected failure\\n')\n"
+        "    sys.stderr.flush()\n"
+        "    os._exit(1)\n")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(hook), str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]))
+    done = _demo(tmp_path, env=env)
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 1, done.stderr
+    assert len(lines) == 1, lines
+    assert "fathom sitl exited with 1: fathom sitl: error: injected failure" in lines[0]
+    assert "Traceback" not in done.stderr + done.stdout

@@ -12,6 +12,7 @@ import math
 import sys
 from pathlib import Path
 
+from config.load import load
 from config.schema import ConfigError
 from service.demo.flight import fly
 from service.demo.summary import add_truth, rows_of, summarize
@@ -42,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
     """`fathom demo`: fly, summarize, plot."""
     if not (math.isfinite(args.duration) and 20.0 <= args.duration <= 3600.0):
         raise ConfigError(f"--duration: got {args.duration!r}; expected 20..3600 s")
+    load(args.config)  # a bad config is one line and exit 2 before anything starts
     why = first_problem(outputs=(args.plot,))  # the --out folder is the demo's: made below
     if why:
         sys.stderr.write(f"fathom demo: {why}\n")

@@ -80,16 +80,34 @@ async def _start(args: list[str], log: Path) -> asyncio.subprocess.Process:
         fh.close()
 
 
-async def _wait_text(path: Path, pattern: str, timeout: float) -> re.Match[str]:
-    """The first match of `pattern` in a process's log, waited for."""
+def last_error(log: Path) -> str:
+    """A child's reason from its log: its last line that says error (else its last line)."""
+    lines = [line.strip() for line in log.read_text(errors="replace").splitlines()
+             if line.strip()] if log.exists() else []
+    errors = [line for line in lines if re.search(r"error|exception", line, re.IGNORECASE)]
+    return (errors or lines or ["(nothing in its log)"])[-1]
+
+
+def died(proc: asyncio.subprocess.Process, name: str, log: Path) -> RuntimeError:
+    """The error for a child that exited: its code and its last error line."""
+    return RuntimeError(f"{name} exited with {proc.returncode}: {last_error(log)} "
+                        f"(see {log})")
+
+
+async def _wait_text(path: Path, pattern: str, timeout: float,
+                     proc: asyncio.subprocess.Process, name: str) -> re.Match[str]:
+    """The first match of `pattern` in a process's log, waited for (until `proc` exits)."""
     loop = asyncio.get_running_loop()
     deadline = loop.time() + timeout
     while loop.time() < deadline:
         m = re.search(pattern, path.read_text(errors="replace")) if path.exists() else None
         if m:
             return m
+        if proc.returncode is not None:
+            raise died(proc, name, path)
         await asyncio.sleep(0.1)
-    raise RuntimeError(f"{path.name}: nothing matching {pattern!r} after {timeout:g} s")
+    raise RuntimeError(f"{name}: nothing matching {pattern!r} after {timeout:g} s; "
+                       f"last: {last_error(path)} (see {path})")
 
 
 async def _stop(proc: asyncio.subprocess.Process | None, timeout: float = 10.0) -> int | None:
@@ -162,7 +180,7 @@ async def fly(args: argparse.Namespace, out: Path) -> Flown:
                                  "--truth-file", str(out / "sitl-truth.csv")],
                                 out / "sitl.log")
             m = await _wait_text(out / "sitl.log", r"ready on tcpin:127\.0\.0\.1:(\d+)",
-                                 START_TIMEOUT_S)
+                                 START_TIMEOUT_S, sitl, "fathom sitl")
             port = int(m.group(1))
             (out / "sitl-start").write_text(f"{time.time():.3f}\n")  # SITL t = 0, ±0.1 s
             # the ground station (it heartbeats: without that the service rightly reports
@@ -197,9 +215,14 @@ async def fly(args: argparse.Namespace, out: Path) -> Flown:
             loop = asyncio.get_running_loop()
             deadline = loop.time() + START_TIMEOUT_S
             while not any(t.startswith("ready") for t in gcs.snapshot.texts):
-                if loop.time() > deadline or svc.returncode is not None:
-                    raise RuntimeError("the service did not come up; see "
-                                       f"{out / 'service.log'}")
+                if svc.returncode is not None:
+                    raise died(svc, "fathom run", out / "service.log")
+                if sitl.returncode is not None:
+                    raise died(sitl, "fathom sitl", out / "sitl.log")
+                if loop.time() > deadline:
+                    raise RuntimeError("the service did not come up; last: "
+                                       f"{last_error(out / 'service.log')} "
+                                       f"(see {out / 'service.log'})")
                 await asyncio.sleep(0.1)
             print(f"fathom demo: SITL on tcp:127.0.0.1:{port}, service up; "
                   f"flying {duration:g} s")
@@ -221,6 +244,10 @@ async def fly(args: argparse.Namespace, out: Path) -> Flown:
             next_line = 0.0
             next_view = CONSOLE_PERIOD_S / 2
             while (t := loop.time() - t_start) < duration:
+                for proc, name, log in ((svc, "fathom run", out / "service.log"),
+                                        (sitl, "fathom sitl", out / "sitl.log")):
+                    if proc.returncode is not None:
+                        raise died(proc, name, log)
                 if plan and t >= plan[0][0] * duration:
                     _, frame, value = plan.pop(0)
                     r = await command(gcs, MAV_CMD_DO_CHANGE_ALTITUDE, value,
