@@ -92,6 +92,7 @@ def test_a_missing_input_file_is_a_usage_error(argv: list[str], tmp_path: Path) 
     ["gains", "--write", "{out}.toml"], ["identify", "{log}", "--plot", "{out}.png"],
     ["identify", "{log}", "--write-config", "{out}.toml"],
     ["replay", "{log}", "--json", "{out}.json"],
+    ["identify", "{out}.tlog", "--manoeuvre", "udpin:127.0.0.1:9"],  # the log it would write
     ["demo", "--plot", "{out}.png", "--out", "{tmp}/demo"]])
 def test_an_output_into_a_missing_folder_is_refused_not_created(argv: list[str],
                                                                 tmp_path: Path) -> None:

@@ -194,7 +194,10 @@ def write_model(path: str, model: HeaveModel) -> None:
 def run(args: argparse.Namespace) -> int:
     """Entry point of `fathom identify`."""
     settings = load(args.config)
-    why = first_problem(args.log, (args.json, args.plot, args.write_config))
+    outputs = (args.json, args.plot, args.write_config)
+    # with --manoeuvre, LOG is the flight log the manoeuvre writes: an output, not an input
+    why = first_problem((), (*args.log, *outputs)) if args.manoeuvre else \
+        first_problem(args.log, outputs)
     if why:  # before any manoeuvre flies: a usage error
         sys.stderr.write(f"fathom identify: {why}\n")
         return 2
