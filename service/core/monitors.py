@@ -93,8 +93,8 @@ def _altimeter_frozen(settings: Settings, state: CoreState, now: float, h: float
     `frozen_travel_m`: a stuck sounder, whose readings would drag the floor along with
     the vehicle (a floor that follows the vehicle down is a dive into the real one)."""
     w = state.monitors.altimeter
-    est = state.observer.estimate()
-    z = est.z if est is not None else None
+    heave = _heave(state)
+    z = heave[0] if heave is not None else None
     if h != w.last_value or z is None or w.changed_z is None:
         w.last_value, w.changed_z = h, z
         if w.frozen:
@@ -107,15 +107,22 @@ def _altimeter_frozen(settings: Settings, state: CoreState, now: float, h: float
     return w.frozen
 
 
+def _heave(state: CoreState) -> tuple[float, float, float] | None:
+    """(ẑ, ŵ, δ̂) straight from the depth filter (None before its first sample): what the
+    per-sample watches need, without building a whole Estimate for each reading."""
+    depth = state.observer.depth
+    return depth.state() if depth.initialised else None
+
+
 def _watch_depth(settings: Settings, state: CoreState, t: float, z: float) -> None:
     """Note a plausible depth reading: its time, and a restart of the frozen watch on change."""
     w = state.monitors.depth
     w.last_t = t if w.last_t is None else max(w.last_t, t)
     if w.last_value is None or z != w.last_value:
         w.last_value, w.changed_t, w.thrust_acted = z, t, False
-        est = state.observer.estimate()
-        w.model_w, w.model_travel = (est.w if est is not None else 0.0), 0.0
-        w.delta0 = est.delta if est is not None else settings.vehicle.model.delta
+        heave = _heave(state)
+        w.model_w, w.model_travel = (heave[1] if heave is not None else 0.0), 0.0
+        w.delta0 = heave[2] if heave is not None else settings.vehicle.model.delta
 
 
 def depth_frozen(settings: Settings, state: CoreState, now: float, dt: float) -> bool:

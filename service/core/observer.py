@@ -119,6 +119,20 @@ class FloorJump:
     floors: list[float] = field(default_factory=list)  # floor depths they put, newest last
     confirmed: bool = False
 
+    def add(self, value: float, keep: int) -> None:
+        """One more disagreeing reading; only the newest `keep` are remembered."""
+        self.floors.append(value)
+        del self.floors[:-keep]
+
+    def limit(self, rate: float, t: float) -> float:
+        """The deepest the floor may be believed at filter time t: `rate` from the start."""
+        return self.base + rate * (t - self.since)
+
+    @staticmethod
+    def median(values: list[float]) -> float:
+        """The middle value (the upper one of an even count)."""
+        return sorted(values)[len(values) // 2]
+
 
 @dataclass
 class GateStats:
@@ -274,8 +288,7 @@ class HeaveObserver:
         j = self.jump
         if j is None or j.deeper != deeper:
             j = self.jump = FloorJump(self._t(), believed, deeper)
-        j.floors.append(value)
-        del j.floors[:-self.settings.max_rejects]
+        j.add(value, self.settings.max_rejects)
         return j
 
     def _jump_agrees(self, j: FloorJump) -> bool:
@@ -304,7 +317,7 @@ class HeaveObserver:
         if self._gated_update(h_meas, h, r, self.secondary):
             j = self.jump
             if j is not None and j.deeper:  # the gate widened while coasting: still the limit
-                cap = j.base + self.settings.floor_max_rate_mps * (self._t() - j.since)
+                cap = j.limit(self.settings.floor_max_rate_mps, self._t())
                 if float(self.kf.x[3, 0]) > cap:
                     self.kf.x[3, 0] = cap
                     return True
@@ -321,19 +334,18 @@ class HeaveObserver:
         believed = float(self.kf.x[3, 0])
         j = self.jump
         if j is not None and j.confirmed and j.deeper and floor > believed:
-            j.floors.append(floor)
-            del j.floors[:-s.max_rejects]
+            j.add(floor, s.max_rejects)
         else:
             j = self._track_jump(floor, believed)
             if not self._jump_agrees(j) or (j.deeper
                                              and self._t() - j.since < s.floor_confirm_s):
                 return
-        target = sorted(j.floors[-3:])[len(j.floors[-3:]) // 2]  # median of the newest
+        target = j.median(j.floors[-3:])
         if j.deeper:
-            target = min(target, j.base + s.floor_max_rate_mps * (self._t() - j.since))
+            target = min(target, j.limit(s.floor_max_rate_mps, self._t()))
         if not j.confirmed:
             self.floor_resets += 1
-            self.last_jump_m = sorted(j.floors)[len(j.floors) // 2] - j.base
+            self.last_jump_m = j.median(j.floors) - j.base
         j.confirmed = True
         self._restart_floor(target)
         if not j.deeper or target >= j.floors[-1] - s.gate_sigma * s.altitude_noise_m:

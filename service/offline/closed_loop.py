@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -57,6 +59,29 @@ class Trace:
             for row in zip(*cols, strict=True):
                 w.writerow([f"{v:.6g}" if math.isfinite(v) else "" for v in row])
         return p
+
+
+class Clocked(Protocol):
+    """A sensor that says when it next has something to do (sim.world's sensors)."""
+
+    def next_event_t(self) -> float | None:
+        """When this sensor next samples or delivers; None: now."""
+
+
+def advance_world(plant: Plant, sensors: Sequence[Clocked], now: float,
+                  rpm: float) -> Iterator[float]:
+    """Step the plant to `now` under `rpm`, stopping at every sensor event on the way; yields
+    each instant (the last one is `now`) for the caller to sample its sensors at."""
+    while True:
+        due = [e for e in (x.next_event_t() for x in sensors) if e is not None]
+        te = min(due) if due else now
+        if te > now + 1e-9:
+            te = now
+        if te > plant.t + 1e-12:
+            plant.step(te - plant.t, rpm)
+        yield te
+        if te >= now - 1e-9:
+            return
 
 
 def settings_for(scenario: Scenario, base: Settings) -> Settings:
@@ -122,17 +147,8 @@ def run(scenario: Scenario, controller: str | None = None, settings: Settings | 
     sensors = [x for x in (depth_cell, imu, sounder) if x is not None]
     for k in range(n):
         now = k * dt
-        # advance the world to `now`, stopping at every sensor event on the way
-        while True:
-            due = [e for e in (x.next_event_t() for x in sensors) if e is not None]
-            te = min(due) if due else now
-            if te > now + 1e-9:
-                te = now
-            if te > plant.t + 1e-12:
-                plant.step(te - plant.t, rpm)
+        for te in advance_world(plant, sensors, now, rpm):
             sample(te)
-            if te >= now - 1e-9:
-                break
         # the operator: reference points become setpoints, "off" disengages
         while next_point < len(points) and points[next_point][0] <= now + 1e-9:
             wanted = points[next_point][1]

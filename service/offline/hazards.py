@@ -35,6 +35,7 @@ import numpy as np
 from config.settings import Settings
 from config.types import AutopilotView, Frame, Measurement, Mode, Reason, Setpoint
 from service.core.tick import ControlCore, TickInputs
+from service.offline.closed_loop import advance_world
 from sim.world import Altimeter, DepthSensor, Disturbance, Plant, SeaFloor
 
 EPISODE_S = 60.0  # default episode length (s)
@@ -338,29 +339,17 @@ def run_episode(ep: Episode, settings: Settings) -> Outcome:
 
     for k in range(n):
         now = k * dt
-        while True:  # advance the world to `now`, sampling on the way
-            due = [e for e in (depth_cell.next_event_t(), sounder.next_event_t())
-                   if e is not None]
-            te = min(due) if due else now
-            te = min(te, now)
-            if te > plant.t + 1e-12:
-                plant.step(te - plant.t, rpm)
-            if not faults.link_down(te):
-                y = depth_cell.sample(te, plant, rng)
-                if y is not None:
-                    y2 = faults.depth(te, y)
-                    if y2 is not None:
-                        pending.append(Measurement(te, "depth", y2, math.isfinite(y2)))
-                h = sounder.sample(te, plant, rng)
-                if h is not None:
-                    h2 = faults.altitude(te, h)
-                    if h2 is not None:
-                        pending.append(Measurement(te, "altitude", h2, math.isfinite(h2)))
-            else:
-                depth_cell.sample(te, plant, rng)
-                sounder.sample(te, plant, rng)
-            if te >= now - 1e-9:
-                break
+        for te in advance_world(plant, (depth_cell, sounder), now, rpm):
+            y = depth_cell.sample(te, plant, rng)
+            h = sounder.sample(te, plant, rng)
+            if faults.link_down(te):
+                continue  # sensed, but nothing reaches Fathom
+            y2 = None if y is None else faults.depth(te, y)
+            if y2 is not None:
+                pending.append(Measurement(te, "depth", y2, math.isfinite(y2)))
+            h2 = None if h is None else faults.altitude(te, h)
+            if h2 is not None:
+                pending.append(Measurement(te, "altitude", h2, math.isfinite(h2)))
         # the autopilot: heartbeats unless cut; a reboot disarms; the operator re-arms
         reboot = faults.on("reboot", now)
         if reboot is not None:
