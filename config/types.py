@@ -106,7 +106,7 @@ class Setpoint:
 
     frame: Frame
     value: float
-    velocity: float | None = None  # streaming feed-forward ṙ (m/s), if any
+    velocity: float | None = None  # the target's claimed speed (m/s), if any: not planned on
 
 
 class Reason(IntEnum):

@@ -1,12 +1,11 @@
 """Streaming setpoints for external guidance: SET_POSITION_TARGET_LOCAL_NED addressed to 191.
 
-z is the depth target (LOCAL_NED: positive down); vz goes along as feed-forward when the
-type_mask does not ignore it. afz is not taken: the reference generator shapes its own
-acceleration (continuous r̈ within [reference] limits), and no controller has a place for a
-second acceleration feed-forward, so it is ignored rather than stored unread. A stream that
-falls silent for `[mavlink].setpoint_timeout_s` is stale: the last depth is held without
-feed-forward and the operator is told once (and again once the stream resumes).
-"""
+z is the depth target (LOCAL_NED: positive down). vz goes along as the target's claimed speed
+when the type_mask does not ignore it, and the core does not plan on it: its time-optimal
+reference already runs at the largest speed that still stops on z, so a lead could only carry
+the vehicle past it. afz is not taken either: the reference shapes its own acceleration. A
+stream that falls silent for `[mavlink].setpoint_timeout_s` is stale: the last depth is held
+and the operator is told once (and again once the stream resumes)."""
 
 from __future__ import annotations
 

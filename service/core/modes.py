@@ -196,8 +196,6 @@ def set_setpoint(settings: Settings, state: CoreState, now: float, sp: Setpoint)
         if state.mode in (Mode.ALTITUDE, Mode.OFF):
             switch(settings, state, now, default_depth_mode(settings))
         tg.depth = sp.value
-    tg.velocity_ff = tg.observed_feed_forward(now, sp.frame, sp.value, sp.velocity)
-    tg.set_t, tg.set_frame, tg.set_value = now, sp.frame, sp.value
     return None
 
 
@@ -234,7 +232,6 @@ def end_manoeuvre(settings: Settings, state: CoreState, now: float, why: str,
     if state.engaged and est is not None and state.frame == "depth":
         tg = state.targets
         tg.depth = clamp_target(settings.safety, "depth", est.z)[0]
-        tg.velocity_ff = 0.0
         bumpless(settings, state, now, state.applied_thrust)
     return True
 

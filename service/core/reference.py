@@ -58,11 +58,13 @@ class ReferenceGenerator:
         self.r, self.r_dot, self.r_ddot = r, v, 0.0
         self.p, self.p_dot, self.p_ddot = r, v, 0.0
 
-    def step(self, dt: float, target: float, feed_forward_speed: float = 0.0) -> None:
-        """Advance by dt toward `target`; `feed_forward_speed` lets a moving target lead."""
+    def step(self, dt: float, target: float) -> None:
+        """Advance by dt toward `target`. A target's claimed speed (SET_POSITION_TARGET vz) is
+        not used: the profile already runs at the largest speed from which it still stops on
+        the target, so a lead could only carry it past (issue #12)."""
         if dt <= 0.0 or not math.isfinite(target):
             return
-        self._plan(dt, target, self.bounded_feed_forward(target, feed_forward_speed))
+        self._plan(dt, target)
         tau = self.settings.smoothing_s
         c = 1.0 if tau <= 0.0 else 1.0 - math.exp(-dt / tau)
         self.r += c * (self.p - self.r)
@@ -71,39 +73,21 @@ class ReferenceGenerator:
         if self.p == target and abs(self.r - target) < _SETTLED and abs(self.r_dot) < _SETTLED:
             self.r, self.r_dot, self.r_ddot = target, 0.0, 0.0
 
-    def bounded_feed_forward(self, target: float, speed: float) -> float:
-        """The target's speed as the profile may use it: finite, within the speed limit, and
-        faded to zero inside the braking distance of the target; `_plan` then never lets it
-        push the profile faster than the braking curve to the target, so a streamed speed
-        (vz with a fixed z, or 1e30) can neither carry the vehicle past z nor beat it."""
-        if not math.isfinite(speed) or speed == 0.0:
-            return 0.0
-        v_max, a_max = self.settings.max_speed_mps, self.settings.max_accel_mps2
-        v = max(-v_max, min(v_max, speed))
-        ahead = (target - self.p) * v  # > 0: the feed-forward runs toward the target
-        if ahead <= 0.0:
-            return 0.0  # a target speed away from the target would carry the profile past it
-        braking = v * v / (2.0 * a_max)
-        return v * min(1.0, abs(target - self.p) / braking)
-
-    def _plan(self, dt: float, target: float, feed_forward_speed: float) -> None:
+    def _plan(self, dt: float, target: float) -> None:
         """One step of the time-optimal profile (p, ṗ, p̈) toward the target."""
         v_max, a_max = self.settings.max_speed_mps, self.settings.max_accel_mps2
         error = target - self.p
         distance = abs(error)
-        if distance < _SNAP and abs(self.p_dot) < _SNAP and feed_forward_speed == 0.0:
+        if distance < _SNAP and abs(self.p_dot) < _SNAP:
             self.p, self.p_dot, self.p_ddot = target, 0.0, 0.0
             return
         toward = math.copysign(1.0, error)
         approach = braking_speed(distance, toward * self.p_dot, a_max, dt)
-        v_des = feed_forward_speed + toward * approach
-        if toward * v_des > approach:  # never faster than what still stops on the target
-            v_des = toward * approach
-        v_des = max(-v_max, min(v_max, v_des))
+        v_des = max(-v_max, min(v_max, toward * approach))
         accel = max(-a_max, min(a_max, (v_des - self.p_dot) / dt))
         v_next = max(-v_max, min(v_max, self.p_dot + accel * dt))
         r_next = self.p + (self.p_dot + v_next) * dt / 2.0  # exact for constant r̈ per step
         self.p_dot, self.p_ddot = v_next, accel
-        if feed_forward_speed == 0.0 and (target - r_next) * error < 0.0:
+        if (target - r_next) * error < 0.0:
             r_next = target  # rounding only: riding the braking curve lands on the target
         self.p = r_next

@@ -13,7 +13,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import inspect
-import math
 import struct
 from collections import deque
 from dataclasses import dataclass, field
@@ -28,32 +27,13 @@ from service.core.envelope import Envelope
 from service.core.observer import Observer
 from service.core.reference import ReferenceGenerator
 
-FEED_FORWARD_HOLD_S = 1.0  # a streamed target's speed is believed this long after its message
-
 
 @dataclass
 class Targets:
-    """The operator's targets and what the last setpoint said (for its feed-forward)."""
+    """The operator's targets."""
 
     depth: float | None = None
     altitude: float | None = None
-    velocity_ff: float = 0.0
-    set_t: float = -math.inf  # when the last setpoint arrived
-    set_frame: Frame | None = None
-    set_value: float = math.nan
-
-    def observed_feed_forward(self, now: float, frame: Frame, value: float,
-                              claimed: float | None) -> float:
-        """The target speed believed: what the setpoint claims, but no more than the target
-        was seen to move since the previous setpoint, and nothing when it did not move that
-        way (a fixed z with vz ≠ 0 must not carry the vehicle past z)."""
-        if claimed is None or not math.isfinite(claimed) or claimed == 0.0 or \
-                self.set_frame != frame or not 0.0 < now - self.set_t <= 2 * FEED_FORWARD_HOLD_S:
-            return 0.0
-        seen = (value - self.set_value) / (now - self.set_t)
-        if seen * claimed <= 0.0:
-            return 0.0
-        return math.copysign(min(abs(claimed), abs(seen)), claimed)
 
 
 @dataclass

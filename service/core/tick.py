@@ -38,7 +38,7 @@ from service.core.controllers import Feedback
 from service.core.envelope import Directive
 from service.core.excitation import ExcitationPlan
 from service.core.governor import clamp_target
-from service.core.state import FEED_FORWARD_HOLD_S, CoreState
+from service.core.state import CoreState
 
 __all__ = ["ControlCore", "TickInputs", "TickOutput", "advance", "tick"]
 
@@ -151,9 +151,7 @@ def _reference(settings: Settings, state: CoreState, now: float, dt: float, env:
     ref = state.reference
     if env.restart_reference is not None:  # a breach: jump to the clearance, at rest
         ref.reset(env.restart_reference, 0.0)
-    tg = state.targets
-    fresh = now - tg.set_t <= FEED_FORWARD_HOLD_S
-    ref.step(dt, target, tg.velocity_ff if fresh and not env.target else 0.0)
+    ref.step(dt, target)
     fb = modes.feedback(state, est, now)
     assert fb is not None
     return fb, ReferenceState(state.frame, target, ref.r, ref.r_dot, ref.r_ddot), clamp_bits
