@@ -5,12 +5,14 @@ import math
 import pytest
 
 from config.settings import PreciseGains, SimpleGains
+from config.types import Reason
 from config.vehicle import HeaveModel, ThrusterCurve
 from service.core.controllers import (
     Feedback,
     PreciseAltitudeController,
     PreciseDepthController,
     SimpleDepthController,
+    guarded_rate,
     make_controller,
 )
 
@@ -104,3 +106,66 @@ def test_delta_estimate_is_optional() -> None:
 def test_unknown_controller_is_an_error() -> None:
     with pytest.raises(ValueError):
         make_controller("pid", MODEL, SimpleGains())
+
+
+@pytest.mark.parametrize("name", ["simple", "precise", "altitude"])
+def test_a_saturating_feed_forward_does_not_wind_the_integral_against_the_error(
+        name: str) -> None:
+    """The reference's r̈ (or δ̂) alone saturates the thrusters while the vehicle is on the
+    reference: the integral has no error to absorb and must not wind the other way."""
+    gains = (SimpleGains(use_delta_estimate=True) if name == "simple"
+             else PreciseGains(integral_leak=0.0))
+    c = make_controller(name, MODEL, gains)
+    sign = -1.0 if name == "altitude" else 1.0
+    # a small error toward the push (r ahead of y) and a feed-forward that saturates
+    delta = -3.0 if name == "simple" else 0.0  # −δ̂/γ ≈ +150 N of feed-forward, down
+    fb = Feedback(r=sign * 0.02, r_dot=0.0, r_ddot=sign * 3.0, y=0.0, y_dot=0.0,
+                  delta_hat=delta)
+    for _ in range(20):  # 2 s at the limit
+        wanted = c.thrust(fb)
+        applied = CURVE.saturate(wanted)
+        assert applied != wanted
+        c.advance(fb, wanted, applied, 0.1)
+    # the integral's push (thrust units) is not opposite to the error's (downward here)
+    push = -c.integral if name == "simple" else sign * c.integral
+    assert push >= 0.0
+
+
+def test_back_calculation_bleeds_only_the_integrals_own_push() -> None:
+    """guarded_rate: no integration toward the saturated side, the integral's own push bled
+    at most to zero, a plain integral without anti-windup."""
+    assert guarded_rate(0.3, 0.0, 1.0, 0.5) == 0.0  # toward saturation: frozen
+    assert guarded_rate(-0.3, 0.0, 1.0, 0.5) == -0.3  # away from it: integrates
+    assert math.isclose(guarded_rate(0.0, 0.2, 1.0, 0.5), -0.5 * 0.2)  # own push ≤ unmet
+    assert math.isclose(guarded_rate(0.0, 2.0, 1.0, 0.5), -0.5 * 1.0)  # at most the unmet
+    assert guarded_rate(0.0, -0.2, 1.0, 0.5) == 0.0  # pushes the other way: not its fault
+    assert guarded_rate(0.3, 0.2, 1.0, 0.0) == 0.3  # antiwindup 0: plain integral
+    assert guarded_rate(0.3, 0.2, 0.0, 0.5) == 0.3  # nothing unmet
+
+
+@pytest.mark.parametrize(("start", "target"), [(1.0, 2.0), (2.0, 1.0), (1.0, 5.0), (5.0, 1.0)])
+def test_after_a_saturated_step_the_vehicle_settles_when_the_reference_arrives(
+        start: float, target: float) -> None:
+    """No smoother and limits near capability (0.74 m/s, 1.55 m/s²: the feed-forward
+    saturates the thrusters): judged from the world's truth, the vehicle reaches the 5 %
+    band within a second of the reference's arrival — it does not stop short and creep."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from config.settings import Settings
+    from service.offline import closed_loop, metrics
+    from sim.scenarios import Scenario
+
+    base = Settings()
+    settings = replace(base, reference=replace(base.reference, max_speed_mps=0.74,
+                                               max_accel_mps2=1.55, smoothing_s=0.0))
+    run = closed_loop.run(Scenario("windup", duration_s=30.0, z0=start,
+                                   points=((0.0, start), (5.0, target))), "precise", settings)
+    step = metrics.steps(run)[-1]
+    r, t = run["filtered_reference"], run["t"]
+    arrived = float(t[np.nonzero((t > step.t) & (np.abs(r - target) < 1e-9))[0][0]])
+    settled = metrics.settling_time(run, step)
+    sat = (run["reasons"].astype(np.int64) & int(Reason.THRUST_SATURATED)) != 0
+    assert sat.any()  # the case this is about: the thrusters were at their limit
+    assert settled is not None and step.t + settled <= arrived + 1.0

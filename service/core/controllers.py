@@ -2,8 +2,12 @@
 
 Every law is written as `T = law(reference, y, ẏ, δ̂, I)` with an explicit integral state I.
 The integral is advanced only after the safety governor decided what thrust was applied, and
-back-calculation feeds the saturation excess into the integrator input, so the integral
-unwinds as soon as the error changes sign.
+its anti-windup acts only on what the integral is responsible for (`guarded_rate`): while the
+command is saturated the error term is not integrated in the saturated direction
+(conditional integration), and back-calculation unwinds only the integral's own push toward
+that direction, never past zero. A saturation caused by the feed-forward (r̈, δ̂, drag) thus
+leaves the integral alone, instead of winding it the other way so the vehicle stops short and
+creeps in once the reference arrives.
 
 Bumpless transfer (`align`): the integral is seeded with what holding still needs (the δ̂
 estimate), and the difference between the thrust already applied and what the law asks is
@@ -24,6 +28,23 @@ from service.core.envelope import Directive
 from service.core.excitation import Excitation
 
 
+def guarded_rate(error_rate: float, own: float, unmet: float, antiwindup: float) -> float:
+    """dI/dt of an integral whose contribution to the demand is `own`, integrating
+    `error_rate`, when `unmet` of the demand was not applied (wanted − applied, same units).
+
+    Integrating on toward the saturated side is skipped, and the integral's own push that
+    way is bled off at rate `antiwindup` — at most the unmet part, never beyond zero; the
+    feed-forward's share of a saturation is not the integral's to absorb. `antiwindup` = 0
+    is a plain integral.
+    """
+    if antiwindup <= 0.0 or unmet == 0.0:
+        return error_rate
+    rate = 0.0 if error_rate * unmet > 0.0 else error_rate
+    if own * unmet > 0.0:
+        rate -= antiwindup * math.copysign(min(abs(unmet), abs(own)), unmet)
+    return rate
+
+
 @dataclass(frozen=True)
 class Feedback:
     """What a controller needs each tick, in its own frame (depth or altitude)."""
@@ -38,7 +59,7 @@ class Feedback:
 
 
 class Controller(ABC):
-    """An integral controller with bumpless transfer and back-calculation anti-windup."""
+    """An integral controller with bumpless transfer and anti-windup on the integral's share."""
 
     name: str
     frame: str
@@ -57,7 +78,7 @@ class Controller(ABC):
 
     @abstractmethod
     def integral_rate(self, fb: Feedback, t_wanted: float, t_applied: float) -> float:
-        """dI/dt: the error term plus the back-calculated saturation excess."""
+        """dI/dt: the error term, guarded against saturation (`guarded_rate`)."""
 
     @abstractmethod
     def integral_seed(self, fb: Feedback) -> float:
@@ -106,7 +127,10 @@ class SimpleDepthController(Controller):
         return -(g.kp * e + integral + g.kd * fb.y_dot) + self._feed_forward(fb)
 
     def integral_rate(self, fb: Feedback, t_wanted: float, t_applied: float) -> float:
-        return self.gains.ki * (fb.y - fb.r) + self.gains.antiwindup * (t_wanted - t_applied)
+        # the integral pushes the thrust by −I: guard that push, then flip back
+        g = self.gains
+        return -guarded_rate(-g.ki * (fb.y - fb.r), -self.integral, t_wanted - t_applied,
+                             g.antiwindup)
 
     def integral_seed(self, fb: Feedback) -> float:
         # hold: T = −δ̂/γ = −I + feed-forward
@@ -144,8 +168,11 @@ class _PreciseBase(Controller):
         return -self.sign * self._acceleration(fb, integral) / self.model.gamma
 
     def integral_rate(self, fb: Feedback, t_wanted: float, t_applied: float) -> float:
-        excess = self.sign * self.model.gamma * (t_wanted - t_applied)
-        return self.gains.ki * (fb.r - fb.y) + self.gains.antiwindup * excess - self._leak()
+        # T = −s·a/γ: the acceleration the thrusters did not give, wanted − applied
+        unmet = -self.sign * self.model.gamma * (t_wanted - t_applied)
+        g = self.gains
+        return (guarded_rate(g.ki * (fb.r - fb.y), self.integral, unmet, g.antiwindup)
+                - self._leak())
 
     def integral_seed(self, fb: Feedback) -> float:
         # hold (ÿ = 0 at rest): −s·γT = s·δ̂ = I + s·δ̂ (δ̂ used) or I (not used)
