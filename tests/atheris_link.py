@@ -59,6 +59,7 @@ class _PlainProvider:
 with atheris.instrument_imports() if atheris else contextlib.nullcontext():
     from config.settings import Settings
     from protocol.mavlink import messages
+    from protocol.mavlink.defaults import STANDARD_SURFACE_HPA
     from protocol.mavlink.frames import FrameSplitter, LinkStats, new_mavlink
     from protocol.mavlink.surface import SurfaceCalibration
     from service.core.tick import ControlCore, TickInputs
@@ -83,7 +84,7 @@ def _decoders() -> list[Any]:
 
 def _mappings(msg: Any) -> None:
     """Every message mapping of protocol/mavlink/messages.py that takes a received message."""
-    messages.depth_from(msg, SETTINGS.mavlink, messages.STANDARD_SURFACE_HPA)
+    messages.depth_from(msg, SETTINGS.mavlink, STANDARD_SURFACE_HPA)
     messages.altitude_from_distance_sensor(msg, 0.1, -0.1)
     messages.attitude_from(msg)
     if msg.get_type() == "HEARTBEAT":
@@ -117,7 +118,7 @@ def run(data: bytes) -> int:
                 inputs.handle(msg, now)
                 _mappings(msg)
                 AUTOPILOT.handle(msg)
-        out = core.tick(TickInputs(now + 0.1, inputs.take(), inputs.autopilot()))
+        out = core.tick(TickInputs(now + 0.1, inputs.buffer.take(), inputs.autopilot()))
         cmd = out.command
         curve = SETTINGS.vehicle.thrusters
         if not (math.isfinite(cmd.thrust_n) and curve.t_min <= cmd.thrust_n <= curve.t_max

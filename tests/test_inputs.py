@@ -53,13 +53,13 @@ def test_pressure_depth_and_calibration_survive_a_restart(tmp_path: Path) -> Non
     assert rig.inputs.calibrate(1.2) is None
     assert abs(rig.cal.hpa - 1009.0) < 1e-6
     rig.pressure(2.0, 3.0, surface=1009.0)
-    [_, m] = rig.inputs.take()
+    [_, m] = rig.inputs.buffer.take()
     assert m.kind == "depth" and abs(m.value - 3.0) < 1e-3
     # a restart mid-dive: the new process loads the calibration, depth is still 3 m
     again = Rig(tmp_path)
     assert again.cal.calibrated and abs(again.cal.hpa - 1009.0) < 1e-6
     again.pressure(10.0, 3.0, surface=1009.0)
-    assert abs(again.inputs.take()[0].value - 3.0) < 1e-3
+    assert abs(again.inputs.buffer.take()[0].value - 3.0) < 1e-3
 
 
 def test_autopilot_surface_claim_at_depth_does_not_rezero(tmp_path: Path) -> None:
@@ -96,7 +96,7 @@ def test_calibration_refused_without_pressure(tmp_path: Path) -> None:
 def test_nan_pressure_is_an_invalid_measurement(tmp_path: Path) -> None:
     rig = Rig(tmp_path)
     rig.inputs.handle(_m(AP.scaled_pressure2_encode(1, math.nan, 0, 0)), 1.0)
-    [m] = rig.inputs.take()
+    [m] = rig.inputs.buffer.take()
     assert not m.valid and m.kind == "depth"
 
 
@@ -106,7 +106,7 @@ def test_rangefinder_validity_and_tilt(tmp_path: Path) -> None:
     rig.inputs.handle(_m(AP.distance_sensor_encode(0, 20, 5000, 400, 0, 1, 25, 0)), 1.05)
     rig.inputs.handle(_m(AP.distance_sensor_encode(0, 20, 5000, 9000, 0, 1, 25, 0)), 1.1)
     rig.inputs.handle(_m(AP.distance_sensor_encode(0, 20, 5000, 400, 0, 1, 0, 0)), 1.1)
-    a, bad = rig.inputs.take()  # the forward-looking one (orientation 0) is not ours
+    a, bad = rig.inputs.buffer.take()  # the forward-looking one (orientation 0) is not ours
     assert abs(a.value - 4.0 * math.cos(math.radians(20))) < 1e-6
     assert not bad.valid
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from test_runtime import Loop, holding
 
-from service.runtime.thrusters import RELEASE_REASSERTS, RELEASE_REPEATS
+from protocol.mavlink.sinks import RELEASE_REASSERTS, RELEASE_REPEATS
 
 
 def releases(loop: Loop, since: int) -> int:

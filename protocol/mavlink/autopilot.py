@@ -7,19 +7,28 @@ ATTITUDE, both with `valid=False` when the reading is not usable. Along the way 
 the core and the runtime need to know of the autopilot — last heartbeat, armed, mode (its
 `view()`, the `AutopilotView` the tick takes), the pilot-input failsafe parameters it
 answered — and watches for a reboot (a heartbeat gap, `time_boot_ms` going backwards), after
-which the sensor rates must be asked again (`rate_requests`). No buffering, no clock, no
-socket: the caller passes `now` and moves the measurements on.
+which the sensor rates must be asked again (`rate_requests`). No clock, no socket: the
+caller passes `now`.
+
+The decode stage's output is the tick's buffer, `MeasurementBuffer`: `AutopilotTap` (the
+autopilot link's first stop) decodes each message and `put`s its measurement there, and the
+runtime's step `take`s the batch for the next tick. A flood cannot starve the tick: at most
+`keep_per_tick` measurements of each kind wait (the newest; older ones are dropped and
+counted in `InputStats`), usable and unusable ones (invalid, or outside the core's plausible
+range) apart, so garbage never crowds out a good sample. A sustained flood is said at most
+every `FLOOD_NOTICE_S` ("depth flood: N/s dropped", WARNING).
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 from config.settings import MavlinkSettings
-from config.types import AutopilotView, Measurement, MeasurementKind, Severity
+from config.types import AutopilotView, Measurement, MeasurementKind, Severity, plausible
 from protocol.mavlink import messages
 from protocol.mavlink.dialect import MAV_CMD_SET_MESSAGE_INTERVAL
 
@@ -27,8 +36,16 @@ REBOOT_GAP_S = 2.5  # autopilot heartbeat (1 Hz) silent this long: treat it as a
 BOOT_BACKWARDS_MS = 1000  # time_boot_ms going back by more than this: the autopilot restarted
 ATTITUDE_STALE_S = 1.0  # older roll/pitch are not used for tilt compensation
 PILOT_FAILSAFE_PARAMS = ("FS_PILOT_INPUT", "FS_PILOT_TIMEOUT")
+DEPTH_PARAMS = ("BARO_SPEC_GRAV",)  # how ArduSub turns its pressure into depth
+AUTOPILOT_PARAMS = PILOT_FAILSAFE_PARAMS + DEPTH_PARAMS
+ARDUSUB_PA_PER_M = 9800.0  # ArduSub's depth: (p − p₀) / (9800 Pa/m · BARO_SPEC_GRAV)
+AUTOPILOT_DEPTHS = ("VFR_HUD", "GLOBAL_POSITION_INT")  # the autopilot's own depth estimate
 PILOT_TIMEOUT_MAX_S = 3.0  # ArduSub's default FS_PILOT_TIMEOUT, the top of its documented range
 FS_PILOT_INPUT_DISABLED = 0.0
+KEEP_MIN = 4  # measurements of one kind kept per tick, at least
+KEEP_HEADROOM = 2.0  # ... and this many times the asked sensor rate's share of a tick
+FLOOD_NOTICE_S = 10.0  # a flood is said at most this often
+FLOOD_WINDOW_S = 1.0  # the dropped rate is measured over at least this
 SENSOR_MESSAGES = ("SCALED_PRESSURE2", "VFR_HUD", "GLOBAL_POSITION_INT", "DISTANCE_SENSOR",
                    "ATTITUDE")
 
@@ -62,6 +79,14 @@ def pilot_failsafe_problem(params: dict[str, float]) -> tuple[str, int] | None:
         return f"autopilot FS_PILOT_TIMEOUT {timeout:g} s > {PILOT_TIMEOUT_MAX_S:g} s", \
             Severity.WARNING
     return None
+
+
+def autopilot_depth_scale(spec_grav: float, density: float, gravity: float) -> float | None:
+    """Factor that turns ArduSub's depth (pressure over 9800 Pa/m · BARO_SPEC_GRAV) into
+    ours (over ρ g of `[mavlink]`); None for a specific gravity that is not a number > 0."""
+    if not (math.isfinite(spec_grav) and spec_grav > 0.0):
+        return None
+    return ARDUSUB_PA_PER_M * spec_grav / (density * gravity)
 
 
 def rate_requests(mav: Any, settings: MavlinkSettings) -> list[Any]:
@@ -103,7 +128,14 @@ class AutopilotDecoder:
         self.on_autopilot_depth: Callable[[float, float | None], None] | None = None
         self.stats = stats if stats is not None else InputStats()
         self.depth_message = messages.DEPTH_MESSAGES[settings.depth_source]
-        self.autopilot_params: dict[str, float] = {}  # PILOT_FAILSAFE_PARAMS as answered
+        self.autopilot_params: dict[str, float] = {}  # AUTOPILOT_PARAMS as answered
+        # the autopilot's own depth (VFR_HUD, GLOBAL_POSITION_INT): ArduSub sends exactly 0
+        # until its EKF has an origin (~17 s after boot), a placeholder and not a depth;
+        # its first non-zero reading of a boot makes it live, and it is then scaled by
+        # `depth_scale` (BARO_SPEC_GRAV against our density and gravity, once answered)
+        self.depth_placeholder = False
+        self._autopilot_depth_live = False
+        self.depth_scale = 1.0
         self.last_heartbeat_t: float | None = None
         self.armed = False
         self.mode: int | None = None
@@ -142,8 +174,10 @@ class AutopilotDecoder:
             return None
         if kind == "PARAM_VALUE":
             name = str(msg.param_id)
-            if name in PILOT_FAILSAFE_PARAMS and self._from_autopilot(msg):
+            if name in AUTOPILOT_PARAMS and self._from_autopilot(msg):
                 self.autopilot_params[name] = float(msg.param_value)
+                if name in DEPTH_PARAMS:
+                    self._spec_grav(float(msg.param_value))
             return None
         if kind not in SENSOR_MESSAGES or not self._from_autopilot(msg):
             return None
@@ -190,6 +224,7 @@ class AutopilotDecoder:
         if now - self.reboot_t < REBOOT_GAP_S:
             return  # one reboot, seen by several messages
         self.reboot_t = now
+        self._autopilot_depth_live = False  # a new boot: its zero is a placeholder again
         self.stats.reboots += 1
         if self.on_reboot is not None:
             self.on_reboot()
@@ -201,8 +236,36 @@ class AutopilotDecoder:
             press = getattr(msg, "press_abs", math.nan)
             if isinstance(press, int | float) and math.isfinite(press) and press > 0:
                 self.on_pressure(now, float(press))
-        return self._measured("depth", now,
-                              messages.depth_from(msg, self.settings, self.surface_hpa()))
+        depth = messages.depth_from(msg, self.settings, self.surface_hpa())
+        if msg.get_type() in AUTOPILOT_DEPTHS and depth is not None:
+            depth = self._autopilot_depth(depth)
+        return self._measured("depth", now, depth)
+
+    def _autopilot_depth(self, depth: float) -> float | None:
+        """The autopilot's own depth in our units, or None while it is the boot placeholder
+        (exactly 0 before the first non-zero reading of this boot), said once each way."""
+        if depth == 0.0 and not self._autopilot_depth_live:
+            if not self.depth_placeholder:
+                self.depth_placeholder = True
+                self.notice("autopilot depth 0: no EKF origin yet, waiting",
+                            Severity.WARNING)
+            return None
+        self._autopilot_depth_live = True
+        if self.depth_placeholder:
+            self.depth_placeholder = False
+            self.notice("autopilot depth valid: EKF origin set", Severity.NOTICE)
+        return depth * self.depth_scale
+
+    def _spec_grav(self, spec_grav: float) -> None:
+        """ArduSub's BARO_SPEC_GRAV answered: our depth from its depth, said when it moves it."""
+        s = self.settings
+        scale = autopilot_depth_scale(spec_grav, s.water_density, s.gravity)
+        if scale is None or scale == self.depth_scale:
+            return
+        self.depth_scale = scale
+        if self.depth_message in AUTOPILOT_DEPTHS:
+            self.notice(f"autopilot depth x{scale:.3f}: BARO_SPEC_GRAV {spec_grav:g}, "
+                        f"rho {s.water_density:g}", Severity.NOTICE)
 
     def _distance(self, msg: Any, now: float) -> Measurement | None:
         if getattr(msg, "orientation", None) != messages.ORIENTATION_DOWN:
@@ -247,3 +310,54 @@ class AutopilotTap:
         if m is not None:
             self.measured(m)
         self.served(msg, now)
+
+
+def keep_per_tick(settings: MavlinkSettings) -> int:
+    """Measurements of one kind a tick takes at most: twice what the asked sensor rate
+    delivers per tick, at least `KEEP_MIN` (10 Hz sensors, 10 Hz tick: 4)."""
+    share = settings.sensor_rate_hz / settings.tick_hz
+    return max(KEEP_MIN, math.ceil(KEEP_HEADROOM * share))
+
+
+class MeasurementBuffer:
+    """The decoded measurements waiting for the next tick: per kind and usability at most
+    `keep` (the newest), the dropped ones counted in `stats` and a flood said to `notice`."""
+
+    def __init__(self, keep: int, stats: InputStats, notice: Notice) -> None:
+        self.keep_per_tick = keep
+        self.stats, self.notice = stats, notice
+        # per kind, usable and unusable apart: a flood of garbage cannot crowd out the one
+        # good sample of a tick (the core still sees enough bad ones to flag them)
+        self._pending: dict[tuple[str, bool], deque[Measurement]] = {
+            (kind, good): deque(maxlen=keep)
+            for kind in ("depth", "altitude") for good in (True, False)}
+        self._flood: dict[str, tuple[float, int]] = {}  # kind → (window start, dropped)
+        self._flood_said = -math.inf
+
+    def put(self, m: Measurement) -> None:
+        """Buffer one decoded measurement for the next tick, dropping (and counting) the
+        oldest of its kind and usability when the tick's share is full."""
+        q = self._pending[m.kind, m.valid and plausible(m.kind, m.value)]
+        if len(q) == q.maxlen:
+            self._dropped(m.kind, m.t)
+        q.append(m)
+
+    def take(self) -> tuple[Measurement, ...]:
+        """The measurements since the last call (the next tick's): per kind at most
+        `keep_per_tick`, the newest."""
+        out = tuple(m for q in self._pending.values() for m in q)
+        for q in self._pending.values():
+            q.clear()
+        return out
+
+    def _dropped(self, kind: str, now: float) -> None:
+        setattr(self.stats, f"{kind}_dropped", getattr(self.stats, f"{kind}_dropped") + 1)
+        start, n = self._flood.get(kind, (now, 0))
+        n += 1
+        if now - start < FLOOD_WINDOW_S:
+            self._flood[kind] = (start, n)
+            return
+        self._flood[kind] = (now, 0)
+        if now - self._flood_said >= FLOOD_NOTICE_S:
+            self._flood_said = now
+            self.notice(f"{kind} flood: {n / (now - start):.0f}/s dropped", Severity.WARNING)

@@ -6,10 +6,13 @@
 `manual_control`: MANUAL_CONTROL with x = y = r = 0 and z = 500 − 5u (z < 500 descends);
 released by a neutral z = 500, after which the sink stays silent.
 
-The release is a level, not an edge: the runtime (`Runtime._sink`) sends it a few times once
-the autopilot hears us, re-asserts it at 1 Hz for a few seconds, and starts over whenever the
-autopilot comes back (reconnect, heartbeat after a gap), so a release lost in an outage is
-sent again — but not for ever, since ArduSub counts each of these messages as pilot input.
+`ThrustOutput` is the thruster output as a level: the core's command while active and no
+runtime fault is latched, otherwise the release — sent as a burst once the autopilot hears us,
+then re-asserted at 1 Hz for a few seconds, and started over whenever the autopilot comes back
+(reconnect, heartbeat after a gap, reboot), so a release lost in an outage is sent again. Not
+for ever: ArduSub counts every RC override (a release too) and MANUAL_CONTROL as pilot input,
+so an endless release would hold off its pilot-input failsafe for the real pilot (and a
+neutral z would fight a joystick).
 
 ArduSub takes both only from its GCS system id, so each message is sent with
 `link.send_as(msg, sink.source_system, sink.source_component)`.
@@ -18,9 +21,11 @@ ArduSub takes both only from its GCS system id, so each message is sent with
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any, Protocol
 
 from config.settings import MavlinkSettings
+from config.types import Command
 from protocol.mavlink.dialect import mavlink2
 
 UINT16_MAX = 65535          # RC override: leave the channel untouched (channels 1–8)
@@ -28,6 +33,9 @@ RELEASE_EXT = 65534         # RC override: release channels 9–18 (0 means unto
 GCS_COMPONENT = mavlink2.MAV_COMP_ID_MISSIONPLANNER  # 190, what ground stations send as
 CHANNELS = 18
 MANUAL_NEUTRAL = 500
+RELEASE_REPEATS = 3  # release messages at tick rate once the autopilot hears us (UDP may lose one)
+RELEASE_REASSERT_S = 1.0  # then the release is re-asserted this often ...
+RELEASE_REASSERTS = 5  # ... this many times (bounded: see the module's docstring)
 
 
 class Sender(Protocol):
@@ -132,6 +140,61 @@ def make_sink(settings: MavlinkSettings) -> Sink:
     if settings.sink == "manual_control":
         return ManualControlSink(settings)
     return RcOverrideSink(settings)
+
+
+class ThrustOutput:
+    """The sink on the autopilot link as a level: the command, or the bounded release.
+
+    `link()` is the autopilot link (None before it opens), `heard(now)` whether a message
+    sent now reaches an autopilot we hear, `clock()` the runtime's monotonic clock."""
+
+    def __init__(self, sink: Sink, link: Callable[[], Sender | None],
+                 heard: Callable[[float], bool], clock: Callable[[], float]) -> None:
+        self.sink, self.link, self.heard, self.clock = sink, link, heard, clock
+        self._release_left = RELEASE_REPEATS  # a fresh start releases what a crash left
+        self._reassert_left = RELEASE_REASSERTS
+        self._reassert_next = -math.inf
+
+    def release_again(self) -> None:
+        """(Re)start the release: RELEASE_REPEATS at tick rate, then RELEASE_REASSERTS at
+        1 Hz, counted only while the autopilot is heard (a new command restarts it too)."""
+        self._release_left, self._reassert_left = RELEASE_REPEATS, RELEASE_REASSERTS
+        self._reassert_next = -math.inf
+
+    def release_now(self) -> None:
+        """One release at once, and the level started over (a fault)."""
+        link = self.link()
+        if link is not None:
+            self.sink.send_release(link)
+        self.release_again()
+
+    def release_burst(self) -> None:
+        """The goodbye: RELEASE_REPEATS releases at once (service stopping)."""
+        link = self.link()
+        if link is not None:
+            for _ in range(RELEASE_REPEATS):
+                self.sink.send_release(link)
+
+    def output(self, cmd: Command | None, faults: int) -> None:
+        """The command while active and no runtime fault is latched, else the release level."""
+        link = self.link()
+        if link is None:
+            return
+        if cmd is not None and cmd.active and not faults:
+            self.sink.send(link, cmd.rpm_pct)
+            self.release_again()
+            return
+        now = self.clock()
+        heard = self.heard(now)
+        if self._release_left > 0 and heard:
+            self._release_left -= 1
+        elif self._release_left + self._reassert_left > 0 and now >= self._reassert_next:
+            if heard and self._release_left == 0:
+                self._reassert_left -= 1
+        else:
+            return
+        self.sink.send_release(link)
+        self._reassert_next = now + RELEASE_REASSERT_S
 
 
 def rpm_from_rc_override(msg: Any, channel: int, neutral: int, span: int) -> float | None:

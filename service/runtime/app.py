@@ -1,14 +1,14 @@
 """The composition root of `fathom run`: builds the parts, registers the plug-ins, runs them.
 
-The autopilot link (`links`) feeds `Inputs` (`dispatch`); the `scheduler` runs each `step`
-(the pure `ControlCore.tick`) on the loop's monotonic clock; the `thrusters` stream its
-command while active and release as a level otherwise; the `supervisor` turns a task, hook
-or tick that raises into a release and a latched `Reason.TASK_FAILED` until the operator's
-engage; `rates` keeps the sensor streams coming; `status` says what the service is
-(heartbeat, status document, READY). Every feature beyond that is a `Plugin` registered
-here by name of its class, statically: the ground-station microservices, the reference
-profile, Zenoh telemetry, online identification, systemd's watchdog. The CLI is
-`service.runtime.cli`.
+The autopilot link (`links`) decodes into the tick's buffer (`Inputs`, `dispatch`); the
+`scheduler` runs each `step` (the pure `ControlCore.tick`) on the loop's monotonic clock; the
+`thrusters` (protocol's `ThrustOutput`) stream its command while active and release as a
+level otherwise; the `supervisor` turns a task, hook or tick that raises into a release and
+a latched `Reason.TASK_FAILED` until the operator's engage; `rates` keeps the sensor
+streams coming; `status` says what the service is (heartbeat, status document, READY).
+Every feature beyond that is a `Plugin` registered here by name of its class, statically:
+the ground-station microservices, the reference profile, Zenoh telemetry, online
+identification, systemd's watchdog. The CLI is `service.runtime.cli`.
 """
 
 from __future__ import annotations
@@ -44,7 +44,6 @@ from service.runtime.scheduler import Scheduler
 from service.runtime.step import Step
 from service.runtime.supervisor import Supervisor
 from service.runtime.systemd import Watchdog
-from service.runtime.thrusters import Thrusters
 from service.runtime.zenoh_telemetry import IdentificationTelemetry, Telemetry
 
 log = logging.getLogger("fathom.runtime")
@@ -85,7 +84,7 @@ class Runtime:
         self.profile = ProfileRunner(tolerance_m=settings.reference.profile_tolerance_m)
         self.guard = signing_guard(settings)
         self.supervisor = Supervisor(self)
-        self.thrusters = Thrusters(self)
+        self.thrusters = links.thrust_output(self)
         self.scheduler = Scheduler(self)
         self.rates = Rates(self)
         self.dispatch = Dispatch(self)

@@ -44,7 +44,7 @@ class Dispatch:
         """The autopilot link's `on_message`: protocol decodes first, the measurement goes to
         the tick's buffer, the message on to `autopilot_served`."""
         host = self.host
-        return AutopilotTap(host.inputs.decoder, host.now, host.inputs.put,
+        return AutopilotTap(host.inputs.decoder, host.now, host.inputs.buffer.put,
                             self.autopilot_served, self._autopilot_broke)
 
     def on_autopilot(self, msg: Any) -> None:

@@ -1,7 +1,7 @@
 """What the runtime's parts and plug-ins see of the running service (typed, no import cycle).
 
 The composition root (`service.runtime.app.Runtime`) satisfies `Host`; every part
-(supervisor, thrusters, scheduler, rates, dispatch, status) and every plug-in takes a `Host`
+(supervisor, scheduler, rates, dispatch, status) and every plug-in takes a `Host`
 instead of the concrete class, so none of them imports the root. A plug-in is a `Plugin`:
 registered explicitly by the root (or by a test's entry point), never found by name.
 """
@@ -19,6 +19,7 @@ if TYPE_CHECKING:
     from protocol.mavlink.commands import CommandService
     from protocol.mavlink.link import Link
     from protocol.mavlink.signing import SigningGuard
+    from protocol.mavlink.sinks import ThrustOutput
     from protocol.mavlink.surface import SurfaceCalibration
     from protocol.recorder import FlightRecorder
     from protocol.telemetry import TelemetryPublisher
@@ -32,7 +33,6 @@ if TYPE_CHECKING:
     from service.runtime.scheduler import Scheduler
     from service.runtime.step import Step
     from service.runtime.supervisor import Supervisor
-    from service.runtime.thrusters import Thrusters
 
 
 class TickHook(Protocol):
@@ -71,7 +71,7 @@ class Host(Protocol):
     telemetry: TelemetryPublisher | None
     notifier: SystemdNotifier
     supervisor: Supervisor
-    thrusters: Thrusters
+    thrusters: ThrustOutput
     scheduler: Scheduler
     rates: Rates
     dispatch: Dispatch

@@ -1,40 +1,32 @@
-"""The autopilot's measurements buffered for the tick, and the surface calibration.
+"""The autopilot side of `fathom run` wired together: protocol's decoder, the surface
+calibration depth is measured from, and the tick's measurement buffer.
 
-Decoding is protocol's (`protocol.mavlink.autopilot.AutopilotDecoder`: measurements, the
-autopilot view, reboot detection, the pilot-failsafe parameters); `Inputs.handle(msg, now)`
-hands each message to it and only moves the resulting `Measurement`s into a buffer for the
-next tick (`take()`).
-
-A flood cannot starve the tick: at most `keep_per_tick` measurements of each kind wait for
-the next tick (the newest; older ones are dropped and counted in `InputStats`), usable and
-unusable ones (invalid, or outside the core's plausible range) apart, so garbage never crowds
-out a good sample. The observer gets a bounded batch whatever the autopilot link delivers,
-and a sustained flood is said at most every `FLOOD_NOTICE_S` ("depth flood: N/s dropped",
-WARNING).
-
-The surface calibration (the pressure datum, on command and automatic) is protocol's too
-(`protocol.mavlink.surface`). What is known of the autopilot is the decoder's: read
-`inputs.decoder` (or `inputs.autopilot()`, the core's view).
+Decoding and buffering are protocol's decode stage (`protocol.mavlink.autopilot`): the link's
+`AutopilotTap` decodes each message with `decoder` and puts its measurement into `buffer`
+(`MeasurementBuffer`), which the step takes for each tick; the surface calibration (the
+pressure datum, on command and automatic) is `protocol.mavlink.surface`. `Inputs` only builds
+them over one `InputStats` and connects the decoder's reboot and pressure callbacks to the
+calibration. What is known of the autopilot is the decoder's: `inputs.decoder`, or
+`inputs.autopilot()` (the core's view).
 """
 
 from __future__ import annotations
 
-import math
 import os
-from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from config.settings import MavlinkSettings
-from config.types import AutopilotView, Measurement, Severity, plausible
-from protocol.mavlink.autopilot import AutopilotDecoder, InputStats, Notice
+from config.types import AutopilotView
+from protocol.mavlink.autopilot import (
+    AutopilotDecoder,
+    InputStats,
+    MeasurementBuffer,
+    Notice,
+    keep_per_tick,
+)
 from protocol.mavlink.surface import CALIBRATION_WINDOW_S, SurfaceCalibration, SurfaceZero
-
-KEEP_MIN = 4  # measurements of one kind kept per tick, at least
-KEEP_HEADROOM = 2.0  # ... and this many times the asked sensor rate's share of a tick
-FLOOD_NOTICE_S = 10.0  # a flood is said at most this often
-FLOOD_WINDOW_S = 1.0  # the dropped rate is measured over at least this
 
 
 def default_state_dir(configured: str) -> Path:
@@ -48,15 +40,8 @@ def default_state_dir(configured: str) -> Path:
     return Path(base) / "fathom"
 
 
-def keep_per_tick(settings: MavlinkSettings) -> int:
-    """Measurements of one kind a tick takes at most: twice what the asked sensor rate
-    delivers per tick, at least `KEEP_MIN` (10 Hz sensors, 10 Hz tick: 4)."""
-    share = settings.sensor_rate_hz / settings.tick_hz
-    return max(KEEP_MIN, math.ceil(KEEP_HEADROOM * share))
-
-
 class Inputs:
-    """The tick's measurement buffer over protocol's decoder, and the surface calibration."""
+    """Protocol's decoder, the surface calibration and the tick's buffer, over one `InputStats`."""
 
     def __init__(self, settings: MavlinkSettings, calibration: SurfaceCalibration,
                  notice: Notice, on_reboot: Callable[[], None]) -> None:
@@ -70,14 +55,7 @@ class Inputs:
         self.decoder.on_reboot = self.surface.forget
         self.decoder.on_pressure = self.surface.pressure_sample
         self.decoder.on_autopilot_depth = self.surface.autopilot_depth
-        self.keep_per_tick = keep_per_tick(settings)
-        # per kind, usable and unusable apart: a flood of garbage cannot crowd out the one
-        # good sample of a tick (the core still sees enough bad ones to flag them)
-        self._pending: dict[tuple[str, bool], deque[Measurement]] = {
-            (kind, good): deque(maxlen=self.keep_per_tick)
-            for kind in ("depth", "altitude") for good in (True, False)}
-        self._flood: dict[str, tuple[float, int]] = {}  # kind → (window start, dropped)
-        self._flood_said = -math.inf
+        self.buffer = MeasurementBuffer(keep_per_tick(settings), self.stats, notice)
         self.engaged: Callable[[], bool] = lambda: False
 
     @property
@@ -93,45 +71,12 @@ class Inputs:
         """What the core needs to know of the autopilot (protocol's decoded view)."""
         return self.decoder.view()
 
-    # -- the tick's side ---------------------------------------------------------------------
     def handle(self, msg: Any, now: float) -> None:
         """Decode one autopilot message and buffer its measurement (tests and tools; the
-        service's link decodes in protocol's `AutopilotTap`, which calls `put`)."""
+        service's link does this in protocol's `AutopilotTap`)."""
         m = self.decoder.decode(msg, now)
         if m is not None:
-            self.put(m)
-
-    def put(self, m: Measurement) -> None:
-        """Buffer one decoded measurement for the next tick."""
-        self._queue(m)
-
-    def take(self) -> tuple[Measurement, ...]:
-        """The measurements since the last call (the next tick's): per kind at most
-        `keep_per_tick`, the newest."""
-        out = tuple(m for q in self._pending.values() for m in q)
-        for q in self._pending.values():
-            q.clear()
-        return out
-
-    def _queue(self, m: Measurement) -> None:
-        """Buffer one measurement for the next tick, dropping (and counting) the oldest of
-        its kind and usability when the tick's share is full."""
-        q = self._pending[m.kind, m.valid and plausible(m.kind, m.value)]
-        if len(q) == q.maxlen:
-            self._dropped(m.kind, m.t)
-        q.append(m)
-
-    def _dropped(self, kind: str, now: float) -> None:
-        setattr(self.stats, f"{kind}_dropped", getattr(self.stats, f"{kind}_dropped") + 1)
-        start, n = self._flood.get(kind, (now, 0))
-        n += 1
-        if now - start < FLOOD_WINDOW_S:
-            self._flood[kind] = (start, n)
-            return
-        self._flood[kind] = (now, 0)
-        if now - self._flood_said >= FLOOD_NOTICE_S:
-            self._flood_said = now
-            self.notice(f"{kind} flood: {n / (now - start):.0f}/s dropped", Severity.WARNING)
+            self.buffer.put(m)
 
     # -- surface calibration ---------------------------------------------------------------
     def pressure_mean(self, now: float, window: float = CALIBRATION_WINDOW_S

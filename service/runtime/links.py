@@ -3,7 +3,8 @@ when configured), opened with component 191's identity; a listening link says th
 bound, so a port 0 in the config (tests) is told as the port it got, as `fathom sitl` does.
 While the autopilot link has no peer (a `tcp:` autopilot not listening, a `udpin:` one not
 heard yet) the service says so, at once and then every 10 s backing off to 60 s, and says
-when it is connected again (`watch_autopilot`)."""
+when it is connected again (`watch_autopilot`). The thrusters' output is the sink on the
+autopilot link (`thrust_output`), sent only as a level while the autopilot is heard."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import asyncio
 import logging
 
 from protocol.mavlink.link import Link, open_link
+from protocol.mavlink.sinks import ThrustOutput, make_sink
 from service.runtime.host import Host
 
 log = logging.getLogger("fathom.runtime")
@@ -18,6 +20,19 @@ log = logging.getLogger("fathom.runtime")
 CONNECT_GRACE_S = 1.0  # a link that connects within this is not reported as not connected
 NOT_CONNECTED_FIRST_S = 10.0  # "not connected" again after this, doubling ...
 NOT_CONNECTED_MAX_S = 60.0  # ... up to this
+
+
+def autopilot_heard(host: Host, now: float) -> bool:
+    """Whether a message sent now reaches an autopilot we hear (link up, heartbeat fresh)."""
+    link, hb = host.autopilot, host.inputs.decoder.last_heartbeat_t
+    return bool(link is not None and link.connected and hb is not None
+                and now - hb <= host.settings.safety.autopilot_timeout_s)
+
+
+def thrust_output(host: Host) -> ThrustOutput:
+    """The configured sink on the host's autopilot link, as the command/release level."""
+    return ThrustOutput(make_sink(host.settings.mavlink), lambda: host.autopilot,
+                        lambda now: autopilot_heard(host, now), lambda: host.now())
 
 
 def bound(link: Link, url: str) -> str:

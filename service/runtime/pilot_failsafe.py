@@ -2,7 +2,8 @@
 
 FS_PILOT_INPUT / FS_PILOT_TIMEOUT (PARAM_REQUEST_READ) decide what the thrusters do after
 Fathom died (kill -9, power loss): nothing else would stop our last command. Said loudly when
-they would leave it on; warn only, never refuse to engage (docs/safety.md says why).
+they would leave it on; warn only, never refuse to engage (docs/safety.md says why). ArduSub's
+BARO_SPEC_GRAV (how its depth is made from pressure) is asked along with them, not awaited.
 """
 
 from __future__ import annotations
@@ -11,9 +12,9 @@ import asyncio
 import logging
 
 from config.types import Severity
-from protocol.mavlink.autopilot import PILOT_FAILSAFE_PARAMS, pilot_failsafe_problem
+from protocol.mavlink.autopilot import DEPTH_PARAMS, PILOT_FAILSAFE_PARAMS, pilot_failsafe_problem
 from service.runtime.host import Host
-from service.runtime.thrusters import autopilot_heard
+from service.runtime.links import autopilot_heard
 
 log = logging.getLogger("fathom.runtime")
 
@@ -59,6 +60,7 @@ class PilotFailsafeCheck:
                 continue
             self.attempts += 1
             m = host.settings.mavlink
-            for name in missing:
+            depth = [n for n in DEPTH_PARAMS if n not in params]  # asked along, not awaited
+            for name in missing + depth:
                 link.send(link.mav.param_request_read_encode(
                     m.system_id, m.autopilot_component_id, name.encode(), -1))

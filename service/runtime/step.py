@@ -1,5 +1,6 @@
-"""One control step: the tick buffer's measurements → the pure core's tick → the thrusters,
-the recorder, the operator's events, READY, the tick hooks. A tick or hook that raises is a
+"""One control step: the tick buffer's measurements (protocol's `MeasurementBuffer`) → the
+pure core's tick → the thrusters (protocol's `ThrustOutput`: command or release level), the
+recorder, the operator's events, READY, the tick hooks. A tick or hook that raises is a
 supervised fault (the thrusters are released at once)."""
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ class Step:
         if host.supervisor.raised:
             host.supervisor.tick_begins()
         try:
-            self.measurements = host.inputs.take()
+            self.measurements = host.inputs.buffer.take()
             faults = host.supervisor.faults | host.dispatch.gcs_fault(now)
             out = host.core.tick(TickInputs(now, self.measurements, host.inputs.autopilot(),
                                             faults, late))
