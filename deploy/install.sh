@@ -95,6 +95,24 @@ except Exception as exc:
              exit 1; }
 }
 
+# --system-site-packages with a venv's interpreter as --python: a venv made by it sees the
+# *base* interpreter's packages, not that venv's, so a .pth file in the release adds the
+# venv's site-packages (plain directories: their own .pth files, an editable checkout's among
+# them, are not processed, so the release still imports its own wheel).
+parent_site() {
+    dirs=$("$PY" -c 'import site, sys
+if sys.prefix != sys.base_prefix: print("\n".join(site.getsitepackages()))')
+    [ -n "$dirs" ] || return 0
+    say "$PY is a venv's interpreter: the release also sees that venv's site-packages"
+    if [ "$DRY" = 1 ]; then
+        show "write $1/lib/.../site-packages/fathom-parent-venv.pth"
+        return 0
+    fi
+    purelib=$("$1/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
+    show "write $purelib/fathom-parent-venv.pth"
+    printf '%s\n' "$dirs" >"$purelib/fathom-parent-venv.pth"
+}
+
 if [ "$DRY" = 0 ] && [ -z "$ROOT" ] && [ "$(id -u)" != 0 ]; then
     echo "install.sh: installing into / needs root (sudo), or use --root DIR / --dry-run" >&2
     exit 1
@@ -211,6 +229,7 @@ else
         run "$PY" -m venv "${venv_opts[@]}" "$REL"
         pip=("$REL/bin/python" -m pip)
     fi
+    if [ "$SITE" = 1 ]; then parent_site "$REL"; fi
     run env PIP_DISABLE_PIP_VERSION_CHECK=1 "${pip[@]}" install "${pip_opts[@]}" "$WHEEL"
     run cp "$SRC/constraints.txt" "$REL/constraints.txt"
     run_quiet "$REL/bin/fathom" run --help

@@ -8,7 +8,6 @@ import re
 import shutil
 import subprocess
 import sys
-import tarfile
 from pathlib import Path
 
 import pytest
@@ -32,9 +31,16 @@ def _unit_directives(text: str) -> dict[str, list[str]]:
 
 
 def _sh(*args: str | Path, check: bool = True) -> subprocess.CompletedProcess[str]:
+    """Run a script; with `check`, a failure fails the test with the script's own output
+    (its stderr says why: a bare CalledProcessError hides it)."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("PIP_REQUIRE")}
-    return subprocess.run([str(a) for a in args], capture_output=True, text=True, timeout=300,
-                          check=check, env=env, cwd="/")
+    result = subprocess.run([str(a) for a in args], capture_output=True, text=True,
+                            timeout=300, check=False, env=env, cwd="/")
+    if check and result.returncode != 0:
+        pytest.fail(f"{' '.join(map(str, args))} exited {result.returncode}\n"
+                    f"--- stderr ---\n{result.stderr[-4000:]}\n"
+                    f"--- stdout ---\n{result.stdout[-2000:]}", pytrace=False)
+    return result
 
 
 def test_unit_is_notify_watchdog_restart_and_hardened() -> None:
@@ -91,14 +97,14 @@ def snapshot(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A frozen copy of the checkout: others edit the shared tree while these tests run, and
     the idempotence check needs two builds of the very same source."""
     dest = tmp_path_factory.mktemp("snapshot")
-    tar_path = dest.parent / f"{dest.name}.tar"
-    with tarfile.open(tar_path, "w") as tar:
-        for name in ("pyproject.toml", "README.md", "constraints.txt", "config", "service",
-                     "protocol", "sim", "deploy", "docs/deploy.md"):
-            tar.add(REPO / name, arcname=name,
-                    filter=lambda t: None if "__pycache__" in t.name else t)
-    with tarfile.open(tar_path) as tar:
-        tar.extractall(dest, filter="tar")
+    for name in ("pyproject.toml", "README.md", "constraints.txt", "config", "service",
+                 "protocol", "sim", "deploy", "docs/deploy.md"):
+        src, to = REPO / name, dest / name
+        if src.is_dir():
+            shutil.copytree(src, to, ignore=shutil.ignore_patterns("__pycache__"))
+        else:
+            to.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, to)
     return dest
 
 
