@@ -8,12 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from core_flight import fly
 
 from config.load import DEFAULT_CONFIG, update_file, with_overrides
 from config.settings import Settings
-from config.types import Measurement, Setpoint
+from config.types import Setpoint
 from service.cli import main
-from service.core.tick import ControlCore, TickInputs
+from service.core.tick import ControlCore
 from service.offline.replay import ReplayError, branches, read_ticks, replay
 from service.runtime.ticklog import COLUMNS, row
 from sim.world import DepthSensor, Plant
@@ -25,26 +26,22 @@ def record_flight(path: Path, settings: Settings, seed: int = 4) -> None:
     plant = Plant(settings.vehicle.model, settings.vehicle.thrusters, z0=1.0)
     sensor = DepthSensor(rate_hz=5.0, noise_m=0.02, spike_prob=0.01)
     rng = np.random.default_rng(seed)
+
+    def operator(k: int, t: float) -> None:
+        if k == 30:
+            assert core.engage(t) is None
+        if k == 100:
+            assert core.set_setpoint(t, Setpoint("depth", 3.0)) is None
+        if k == 700:
+            assert core.set_setpoint(t, Setpoint("depth", 1.5)) is None
+        if k == 1100:
+            core.disengage(t)
+
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(COLUMNS)
-        rpm = 0.0
-        for k in range(1200):
-            t = k * 0.1
-            y = sensor.sample(t, plant, rng)
-            meas = (Measurement(t, "depth", y),) if y is not None else ()
-            if k == 30:
-                assert core.engage(t) is None
-            if k == 100:
-                assert core.set_setpoint(t, Setpoint("depth", 3.0)) is None
-            if k == 700:
-                assert core.set_setpoint(t, Setpoint("depth", 1.5)) is None
-            if k == 1100:
-                core.disengage(t)
-            out = core.tick(TickInputs(t, meas))
-            rpm = out.command.rpm_pct if out.command.active else 0.0
+        for t, _, out in fly(core, plant, sensor, rng, 1200, operator):
             w.writerow(["" if v is None else v for v in row(out, 0.0, 1.7e9 + t)])
-            plant.step(0.1, rpm)
 
 
 @pytest.fixture(scope="module")

@@ -120,10 +120,12 @@ def test_tick_identifier_in_closed_loop_flags_a_buoyancy_change_and_never_adapts
     """The service's path: the real core holding depth steps, the identifier fed per tick."""
     from dataclasses import replace
 
+    from core_flight import fly
+
     from config.settings import Settings
-    from config.types import Measurement, Setpoint
+    from config.types import Setpoint
     from service.core.ident.online import TickIdentifier
-    from service.core.tick import ControlCore, TickInputs
+    from service.core.tick import ControlCore
     from sim.world import DepthSensor, Plant
 
     s = replace(Settings(), identification=IdentificationSettings(enabled=True))
@@ -135,19 +137,17 @@ def test_tick_identifier_in_closed_loop_flags_a_buoyancy_change_and_never_adapts
     ti = TickIdentifier(s)
     targets = (2.0, 4.0, 3.0, 6.0, 2.5, 5.0, 3.5)
     events: list[Event] = []
-    for k in range(5000):
-        t = k * 0.1
-        y = sensor.sample(t, plant, rng)
-        meas = (Measurement(t, "depth", y),) if y is not None else ()
+
+    def operator(k: int, t: float) -> None:
         if k == 20:
             assert core.engage(t) is None
         if k % 150 == 0 and k > 20:
             core.set_setpoint(t, Setpoint("depth", targets[(k // 150) % len(targets)]))
-        out = core.tick(TickInputs(t, meas))
+
+    for t, meas, out in fly(core, plant, sensor, rng, 5000, operator):
         new_events, adapted = ti.on_tick(t, meas, out, s)
         assert adapted is None  # adapt_controller is off by default
         events += new_events
-        plant.step(0.1, out.command.rpm_pct if out.command.active else 0.0)
     assert [e.code for e in events] == ["ident_drift"]
     assert events[0].t > 300.0
     status = ti.status()
