@@ -11,6 +11,8 @@ restart — a service restarted mid-dive keeps believing the depth it had. It is
   was steady meanwhile, and — once a calibration exists — our own depth is within
   `AUTO_MAX_SHIFT_M` of the surface too. The last rule matters: ArduSub zeroes its depth at
   boot, so an autopilot rebooted at 10 m reports 0 m, and that claim must not move our zero.
+  An operator's calibration (on command) is never overwritten by the automatic one: it stays
+  until the next command (the autopilot's "surface" 0.19 s later used to replace it).
 Until the first calibration the standard atmosphere (1013.25 hPa) is assumed and the runtime
 says so.
 """
@@ -32,6 +34,7 @@ from protocol.mavlink import messages
 from protocol.mavlink.autopilot import InputStats, Notice
 
 SURFACE_FILE = "surface.json"
+COMMAND_SOURCE = "command"  # an operator's calibration: the automatic one never replaces it
 CALIBRATION_WINDOW_S = 1.0  # pressure samples averaged by a calibration
 AUTO_SURFACE_BAND_M = 0.10  # the autopilot's depth within this of 0 m means "at the surface"
 AUTO_SURFACE_HOLD_S = 3.0  # ... for this long before we believe it
@@ -145,7 +148,7 @@ class SurfaceZero:
             return None
         return sum(values) / len(values), max(values) - min(values)
 
-    def calibrate(self, now: float, source: str = "command") -> str | None:
+    def calibrate(self, now: float, source: str = COMMAND_SOURCE) -> str | None:
         """Make the current pressure the surface; a refusal reason, or None when done."""
         if self.depth_message != "SCALED_PRESSURE2":
             return f"depth comes from {self.depth_message}: no pressure to zero"
@@ -165,8 +168,9 @@ class SurfaceZero:
 
     def autopilot_depth(self, now: float, depth: float | None) -> None:
         """The autopilot's own depth (VFR_HUD) while ours comes from pressure."""
-        if self.depth_message != "SCALED_PRESSURE2":
-            return
+        if self.depth_message != "SCALED_PRESSURE2" or (
+                self.calibration.calibrated and self.calibration.source == COMMAND_SOURCE):
+            return  # the operator's zero stands until the next command
         if depth is None or abs(depth) > AUTO_SURFACE_BAND_M or self.engaged():
             self._surface_since = None
             return

@@ -51,6 +51,8 @@ class CorePort:
         refusal = self.core.engage(now, host.inputs.autopilot(), faults)
         if refusal is None:
             sup.acknowledge()
+        elif host.inputs.decoder.depth_placeholder:  # the stale depth's cause, plainly
+            refusal = "cannot engage: autopilot depth 0 until EKF origin"
         return _temporarily(refusal)
 
     def disengage(self, why: str) -> Refusal | None:
