@@ -7,7 +7,12 @@ ArduSub's default rates (STREAM_DEFAULTS_HZ) changed by MAV_CMD_SET_MESSAGE_INTE
 input by RC_CHANNELS_OVERRIDE channel 3 (1500 ± 400 µs, lower descends) or MANUAL_CONTROL z
 (500 neutral, lower descends) accepted only from the GCS system id, and the pilot-input
 failsafe: the last input is held `input_hold_s`, then neutral; after `failsafe_s` without input
-the vehicle disarms with the STATUSTEXT "Lost manual control". Those three are ArduSub's
+the vehicle disarms with the STATUSTEXT "Lost manual control". The failsafe watches while
+pilot input drives the thrusters: from the first input after arming that is not a release,
+until a release (RC override 0) hands the channel back — so a vehicle armed with nothing
+driving it, or released by Fathom's start and stop, stays armed for the next engage, and a
+driver that dies is caught. `failsafe_strict` is ArduSub's own rule (counted from the arming,
+any input, a release too: an armed vehicle nothing drives disarms). Those three are ArduSub's
 parameters FS_PILOT_INPUT (0 disabled, 1 warn only: neutral, still armed, 2 disarm),
 FS_PILOT_TIMEOUT (s) and RC_OVERRIDE_TIME (s, −1 never), readable and settable over
 PARAM_REQUEST_READ / PARAM_REQUEST_LIST / PARAM_SET with PARAM_VALUE answers as ArduPilot's.
@@ -45,7 +50,7 @@ from protocol.mavlink.dialect import mavlink2
 from protocol.mavlink.frames import new_mavlink
 from protocol.mavlink.link import open_link
 from protocol.mavlink.messages import STANDARD_SURFACE_HPA, depth_to_pressure
-from protocol.mavlink.sinks import rpm_from_manual_control, rpm_from_rc_override
+from protocol.mavlink.sinks import RELEASE_EXT, rpm_from_manual_control, rpm_from_rc_override
 from protocol.mavlink.url import parse_url
 from sim import scenarios
 from sim.faults import FaultedDisturbance, FaultSet, load_scenario_file, parse_spec
@@ -99,6 +104,7 @@ class SitlOptions:
     z0: float | None = None
     seed: int = 0
     failsafe_s: float = 3.0        # 0 disables the pilot-input failsafe
+    failsafe_strict: bool = False  # ArduSub's rule: from the arming, a release counts too
     input_hold_s: float = 0.5      # last pilot input held this long, then neutral
     joystick_gain: float = 1.0     # MANUAL_CONTROL scaling (ArduSub JS_GAIN; 0.5 halves z)
     surface_hpa: float = STANDARD_SURFACE_HPA
@@ -156,6 +162,7 @@ class SitlAutopilot:
         self.boot_t = 0.0
         self.armed_t = 0.0
         self.last_input_t: float | None = None
+        self.driven = False                      # the last pilot input drives (no release)
         self.pilot_u = 0.0                       # last accepted pilot command (rpm %)
         self.u = 0.0                             # rpm % acting on the thrusters now
         self.reboots = 0
@@ -212,7 +219,9 @@ class SitlAutopilot:
         elif kind == "RC_CHANNELS_OVERRIDE":
             if self._for_us(msg) and self._from_gcs(msg):
                 u = rpm_from_rc_override(msg, THROTTLE_CHANNEL, PWM_NEUTRAL, PWM_SPAN)
-                self._pilot_input(self.pilot_u if u is None else u)
+                raw = int(getattr(msg, f"chan{THROTTLE_CHANNEL}_raw"))
+                self._pilot_input(self.pilot_u if u is None else u,
+                                  released=raw in (0, RELEASE_EXT))
         elif kind == "MANUAL_CONTROL":
             if msg.target == self.opt.system_id and self._from_gcs(msg):
                 self._pilot_input(rpm_from_manual_control(msg) * self.opt.joystick_gain)
@@ -282,8 +291,9 @@ class SitlAutopilot:
             self.inputs_refused += 1
         return ok
 
-    def _pilot_input(self, u: float) -> None:
+    def _pilot_input(self, u: float, released: bool = False) -> None:
         self.last_input_t = self.t
+        self.driven = not released  # a release hands the channel back: nothing to watch
         self.pilot_u = u if math.isfinite(u) else 0.0
         if self.failsafe:
             self.failsafe = False
@@ -378,13 +388,14 @@ class SitlAutopilot:
         t = self.t
         u = 0.0
         if self.up and self.armed and self.mode in PILOT_MODES:
-            since = t - max(self.armed_t, self.last_input_t if self.last_input_t is not None
-                            else self.armed_t)
-            if self.last_input_t is not None and self.last_input_t >= self.armed_t \
-                    and since <= self.input_hold_s:
+            last = self.last_input_t
+            fresh = last is not None and last >= self.armed_t  # input since the arming
+            since = t - (last if fresh and last is not None else self.armed_t)
+            if fresh and since <= self.input_hold_s:
                 u = self.pilot_u
             action = self.params["FS_PILOT_INPUT"]
-            if action != FS_DISABLED and since > self.params["FS_PILOT_TIMEOUT"]:
+            watching = (fresh and self.driven) or self.opt.failsafe_strict
+            if action != FS_DISABLED and watching and since > self.params["FS_PILOT_TIMEOUT"]:
                 if not self.failsafe:  # ArduSub acts once: text, neutral, disarm if asked
                     self.failsafe = True
                     self._status("Lost manual control", mavlink2.MAV_SEVERITY_CRITICAL)

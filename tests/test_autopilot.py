@@ -147,6 +147,26 @@ def test_input_stop_goes_neutral_then_disarms_after_3s_with_statustext() -> None
     assert not mm.is_armed(hb) and hb.system_status == 5  # CRITICAL
 
 
+def test_the_failsafe_watches_while_input_drives_unless_strict() -> None:
+    idle = make(armed=True)  # `fathom sitl --arm`: nothing drives it yet
+    release = RcOverrideSink(SETTINGS.mavlink)
+    for _ in range(8):  # Fathom's start: the release level, then silence
+        for frame in release.release():
+            idle.handle(wire(GCS, frame))
+        run_for(idle, 1.0)
+    out = run_for(idle, 10.0)
+    assert idle.armed and not idle.failsafe
+    assert "Lost manual control" not in [m.text for m in out if m.get_type() == "STATUSTEXT"]
+    run_for(idle, 0.5, rc_u=30.0)  # engaged: the input drives, the failsafe watches
+    run_for(idle, 3.2)  # the driver died
+    assert not idle.armed and idle.failsafe
+    strict = make(armed=True, failsafe_strict=True)  # ArduSub's rule: from the arming
+    run_for(strict, 2.9)
+    assert strict.armed
+    run_for(strict, 0.2)
+    assert not strict.armed and strict.failsafe
+
+
 def test_reboot_command_stops_everything_then_returns_with_default_rates() -> None:
     ap = make(armed=True)
     command(ap, 511, 137, 20_000)

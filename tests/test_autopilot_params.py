@@ -54,10 +54,11 @@ def test_param_set_changes_the_failsafe_and_refuses_what_ardusub_would_not_store
     assert set_param(ap, "FS_PILOT_INPUT", 7.0) == {"FS_PILOT_INPUT": FS_DISARM}  # unchanged
     assert set_param(ap, "FS_PILOT_TIMEOUT", float("nan")) == {"FS_PILOT_TIMEOUT": 3.0}
     assert set_param(ap, "FS_PILOT_TIMEOUT", 1.0) == {"FS_PILOT_TIMEOUT": 1.0}
-    run_for(ap, 0.9)
+    run_for(ap, 0.1, rc_u=0.0)  # one pilot input at t=0: the failsafe watches from it
+    run_for(ap, 0.8)
     assert ap.armed
     run_for(ap, 0.2)
-    assert not ap.armed  # 1 s after arming without input
+    assert not ap.armed  # 1 s after the last input
 
 
 def test_warn_only_goes_neutral_and_stays_armed_until_input_returns() -> None:
