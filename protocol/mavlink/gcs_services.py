@@ -1,9 +1,10 @@
 """The ground-station microservices of component 191 bundled for the runtime's GCS link.
 
 One object the runtime plugs in with three calls: `handle(msg, now)` for every message from
-the ground-station link (True when one of ours took it), `command(cmd, params, now)` from
-its COMMAND_LONG dispatch for the mission commands, and `poll(now, record)` each tick
-(upload timeouts, mission progress, stale setpoint streams, NAMED_VALUE_FLOAT telemetry).
+the ground-station link (True when one of ours took it; MAVLink FTP gets its prompt NAK),
+`command(cmd, params, now)` from its COMMAND_LONG dispatch for the mission commands, and
+`poll(now, record)` each tick (upload timeouts, mission progress, stale setpoint streams,
+NAMED_VALUE_FLOAT telemetry).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from typing import Any
 from config.settings import Settings
 from config.types import Severity
 from protocol.mavlink.control_port import Refusal, VehicleControl
+from protocol.mavlink.ftp import FtpRefusal
 from protocol.mavlink.gcs_telemetry import GcsTelemetry
 from protocol.mavlink.mission import MissionServer, ProfileControl
 from protocol.mavlink.params import ParamService, apply_persisted, default_param_file
@@ -52,6 +54,7 @@ class GcsServices:
         self.params = ParamService(mav, send, control, default_param_file(s), persisted, **ids)
         self.mission = MissionServer(mav, send, control, profile, **ids)
         self.setpoints = SetpointStream(control, **ids)
+        self.ftp = FtpRefusal(mav, send, **ids)
         self.telemetry = GcsTelemetry(mav, send, s.mavlink.telemetry_hz, self._extra)
         self._control = control
 
@@ -67,7 +70,7 @@ class GcsServices:
         """For status: refused parameter sets, failed uploads, setpoints, signing drops."""
         out = {"param_refused": self.params.refused, "param_accepted": self.params.accepted,
                "profile_upload_failed": self.mission.failed_uploads,
-               "setpoint_refused": self.setpoints.refused}
+               "setpoint_refused": self.setpoints.refused, "ftp_refused": self.ftp.answered}
         if self.guard is not None:
             out.update({f"signing_{k}": v for k, v in self.guard.counters().items()})
         return out
@@ -75,7 +78,7 @@ class GcsServices:
     def handle(self, msg: Any, now: float) -> bool:
         """Offer one ground-station message; True when a microservice here took it."""
         return (self.params.handle(msg) or self.mission.handle(msg, now)
-                or self.setpoints.handle(msg, now))
+                or self.setpoints.handle(msg, now) or self.ftp.handle(msg))
 
     def command(self, command: int, params: Sequence[float], now: float) -> Refusal | None:
         """MAV_CMD_MISSION_START / MAV_CMD_DO_PAUSE_CONTINUE (see `COMMANDS`)."""
