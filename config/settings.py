@@ -11,7 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from config.schema import ConfigError, choice, flag, integer, num, section, strings, text
-from config.types import MAX_ALTITUDE_M
+from config.types import MAX_ALTITUDE_M, Frame
 from config.vehicle import HeaveModel, ThrusterCurve
 
 CONTROLLERS = ("simple", "precise", "altitude")
@@ -334,6 +334,43 @@ class IdentificationSettings:
 
 
 @dataclass(frozen=True)
+class FormationSettings:
+    """Vertical formation (issue #17, docs/formation.md): follow a leader's predicted vertical
+    state plus an offset, the leader named by its Zenoh vehicle name."""
+
+    enabled: bool = flag(False, "publish this vehicle's formation state on "
+                                "`fathom/<vehicle>/formation` and listen to the fleet's")
+    fleet: tuple[str, ...] = strings((), "the formation's vehicles by Zenoh name, in order; "
+                                         "`leader` (FTH_FORM_LEAD) numbers them from 1")
+    leader: int = integer(0, 0, 64, "this vehicle's leader: its position in `fleet` (1 = "
+                                    "the first); 0: no leader (formation mode is refused)")
+    frame: str = choice("depth", ("depth", "altitude"),
+                        "depth: own depth = leader depth + offset; altitude: own altitude = "
+                        "leader altitude + offset, each over its own floor")
+    offset_m: float = num(0.0, -1000.0, 1000.0, "the offset from the leader in `frame` (depth "
+                                                "positive down, altitude positive up)", "m")
+    prediction: bool = flag(True, "predict the leader's state at our time from its published "
+                                  "plan (false: follow its last estimate, delayed)")
+    max_age_s: float = num(3.0, 0.1, 60.0, "a leader state older than this (delay + our "
+                                           "time since it came) is stale: hold", "s")
+    max_skew_s: float = num(0.5, 0.0, 60.0, "a leader state stamped further ahead of our "
+                                            "clock than this is clock skew: hold", "s")
+    publish_hz: float = num(1.0, 0.1, 50.0, "rate of this vehicle's formation state", "Hz")
+
+    @property
+    def regulated(self) -> Frame:
+        """The frame formation mode regulates (`frame`, typed)."""
+        return "altitude" if self.frame == "altitude" else "depth"
+
+    @property
+    def leader_name(self) -> str | None:
+        """The leader's vehicle name, None without one (or an index past the fleet)."""
+        if 1 <= self.leader <= len(self.fleet):
+            return self.fleet[self.leader - 1]
+        return None
+
+
+@dataclass(frozen=True)
 class Settings:
     """A whole vehicle configuration (one TOML file)."""
 
@@ -348,6 +385,7 @@ class Settings:
     service: ServiceSettings = section(ServiceSettings, "the onboard process")
     identification: IdentificationSettings = section(
         IdentificationSettings, "online identification (RLS) and drift alarms")
+    formation: FormationSettings = section(FormationSettings, "vertical formation (issue #17)")
 
     def gains(self, controller: str) -> SimpleGains | PreciseGains:
         """The gains table of a controller by name."""
@@ -456,6 +494,25 @@ def _reference_trackable(settings: Settings) -> Conflict | None:
          ("reference.max_accel_mps2", f"≤ {max(left(v), 0.0):.3g}")))
 
 
+def _leader_in_fleet(settings: Settings) -> Conflict | None:
+    """The leader index names a vehicle of the fleet other than this one."""
+    f, me = settings.formation, settings.vehicle.name
+    if f.leader == 0:
+        return None
+    keys = ("formation.leader", "formation.fleet")
+    if f.leader > len(f.fleet):
+        return Conflict(keys, (f.leader, len(f.fleet)),
+                        f"leader {f.leader} is past the fleet of {len(f.fleet)}",
+                        (("formation.leader", f"≤ {len(f.fleet)}"),
+                         ("formation.fleet", f"at least {f.leader} names")))
+    if f.fleet[f.leader - 1] == me:
+        return Conflict(keys, (f.leader, len(f.fleet)),
+                        f"leader {f.leader} is this vehicle ({me}): a cycle",
+                        (("formation.leader", f"not {f.leader}"),
+                         ("formation.fleet", f"{me} elsewhere")))
+    return None
+
+
 @dataclass(frozen=True)
 class Rule:
     """One rule across fields: what it requires (for the docs) and its check."""
@@ -521,6 +578,9 @@ RULES: tuple[Rule, ...] = (
          lambda s: _periods(s, "safety.depth_frozen_s", (_SENSORS,), _F,
                             f"a frozen sensor needs {_F} identical samples, or a still vehicle "
                             "reads as frozen")),
+    Rule("`formation.leader`, `formation.fleet`, `vehicle.name`",
+         "leader is 0 or the position of another vehicle in fleet: a vehicle cannot lead "
+         "itself", _leader_in_fleet),
 )
 
 

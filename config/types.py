@@ -51,15 +51,18 @@ class Mode(IntEnum):
     DEPTH_SIMPLE = 1
     DEPTH_PRECISE = 2
     ALTITUDE = 3
+    FORMATION = 4  # follow a leader's predicted state plus an offset (docs/formation.md)
 
     @property
     def controller(self) -> str:
-        """Name of the controller that runs in this mode (settings key)."""
+        """Name of the controller that runs in this mode (settings key; formation runs the
+        law of its frame: see `formation_controller`)."""
         return _CONTROLLER_OF[self]
 
     @property
     def frame(self) -> Frame:
-        """Which quantity this mode regulates."""
+        """Which quantity this mode regulates (formation: its configured frame, which the
+        core's state knows; depth here)."""
         return "altitude" if self == 3 else "depth"
 
     @classmethod
@@ -69,7 +72,12 @@ class Mode(IntEnum):
                 "altitude": cls.ALTITUDE}[name]
 
 
-_CONTROLLER_OF = ("off", "simple", "precise", "altitude")
+_CONTROLLER_OF = ("off", "simple", "precise", "altitude", "formation")
+
+
+def formation_controller(frame: Frame) -> str:
+    """The law formation mode runs in `frame`: precise depth, or altitude."""
+    return "altitude" if frame == "altitude" else "precise"
 
 
 @dataclass(frozen=True)
@@ -135,6 +143,7 @@ class Reason(IntEnum):
     AUTOPILOT_MODE = 1 << 19  # autopilot changed mode under us
     MANOEUVRE = 1 << 20  # the identification manoeuvre drives the thrusters (open loop)
     FLOOR_SUSPECT = 1 << 21  # the altimeter disagrees with the believed floor: held
+    LEADER_LOST = 1 << 22  # formation: the leader is unknown, stale, skewed or unfit: held
 
     @staticmethod
     def names(bits: int) -> list[str]:

@@ -161,6 +161,10 @@ BREAKS = [  # (overrides valid one by one, the keys the refusal must name)
      ("observer.max_altitude_coast_s", "mavlink.tick_hz")),
     ({"safety.depth_frozen_s": 3.0, "mavlink.sensor_rate_hz": 1.0},
      ("safety.depth_frozen_s", "mavlink.sensor_rate_hz")),
+    ({"formation.leader": 3, "formation.fleet": ["a", "b"]},
+     ("formation.leader", "formation.fleet")),
+    ({"formation.leader": 1, "formation.fleet": ["medusa", "b"]},
+     ("formation.leader", "formation.fleet")),
 ]
 
 

@@ -43,6 +43,7 @@ def feedback(state: CoreState, est: Estimate, now: float) -> Feedback | None:
 
 def bumpless(settings: Settings, state: CoreState, now: float, thrust: float) -> None:
     """Reference from where the vehicle is, controller output equal to `thrust`."""
+    state.formation.leave()  # a formation rejoins from this reference
     est = state.observer.estimate()
     if est is None:
         return
@@ -109,7 +110,7 @@ def engage_refusal(settings: Settings, state: CoreState, now: float,
     bits |= _faults(state, faults) & ENGAGE_BLOCKERS
     if bits:
         return "cannot engage: " + ", ".join(Reason.names(bits))
-    if state.mode is Mode.ALTITUDE and (est is None or not est.altitude_healthy):
+    if state.frame == "altitude" and (est is None or not est.altitude_healthy):
         return "cannot engage altitude: no altimeter fix"
     return None
 
@@ -145,7 +146,7 @@ def acknowledge(settings: Settings, state: CoreState, now: float,
         return refusal
     est = state.observer.estimate()
     if resume_here and est is not None:
-        if state.mode is Mode.ALTITUDE:
+        if state.mode in (Mode.ALTITUDE, Mode.FORMATION):
             switch(settings, state, now, default_depth_mode(settings), announce=False)
         state.targets.depth = clamp_target(settings.safety, "depth", est.z)[0]
         bumpless(settings, state, now, state.applied_thrust)
@@ -161,6 +162,18 @@ def disengage(settings: Settings, state: CoreState, now: float, why: str = "oper
 
 
 # -- mode and setpoint ------------------------------------------------------------------------
+def formation_refusal(settings: Settings) -> str | None:
+    """Why formation mode cannot be selected (None: it can; the leader may be unheard yet)."""
+    f = settings.formation
+    if not f.enabled:
+        return "formation disabled: [formation].enabled"
+    if f.leader_name is None:
+        return "no leader: set FTH_FORM_LEAD"
+    if f.leader_name == settings.vehicle.name:
+        return f"{f.leader_name} cannot lead itself"
+    return None
+
+
 def set_mode(settings: Settings, state: CoreState, now: float, mode: Mode) -> str | None:
     """Select a controller; bumpless when engaged. Returns a refusal reason or None."""
     if mode is Mode.OFF:
@@ -168,10 +181,17 @@ def set_mode(settings: Settings, state: CoreState, now: float, mode: Mode) -> st
         state.mode, state.controller = Mode.OFF, None
         state.emit(now, "mode", "mode off", 5)
         return None
-    if mode is Mode.ALTITUDE:
+    if mode is Mode.FORMATION:
+        refusal = formation_refusal(settings)
+        if refusal is not None:
+            return refusal
+    if mode is Mode.ALTITUDE or (mode is Mode.FORMATION
+                                 and settings.formation.frame == "altitude"):
         est = state.observer.estimate()
         if state.engaged and (est is None or not est.altitude_healthy):
             return "no altimeter fix for altitude mode"
+    if state.mode is Mode.FORMATION and mode is not Mode.FORMATION:
+        state.targets.depth = state.targets.altitude = None  # leaving: hold where it is
     if mode is not state.mode:
         end_manoeuvre(settings, state, now, "ended: mode changed")
         switch(settings, state, now, mode)
@@ -193,7 +213,7 @@ def set_setpoint(settings: Settings, state: CoreState, now: float, sp: Setpoint)
                 return refusal
         tg.altitude = sp.value
     else:
-        if state.mode in (Mode.ALTITUDE, Mode.OFF):
+        if state.mode in (Mode.ALTITUDE, Mode.OFF, Mode.FORMATION):
             switch(settings, state, now, default_depth_mode(settings))
         tg.depth = sp.value
     return None
@@ -241,7 +261,7 @@ def fall_back(settings: Settings, state: CoreState, now: float, est: Estimate | 
               health: int) -> int:
     """Altitude mode without a healthy altimeter (`est` the tick's estimate) holds the current
     depth in precise depth mode (unless a failsafe disengages us this tick); Reason bits."""
-    if not state.engaged or health & FAILSAFE or state.mode is not Mode.ALTITUDE or (
+    if not state.engaged or health & FAILSAFE or state.frame != "altitude" or (
             est is not None and est.altitude_healthy):
         return 0
     state.targets.depth = est.z if est is not None else state.targets.depth

@@ -21,9 +21,10 @@ from typing import Any
 import numpy as np
 
 from config.settings import Settings
-from config.types import Event, Frame, Mode
+from config.types import Event, Frame, Mode, formation_controller
 from service.core.controllers import Controller, ManoeuvreController, make_controller
 from service.core.envelope import Envelope
+from service.core.formation import FormationState
 from service.core.observer import Observer
 from service.core.reference import ReferenceGenerator
 
@@ -88,6 +89,7 @@ class CoreState:
     targets: Targets = field(default_factory=Targets)
     monitors: Monitors = field(default_factory=Monitors)
     pending: list[Event] = field(default_factory=list)  # events for the next tick's output
+    formation: FormationState = field(default_factory=FormationState)
 
     @classmethod
     def initial(cls, settings: Settings) -> CoreState:
@@ -125,7 +127,9 @@ class CoreState:
     # -- small helpers every stage uses ----------------------------------------------------
     @property
     def frame(self) -> Frame:
-        """The frame the current mode regulates."""
+        """The frame the current mode regulates (formation: its configured frame)."""
+        if self.mode is Mode.FORMATION:
+            return self.settings.formation.regulated
         return self.mode.frame
 
     def target(self) -> float | None:
@@ -158,8 +162,11 @@ def make_law(settings: Settings, mode: Mode) -> Controller | None:
     """The closed-loop controller of `mode` with the configured gains (None for OFF)."""
     if mode is Mode.OFF:
         return None
-    return make_controller(mode.controller, settings.vehicle.model,
-                           settings.gains(mode.controller), settings.controllers.bumpless_s)
+    name = mode.controller
+    if mode is Mode.FORMATION:
+        name = formation_controller(settings.formation.regulated)
+    return make_controller(name, settings.vehicle.model, settings.gains(name),
+                           settings.controllers.bumpless_s)
 
 
 def _share_frozen(value: object, memo: dict[int, Any]) -> None:

@@ -33,7 +33,7 @@ from config.types import (
     Setpoint,
     TelemetryRecord,
 )
-from service.core import governor, modes, monitors
+from service.core import formation, governor, modes, monitors
 from service.core.controllers import Feedback
 from service.core.envelope import Directive
 from service.core.excitation import ExcitationPlan
@@ -52,6 +52,7 @@ class TickInputs:
     autopilot: AutopilotView | None = None  # None: no autopilot to check (offline runs)
     faults: int = 0  # runtime-detected Reason bits (task failed, tick overrun, …)
     late_s: float = 0.0  # how late this tick started after its slot (runtime's clock)
+    leader: formation.LeaderState | None = None  # the formation leader's newest message
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,7 @@ def advance(settings: Settings, state: CoreState, inputs: TickInputs) -> TickOut
     dt = 0.0 if mon.last_t is None else max(now - mon.last_t, 0.0)
     mon.last_t, mon.faults = now, inputs.faults
     resets = obs.depth.resets
+    state.formation.take(inputs.leader, settings.formation.leader_name)
     bits = monitors.ingest(settings, state, now, inputs.measurements)
     obs.advance_to(now, state.applied_thrust)
     est = obs.estimate()
@@ -144,11 +146,22 @@ def _reference(settings: Settings, state: CoreState, now: float, dt: float, env:
                est: Estimate, y: float) -> tuple[Feedback, ReferenceState, int]:
     """Step the reference toward the target (the envelope's, else the operator's, inside the
     envelope's range); the feedback it gives and the reference state for telemetry."""
+    ref = state.reference
+    if state.mode is Mode.FORMATION:
+        if env.target is None:  # the envelope always wins; else follow the leader
+            shown, clamp_bits = formation.steer(
+                settings.formation, settings.reference, state.formation, ref, now, dt,
+                settings.vehicle.name, lambda v: clamp_target(settings.safety, state.frame, v),
+                lambda code, text, sev: state.emit(now, code, text, sev))
+            fb = modes.feedback(state, est, now)
+            assert fb is not None
+            return (fb, ReferenceState(state.frame, shown, ref.r, ref.r_dot, ref.r_ddot),
+                    clamp_bits)
+        state.formation.leave()
     target = env.target[1] if env.target is not None else state.target()
     if target is None:
         target = y
     target, clamp_bits = clamp_target(settings.safety, state.frame, target)
-    ref = state.reference
     if env.restart_reference is not None:  # a breach: jump to the clearance, at rest
         ref.reset(env.restart_reference, 0.0)
     ref.step(dt, target)

@@ -1,0 +1,302 @@
+"""Vertical formation (issue #17): follow a leader's predicted vertical state plus an offset.
+
+Every vehicle publishes its reference as a rollable `Plan` (the smoothed output, the
+time-optimal profile beneath it, its target and its limits) with a wall-clock stamp. A
+follower turns the leader's newest plan into its own frame (depth, or altitude over each
+vehicle's own floor), adds the offset, and rolls a copy of the leader's reference generator
+forward to its own time: the leader's planned motion compensates the link's delay and the
+messages lost between. Its own reference is that desired trajectory plus a catch-up error
+driven to zero inside the speed and acceleration the leader leaves of the follower's own
+limits, so a rejoin and a corrected prediction are bumpless. A leader that is unknown,
+stale, skewed, in failsafe, not engaged or in a cycle is not followed: the follower brakes to
+a hold and says why. The envelope stays above all of it (the tick's `clamp` and governor).
+Pure: no clock, no I/O; times are the caller's.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+from config.settings import FormationSettings, ReferenceSettings
+from config.types import Frame, Reason, Severity
+from service.core.reference import ReferenceGenerator
+
+CHAIN_MAX = 16  # leaders named upstream at most (a longer chain is refused as a cycle)
+_SLACK_FLOOR = 0.01  # the catch-up keeps at least this fraction of the follower's limits
+Emit = Callable[[str, str, int], None]  # (code, text, severity)
+Clamp = Callable[[float], tuple[float, int]]  # the envelope's range for a target
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A reference as a plan another vehicle can roll forward: output (r, ṙ, r̈), the
+    time-optimal profile beneath it (p, ṗ, p̈), its target, its limits and tick period."""
+
+    r: float
+    r_dot: float
+    r_ddot: float
+    p: float
+    p_dot: float
+    p_ddot: float
+    target: float
+    max_speed_mps: float
+    max_accel_mps2: float
+    smoothing_s: float
+    dt: float  # the publisher's tick period (s): the roll steps on it
+
+    def mirrored(self, pivot: float) -> Plan:
+        """The same plan in the other frame: x → pivot − x, rates negated (h = f − z)."""
+        return replace(self, r=pivot - self.r, r_dot=-self.r_dot, r_ddot=-self.r_ddot,
+                       p=pivot - self.p, p_dot=-self.p_dot, p_ddot=-self.p_ddot,
+                       target=pivot - self.target)
+
+    def shifted(self, offset: float) -> Plan:
+        """The plan moved by `offset` (the follower's desired trajectory)."""
+        return replace(self, r=self.r + offset, p=self.p + offset,
+                       target=self.target + offset)
+
+
+@dataclass(frozen=True)
+class LeaderState:
+    """One formation message of the leader as the follower received it."""
+
+    vehicle: str
+    seq: int
+    received: float  # the follower's tick clock when it arrived (s)
+    delay_s: float  # the follower's wall clock at arrival − the leader's stamp (delay + skew)
+    frame: Frame  # the frame of `plan`
+    plan: Plan
+    z: float  # the leader's depth estimate (m)
+    floor: float | None  # the leader's believed floor depth (m), None while unknown
+    engaged: bool
+    failsafe: int  # the leader's latched failsafe Reason bits (0: none)
+    holding: bool  # its own formation lost its leader: it holds
+    chain: tuple[str, ...] = ()  # its leaders upstream, nearest first
+
+
+@dataclass(frozen=True)
+class Published:
+    """What this vehicle tells the fleet of itself (the runtime stamps and sends it)."""
+
+    frame: Frame
+    plan: Plan
+    z: float
+    floor: float | None
+    engaged: bool
+    failsafe: int
+    holding: bool
+    chain: tuple[str, ...]
+
+
+@dataclass
+class FormationState:
+    """What formation mode remembers between ticks."""
+
+    leader: LeaderState | None = None  # the newest message of the configured leader
+    fresh: bool = False  # `leader` came since the last steer
+    roll: ReferenceGenerator | None = None  # the desired trajectory, rolled on
+    roll_t: float = 0.0  # the tick time `roll` stands at
+    last_d: tuple[float, float, float] | None = None  # desired (y, ẏ, ÿ) at the last tick
+    catchup: ReferenceGenerator | None = None  # own reference − desired, driven to zero
+    following: bool = False  # the leader is followed (else held, or not yet joined)
+    hold: float | None = None  # the hold target while the leader is not followed
+    why: str = ""  # why not following (said once per cause)
+
+    def take(self, leader: LeaderState | None, name: str | None) -> None:
+        """Keep the newest message of leader `name` (another vehicle's is ignored)."""
+        if leader is None or leader.vehicle != name:
+            if self.leader is not None and self.leader.vehicle != name:
+                self.leader, self.roll = None, None  # the leader changed: forget the old one
+            return
+        if self.leader is None or leader.seq != self.leader.seq or (
+                leader.received != self.leader.received):
+            self.leader, self.fresh = leader, True
+
+    def leave(self) -> None:
+        """Formation mode ends (or the envelope takes over): the next join starts afresh."""
+        self.catchup, self.following, self.hold, self.why = None, False, None, ""
+
+
+def age(leader: LeaderState, now: float) -> float:
+    """How old the leader's state is at our tick time `now` (delay + time since arrival)."""
+    return leader.delay_s + (now - leader.received)
+
+
+def chain_of(own: str, leader: LeaderState | None) -> tuple[str, ...]:
+    """The leaders upstream of `own` (nearest first) as this vehicle publishes them."""
+    if leader is None:
+        return ()
+    return ((leader.vehicle, *leader.chain))[:CHAIN_MAX]
+
+
+def problem(f: FormationSettings, fs: FormationState, now: float, own: str) -> str | None:
+    """Why the leader cannot be followed now (None: it can), in one short line."""
+    name = f.leader_name
+    if name is None:
+        return "no leader set"
+    if name == own:
+        return f"{own} cannot lead itself"
+    lead = fs.leader
+    if lead is None:
+        return f"waiting for {name}"
+    upstream = chain_of(own, lead)
+    if own in upstream or len(lead.chain) >= CHAIN_MAX:
+        return f"cycle {own}>{'>'.join(upstream)} refused"
+    if lead.delay_s < -f.max_skew_s:
+        return f"{name} clock skew {-lead.delay_s:.1f} s"
+    a = age(lead, now)
+    if a > f.max_age_s:
+        return f"{name} stale {a:.1f} s"
+    if lead.failsafe:
+        return f"{name} in failsafe"
+    if not lead.engaged:
+        return f"{name} not engaged"
+    needs_floor = lead.frame != f.frame or (f.frame == "altitude" and not f.prediction)
+    if needs_floor and lead.floor is None:
+        return f"{name} floor unknown"
+    return None
+
+
+def desired_plan(f: FormationSettings, lead: LeaderState) -> Plan:
+    """The leader's plan in our frame plus our offset (`problem` checked the floor)."""
+    plan = lead.plan
+    if lead.frame != f.frame:
+        assert lead.floor is not None
+        plan = plan.mirrored(lead.floor)
+    return plan.shifted(f.offset_m)
+
+
+def unpredicted(f: FormationSettings, lead: LeaderState) -> float:
+    """Without prediction: the leader's last estimate in our frame plus our offset."""
+    y = lead.z if f.frame == "depth" else (lead.floor or 0.0) - lead.z
+    return y + f.offset_m
+
+
+def generator_of(plan: Plan) -> ReferenceGenerator:
+    """A reference generator in the plan's state with the plan's limits."""
+    gen = ReferenceGenerator(ReferenceSettings(plan.max_speed_mps, plan.max_accel_mps2,
+                                               plan.smoothing_s))
+    gen.r, gen.r_dot, gen.r_ddot = plan.r, plan.r_dot, plan.r_ddot
+    gen.p, gen.p_dot, gen.p_ddot = plan.p, plan.p_dot, plan.p_ddot
+    return gen
+
+
+def plan_of(gen: ReferenceGenerator, target: float, dt: float) -> Plan:
+    """The plan a generator stands at (what a vehicle publishes of its reference)."""
+    s = gen.settings
+    return Plan(gen.r, gen.r_dot, gen.r_ddot, gen.p, gen.p_dot, gen.p_ddot, target,
+                s.max_speed_mps, s.max_accel_mps2, s.smoothing_s, dt)
+
+
+def roll_to(gen: ReferenceGenerator, t0: float, t: float, target: float,
+            dt: float) -> tuple[float, tuple[float, float, float]]:
+    """Step `gen` from time t0 on the plan's grid up to t; the time it stands at and its
+    (y, ẏ, ÿ) at t (the last fraction of a period extrapolated at constant r̈)."""
+    while t0 + dt <= t + 1e-9:
+        gen.step(dt, target)
+        t0 += dt
+    h = max(t - t0, 0.0)
+    return t0, (gen.r + gen.r_dot * h + 0.5 * gen.r_ddot * h * h,
+                gen.r_dot + gen.r_ddot * h, gen.r_ddot)
+
+
+def _desired(f: FormationSettings, fs: FormationState, now: float,
+             dt: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The desired (y, ẏ, ÿ) at the previous tick and now, under the newest prediction."""
+    lead = fs.leader
+    assert lead is not None
+    plan = desired_plan(f, lead)
+    if fs.fresh or fs.roll is None:  # re-predict from the newest message
+        fs.roll, fs.fresh = generator_of(plan), False
+        start = now - max(age(lead, now), 0.0)
+        fs.roll_t, prev = roll_to(fs.roll, start, now - dt, plan.target, plan.dt)
+    else:
+        prev = fs.last_d if fs.last_d is not None else roll_to(
+            fs.roll, fs.roll_t, now - dt, plan.target, plan.dt)[1]
+    fs.roll_t, d = roll_to(fs.roll, fs.roll_t, now, plan.target, plan.dt)
+    fs.last_d = d
+    return prev, d
+
+
+def _hold(ref: ReferenceGenerator, clamp: Clamp) -> tuple[float, int]:
+    """Where braking at the limit from the reference's speed stops, inside the envelope."""
+    a = ref.settings.max_accel_mps2
+    return clamp(ref.r + ref.r_dot * abs(ref.r_dot) / (2.0 * a))
+
+
+def _from_output(ref: ReferenceGenerator) -> None:
+    """Let the time-optimal profile start from the output (continuous after formation)."""
+    ref.p, ref.p_dot, ref.p_ddot = ref.r, ref.r_dot, ref.r_ddot
+
+
+def steer(f: FormationSettings, limits: ReferenceSettings, fs: FormationState,
+          ref: ReferenceGenerator, now: float, dt: float, own: str, clamp: Clamp,
+          emit: Emit) -> tuple[float, int]:
+    """One tick of formation on the reference `ref`: follow the desired trajectory, or brake
+    to a hold and say why; the target shown and its Reason bits."""
+    why = problem(f, fs, now, own)
+    if why is not None:
+        if fs.hold is None or why != fs.why:
+            if fs.hold is None:
+                _from_output(ref)
+                fs.hold = _hold(ref, clamp)[0]
+            emit("formation", f"formation hold: {why}"[:50], Severity.WARNING)
+        fs.catchup, fs.following, fs.why = None, False, why
+        ref.step(dt, fs.hold)
+        return fs.hold, Reason.LEADER_LOST
+    prev, d = _desired(f, fs, now, dt)
+    lead = fs.leader
+    assert lead is not None
+    if not fs.following:
+        emit("formation", f"formation: following {lead.vehicle}"[:50], Severity.NOTICE)
+        fs.following, fs.hold, fs.why, fs.catchup = True, None, "", None
+    if not f.prediction:
+        target, bits = clamp(unpredicted(f, lead))
+        ref.step(dt, target)
+        return target, bits
+    target, bits = clamp(d[0])
+    v, a = limits.max_speed_mps, limits.max_accel_mps2
+    if bits or abs(d[1]) >= v or abs(d[2]) >= a:  # beyond the envelope or our own limits
+        if fs.catchup is not None:
+            _from_output(ref)
+        fs.catchup = None
+        ref.step(dt, target)
+        return target, bits
+    _catch_up(limits, fs, ref, prev, d, dt)
+    return d[0], 0
+
+
+def _catch_up(limits: ReferenceSettings, fs: FormationState, ref: ReferenceGenerator,
+              prev: tuple[float, float, float], d: tuple[float, float, float],
+              dt: float) -> None:
+    """Own reference = desired + an error driven to zero within what the desired motion
+    leaves of our limits; the error starts from the reference (bumpless)."""
+    e = fs.catchup
+    if e is None:
+        e = fs.catchup = ReferenceGenerator(limits)
+    # the error the reference stands at under the newest prediction: a corrected prediction
+    # or a new offset moves the whole error state (output and profile), so it is planned
+    jr, jv, ja = (ref.r - prev[0] - e.r, ref.r_dot - prev[1] - e.r_dot,
+                  ref.r_ddot - prev[2] - e.r_ddot)
+    e.r, e.r_dot, e.r_ddot = e.r + jr, e.r_dot + jv, e.r_ddot + ja
+    e.p, e.p_dot, e.p_ddot = e.p + jr, e.p_dot + jv, e.p_ddot + ja
+    e.settings = replace(
+        limits,
+        max_speed_mps=max(limits.max_speed_mps - abs(d[1]),
+                          _SLACK_FLOOR * limits.max_speed_mps),
+        max_accel_mps2=max(limits.max_accel_mps2 - abs(d[2]),
+                           _SLACK_FLOOR * limits.max_accel_mps2))
+    e.step(dt, 0.0)
+    ref.r, ref.r_dot, ref.r_ddot = d[0] + e.r, d[1] + e.r_dot, d[2] + e.r_ddot
+    _from_output(ref)
+
+
+def published(f: FormationSettings, fs: FormationState, ref: ReferenceGenerator,
+              in_formation: bool, target: float | None, dt: float) -> Plan:
+    """The plan this vehicle publishes: the desired trajectory it converges on while it
+    follows (so a chain rolls its leader's plan on), else its own reference."""
+    if in_formation and fs.following and fs.roll is not None and fs.leader is not None:
+        return plan_of(fs.roll, desired_plan(f, fs.leader).target, dt)
+    return plan_of(ref, ref.r if target is None or not math.isfinite(target) else target, dt)
