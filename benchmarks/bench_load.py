@@ -78,7 +78,8 @@ def flood_frames(side: str) -> list[bytes]:
 def depth_frames() -> list[bytes]:
     """Valid SCALED_PRESSURE2 frames from the autopilot (1, 1) at DEPTH_M, batched."""
     from config.load import load
-    from protocol.mavlink.messages import STANDARD_SURFACE_HPA, depth_to_pressure
+    from protocol.mavlink.defaults import STANDARD_SURFACE_HPA
+    from protocol.mavlink.messages import depth_to_pressure
 
     m = load(None).mavlink
     ap = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)

@@ -1,9 +1,10 @@
 """The `fathom` command line (INTERFACES §1): one subcommand per module, imported on demand.
 
-Each subcommand module defines `add_arguments(parser)` and `run(args) -> int` (a
-`Subcommand`); each is reached through a small function that imports it statically inside
-(lazy: `fathom --help` stays fast, and every edge is visible to mypy, ruff and the import
-test). Exit codes: 0 ok, 1 runtime failure, 2 usage or configuration error (one line, no
+Each subcommand has a light module of options (`add_arguments(parser)`, standard library
+only) and an implementation module with `run(args) -> int` (a `Subcommand`); each is reached
+through a small function that imports it statically inside (lazy: `fathom … --help` imports
+no implementation, and every edge is visible to mypy, ruff and the import test).
+Exit codes: 0 ok, 1 runtime failure, 2 usage or configuration error (one line, no
 traceback).
 """
 
@@ -12,19 +13,35 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Protocol
 
 from config.schema import ConfigError
 
 
 class Subcommand(Protocol):
-    """What a subcommand module provides."""
-
-    def add_arguments(self, parser: argparse.ArgumentParser, /) -> None:
-        """Its options."""
+    """What a subcommand's implementation module provides."""
 
     def run(self, args: argparse.Namespace, /) -> int:
         """Do it; the exit code."""
+
+
+AddArguments = Callable[[argparse.ArgumentParser], None]
+
+
+@dataclass(frozen=True)
+class Command:
+    """One subcommand: its options (a light module: standard library only), its
+    implementation (imported only to run it) and its one-line help."""
+
+    arguments: Callable[[], AddArguments]
+    implementation: Callable[[], Subcommand]
+    help: str
+
+
+def _run_arguments() -> AddArguments:
+    from service.runtime import arguments
+    return arguments.add_arguments
 
 
 def _run() -> Subcommand:
@@ -32,9 +49,19 @@ def _run() -> Subcommand:
     return cli
 
 
+def _demo_arguments() -> AddArguments:
+    from service.demo import arguments
+    return arguments.add_arguments
+
+
 def _demo() -> Subcommand:
     from service.demo import cli
     return cli
+
+
+def _sitl_arguments() -> AddArguments:
+    from sim import sitl_arguments
+    return sitl_arguments.add_arguments
 
 
 def _sitl() -> Subcommand:
@@ -42,9 +69,19 @@ def _sitl() -> Subcommand:
     return autopilot
 
 
+def _sim_arguments() -> AddArguments:
+    from service.offline import arguments
+    return arguments.sim
+
+
 def _sim() -> Subcommand:
     from service.offline import sim_cli
     return sim_cli
+
+
+def _gains_arguments() -> AddArguments:
+    from service.offline import arguments
+    return arguments.gains
 
 
 def _gains() -> Subcommand:
@@ -52,9 +89,19 @@ def _gains() -> Subcommand:
     return design
 
 
+def _identify_arguments() -> AddArguments:
+    from service.offline import arguments
+    return arguments.identify
+
+
 def _identify() -> Subcommand:
     from service.offline import identify
     return identify
+
+
+def _replay_arguments() -> AddArguments:
+    from service.offline import arguments
+    return arguments.replay
 
 
 def _replay() -> Subcommand:
@@ -62,9 +109,19 @@ def _replay() -> Subcommand:
     return replay
 
 
+def _gcs_arguments() -> AddArguments:
+    from service.gcs import arguments
+    return arguments.add_arguments
+
+
 def _gcs() -> Subcommand:
     from service.gcs import cli
     return cli
+
+
+def _console_arguments() -> AddArguments:
+    from service.console import arguments
+    return arguments.add_arguments
 
 
 def _console() -> Subcommand:
@@ -72,19 +129,22 @@ def _console() -> Subcommand:
     return cli
 
 
-# name → (its module, imported on demand; one-line help)
-COMMANDS: dict[str, tuple[Callable[[], Subcommand], str]] = {
-    "run": (_run, "the onboard service (the daemon systemd starts)"),
-    "demo": (_demo,
-             "SITL vehicle + service + console view on the default profile; summary and plot"),
-    "sitl": (_sitl, "the simulated vehicle behind a MAVLink endpoint (ArduSub-like)"),
-    "sim": (_sim, "in-process closed-loop simulation with metrics"),
-    "gains": (_gains, "LQR gain design: gains, closed-loop poles, margins"),
-    "identify": (_identify,
-                 "least-squares model identification from a trial log (.tlog or CSV)"),
-    "replay": (_replay, "re-run observer and controller over a recorded flight"),
-    "gcs": (_gcs, "operator commands over MAVLink from shore"),
-    "console": (_console, "live view of the vehicles' telemetry over Zenoh"),
+COMMANDS: dict[str, Command] = {
+    "run": Command(_run_arguments, _run, "the onboard service (the daemon systemd starts)"),
+    "demo": Command(_demo_arguments, _demo, "SITL vehicle + service + console view on the "
+                    "default profile; summary and plot"),
+    "sitl": Command(_sitl_arguments, _sitl,
+                    "the simulated vehicle behind a MAVLink endpoint (ArduSub-like)"),
+    "sim": Command(_sim_arguments, _sim, "in-process closed-loop simulation with metrics"),
+    "gains": Command(_gains_arguments, _gains,
+                     "LQR gain design: gains, closed-loop poles, margins"),
+    "identify": Command(_identify_arguments, _identify,
+                        "least-squares model identification from a trial log (.tlog or CSV)"),
+    "replay": Command(_replay_arguments, _replay,
+                      "re-run observer and controller over a recorded flight"),
+    "gcs": Command(_gcs_arguments, _gcs, "operator commands over MAVLink from shore"),
+    "console": Command(_console_arguments, _console,
+                       "live view of the vehicles' telemetry over Zenoh"),
 }
 
 
@@ -97,13 +157,14 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
-    """The top-level parser; only `command`'s module is imported (keeps start-up fast)."""
+    """The top-level parser with `command`'s options; no implementation module is imported
+    (`fathom … --help` stays fast)."""
     parser = _Parser(prog="fathom", description="Fathom: depth and altitude hold for AUVs.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for name, (module, help_text) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
+    for name, cmd in COMMANDS.items():
+        p = sub.add_parser(name, help=cmd.help, description=cmd.help)
         if name == command:
-            module().add_arguments(p)
+            cmd.arguments()(p)
     return parser
 
 
@@ -129,7 +190,7 @@ def _dispatch(args_list: list[str]) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    module = COMMANDS[args.command][0]()
+    module = COMMANDS[args.command].implementation()
     try:
         return int(module.run(args))
     except ConfigError as exc:

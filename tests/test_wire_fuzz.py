@@ -35,6 +35,7 @@ from tcp_proxy import TcpProxy as FuzzProxy
 from config.settings import MavlinkSettings, Settings
 from config.types import Measurement, Setpoint
 from protocol.mavlink import messages as mm
+from protocol.mavlink.defaults import STANDARD_SURFACE_HPA
 from protocol.mavlink.dialect import MAV_FRAME_LOCAL_NED, MAV_STATE_ACTIVE
 from protocol.mavlink.frames import new_mavlink
 from service.core.tick import ControlCore, TickInputs
@@ -301,7 +302,7 @@ def test_altitude_mapping_never_returns_what_the_sensor_did_not_vouch_for(
 def test_absurd_depths_through_the_mapping_never_reach_the_thrusters(values: list[float]) -> None:
     core = ControlCore(Settings())
     s = MavlinkSettings()
-    surface = mm.STANDARD_SURFACE_HPA
+    surface = STANDARD_SURFACE_HPA
     good = mm.depth_to_pressure(TARGET_M, surface, s.water_density, s.gravity)
     t = 0.0
     for _ in range(30):

@@ -24,6 +24,7 @@ from typing import Any
 
 from config.types import Severity
 from protocol.mavlink.control_port import ManoeuvreRequest, Refusal, VehicleControl
+from protocol.mavlink.defaults import MANOEUVRE_DEFAULTS
 from protocol.mavlink.dialect import (
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_CHANGE_ALTITUDE,
@@ -202,8 +203,6 @@ class CommandService:
         return self.control.start_manoeuvre(request)
 
 
-# MAV_CMD_USER_1 parameters 2..7 when the sender leaves them 0 (docs/ground-station.md)
-MANOEUVRE_DEFAULTS = (600.0, 2.0, 8.0, 10.0, 90.0, 1.0)
 MANOEUVRE_LIMITS = ((1.0, 7200.0), (0.0, 6000.0), (0.1, 6000.0), (1.0, 100.0), (1.0, 100.0),
                     (0.0, 1e6))
 MANOEUVRE_NAMES = ("duration", "band top", "band bottom", "level min", "level max", "seed")

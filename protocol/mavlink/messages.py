@@ -18,7 +18,6 @@ from protocol.mavlink.dialect import mavlink2
 ORIENTATION_DOWN = mavlink2.MAV_SENSOR_ROTATION_PITCH_270  # 25: a downward rangefinder
 NO_RETURN_FRACTION = 0.98  # a range this close to max_distance is the sounder's "no echo"
 SIGNAL_QUALITY_INVALID = 1  # DISTANCE_SENSOR.signal_quality: 0 unknown, 1 invalid, 100 best
-STANDARD_SURFACE_HPA = 1013.25
 
 DEPTH_MESSAGES: dict[str, str] = {
     "pressure": "SCALED_PRESSURE2",

@@ -32,6 +32,7 @@ from config.settings import MavlinkSettings
 from config.types import Severity
 from protocol.mavlink import messages
 from protocol.mavlink.autopilot import InputStats, Notice
+from protocol.mavlink.defaults import STANDARD_SURFACE_HPA
 
 SURFACE_FILE = "surface.json"
 COMMAND_SOURCE = "command"  # an operator's calibration: the automatic one never replaces it
@@ -64,7 +65,7 @@ class SurfaceCalibration:
     (`problem`), not dropped without a word."""
 
     path: Path
-    hpa: float = messages.STANDARD_SURFACE_HPA
+    hpa: float = STANDARD_SURFACE_HPA
     calibrated: bool = False
     source: str = "default"
     wall_time: float = 0.0

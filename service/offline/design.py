@@ -139,16 +139,6 @@ def _jsonable(d: Design) -> dict[str, object]:
     return out
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of `fathom gains`."""
-    parser.add_argument("--controller", choices=(*CONTROLLERS, "all"), default="all",
-                        help="which controller to design (default: all)")
-    parser.add_argument("--config", help="settings file (default: the shipped Medusa profile)")
-    parser.add_argument("--json", metavar="FILE", help="also write the designs as JSON")
-    parser.add_argument("--write", metavar="FILE",
-                        help="write the designed gains into this config file (atomic)")
-
-
 def run(args: argparse.Namespace) -> int:
     """Print the designs; optionally write them."""
     settings = load(args.config)

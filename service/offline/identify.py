@@ -20,85 +20,13 @@ from config.load import load, update_file, with_overrides
 from config.schema import ConfigError
 from config.settings import Settings
 from config.vehicle import HeaveModel
-from protocol.mavlink.commands import MANOEUVRE_DEFAULTS
 from service.core.ident.regression import PARAMS, SYMBOLS, Fit, model_of
-from service.offline.logs import THRUST_SOURCES, LogError, TlogOptions, read_log
+from service.offline.logs import LogError, TlogOptions, read_log
 from service.offline.plots import plot_identification
 from service.offline.trial import Identification, Options, identify_trial
 from service.paths import first_problem
 
 UNITS = ("1/s", "1/m", "1/kg", "m/s²")
-# the manoeuvre's defaults are the wire's (MAV_CMD_USER_1 with zeros flies the same run)
-DEFAULT_DURATION, _TOP, _BOTTOM, _LO, _HI, DEFAULT_SEED = MANOEUVRE_DEFAULTS
-DEFAULT_BAND, DEFAULT_LEVELS = (_TOP, _BOTTOM), (_LO, _HI)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of `fathom identify`."""
-    parser.add_argument("log", nargs="*", help="trial log: .tlog or .csv (time_s,depth_m,"
-                                               "rpm_pct); several = one flight's rotated files")
-    parser.add_argument("--config", help="vehicle config (thruster curve, MAVLink mapping, "
-                                         "the model to compare with); default: shipped Medusa")
-    parser.add_argument("--json", metavar="FILE", help="write the result as JSON")
-    parser.add_argument("--plot", metavar="FILE.png", help="write the fit plots")
-    parser.add_argument("--write-config", metavar="FILE",
-                        help="write the identified [vehicle.model] into this config file")
-    parser.add_argument("--window", type=float, metavar="S",
-                        help="Savitzky–Golay window (s); default [identification].window_s")
-    parser.add_argument("--polyorder", type=int, help="Savitzky–Golay order (default 2)")
-    parser.add_argument("--method", choices=("output-error", "least-squares"),
-                        help="refine the least squares on the simulated depth (output-error) "
-                             "or stop there; default [identification].method")
-    parser.add_argument("--fixed-timing", action="store_true",
-                        help="output-error: take the logged thrust timing (with --thrust-delay) "
-                             "as exact instead of fitting it")
-    parser.add_argument("--shoot", type=float, metavar="S",
-                        help="output-error shooting window (s); default "
-                             "[identification].shoot_s")
-    parser.add_argument("--rate", type=float, metavar="HZ",
-                        help="resampling rate; default: the depth's own median rate")
-    parser.add_argument("--min-depth", type=float, metavar="M",
-                        help="skip rows shallower than this (default "
-                             "[identification].min_depth_m)")
-    parser.add_argument("--thrust-delay", type=float, default=0.0, metavar="S",
-                        help="thrusters act this long after the command (default 0)")
-    parser.add_argument("--thrust-lag", type=float, default=0.0, metavar="S",
-                        help="first-order thrust lag time constant after the delay (default 0)")
-    parser.add_argument("--dead-zone", type=float, default=0.0, metavar="PCT",
-                        help="|command| below this gives no thrust (default 0)")
-    parser.add_argument("--depth-latency", type=float, default=0.0, metavar="S",
-                        help="depth was logged this long after it was measured (default 0)")
-    parser.add_argument("--depth-source", choices=("pressure", "vfr_hud", "global_position"),
-                        help="tlog depth message; default [mavlink].depth_source")
-    parser.add_argument("--thrust-source", choices=THRUST_SOURCES, default="auto",
-                        help="tlog thrust message (default auto: the configured sink's)")
-    parser.add_argument("--servo-channel", type=int, default=3,
-                        help="SERVO_OUTPUT_RAW channel for --thrust-source servo")
-    parser.add_argument("--surface-hpa", type=float,
-                        help="surface pressure; default: the lowest pressure in the log")
-    parser.add_argument("--sysid", type=int, help="only messages from this MAVLink system")
-    parser.add_argument("--strict", action="store_true",
-                        help="exit 1 when the trial gets an excitation warning")
-    man = parser.add_argument_group("identification manoeuvre (flies the vehicle)")
-    man.add_argument("--manoeuvre", metavar="URL",
-                     help="fly a PRBS/chirp of thrust through the autopilot at URL (e.g. "
-                          "tcp:127.0.0.1:5760), record it to LOG (default "
-                          "ident-<time>.tlog), then identify")
-    man.add_argument("--kind", choices=("prbs", "chirp"), default="prbs")
-    man.add_argument("--duration", type=float, default=DEFAULT_DURATION, metavar="S")
-    man.add_argument("--band", type=float, nargs=2, default=DEFAULT_BAND,
-                     metavar=("TOP_M", "BOTTOM_M"), help="depth band of the manoeuvre")
-    man.add_argument("--level", type=float, nargs=2, default=DEFAULT_LEVELS,
-                     metavar=("MIN_PCT", "MAX_PCT"), help="PRBS step magnitudes (rpm %%)")
-    man.add_argument("--hold", type=float, nargs=2, default=(3.0, 10.0),
-                     metavar=("MIN_S", "MAX_S"), help="PRBS hold times")
-    man.add_argument("--seed", type=int, default=int(DEFAULT_SEED))
-    man.add_argument("--arm", action="store_true", help="arm the autopilot if it is not")
-    man.add_argument("--time-scale", type=float, default=1.0, metavar="N",
-                     help="vehicle seconds per wall second (a SITL run with --speed N)")
-    man.add_argument("--depth-rate", type=float, default=20.0, metavar="HZ",
-                     help="rate asked of the depth message (default 20; faster than the "
-                          "sensor keeps its samples' timing)")
 
 
 def options_from(args: argparse.Namespace, settings: Settings) -> Options:

@@ -28,7 +28,6 @@ UINT16_MAX = 65535
 TIME_NAMES = ("time_s", "t", "t_s", "time")
 DEPTH_NAMES = ("depth_m", "depth", "z_meas_m", "depth_meas_m")
 RPM_NAMES = ("rpm_pct", "u_pct", "rpm")
-THRUST_SOURCES = ("auto", "rc_override", "manual_control", "servo")
 
 
 class LogError(ValueError):

@@ -33,9 +33,10 @@ from config.schema import ConfigError
 from config.settings import Settings
 from config.types import Command, Event, Measurement, Reason
 from protocol.mavlink.autopilot import AutopilotDecoder, AutopilotTap, rate_requests
+from protocol.mavlink.defaults import STANDARD_SURFACE_HPA
 from protocol.mavlink.dialect import mavlink2
 from protocol.mavlink.link import Link, open_link
-from protocol.mavlink.messages import DEPTH_MESSAGES, MSG_ID, STANDARD_SURFACE_HPA
+from protocol.mavlink.messages import DEPTH_MESSAGES, MSG_ID
 from protocol.mavlink.sinks import make_sink
 from protocol.recorder import tlog_record
 from service.core.controllers import ManoeuvreController

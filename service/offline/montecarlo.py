@@ -21,7 +21,6 @@ from config.settings import Settings
 from service.offline import closed_loop, metrics
 from sim.scenarios import Scenario
 
-FACTORS = ("alpha", "beta", "gamma", "delta", "disturbance", "delay_s")
 LABELS = {"alpha": "α (true / configured)", "beta": "β (true / configured)",
           "gamma": "γ (true / configured)", "delta": "δ (true / configured)",
           "disturbance": "disturbance size (× the scenario's)", "delay_s": "thruster delay [s]"}

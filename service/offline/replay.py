@@ -271,16 +271,6 @@ def branches(rows: list[TickRow], settings: Settings, at_t: float,
     return out
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of `fathom replay`."""
-    parser.add_argument("logs", nargs="+", metavar="LOG",
-                        help="the recorder's tick CSV(s), or .tlog(s) with the tick CSV beside")
-    parser.add_argument("--config", help="config to replay with (new gains, limits); default: "
-                                         "the shipped Medusa profile")
-    parser.add_argument("--json", metavar="FILE", help="write the statistics as JSON")
-    parser.add_argument("--plot", metavar="FILE.png", help="write the comparison plot")
-
-
 def run(args: argparse.Namespace) -> int:
     """Entry point of `fathom replay`."""
     settings = load(args.config)

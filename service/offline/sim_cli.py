@@ -17,6 +17,7 @@ from pathlib import Path
 from config.load import load
 from config.schema import ConfigError
 from service.offline import closed_loop, hazards, metrics, montecarlo, plots
+from service.offline.arguments import FACTORS
 from service.paths import first_problem
 from sim import scenarios
 
@@ -24,44 +25,6 @@ TABLE_KEYS = ("rms_error_m", "max_abs_error_m", "overshoot_m", "overshoot_pct",
               "settling_time_s", "steady_pp_m", "u_rms_pct", "saturation_fraction", "diverged",
               "max_tracking_error_m", "recovery_time_s", "disturbance_peak_m",
               "delta_hat_final", "delta_true")
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of `fathom sim` (INTERFACES §1)."""
-    parser.add_argument("scenario", nargs="?", metavar="SCENARIO",
-                        help="catalog scenario: " + ", ".join(scenarios.CATALOG))
-    parser.add_argument("--controller", choices=("simple", "precise", "altitude"),
-                        help="controller to run (default: the scenario's)")
-    parser.add_argument("--scenario-file", metavar="FILE.toml",
-                        help="a user scenario (schema in docs/simulation.md)")
-    parser.add_argument("--config", metavar="FILE", help="Fathom config (default: shipped)")
-    parser.add_argument("--seed", type=int, default=1, help="noise seed (default 1)")
-    parser.add_argument("--duration", type=float, metavar="S", help="override the run length")
-    parser.add_argument("--json", metavar="FILE", help="write the metrics document here")
-    parser.add_argument("--csv", metavar="FILE",
-                        help="write the trace here (default: beside --json, .csv)")
-    parser.add_argument("--plot", metavar="FILE.png", help="write a thesis-style plot "
-                        "(with --montecarlo: the stability map)")
-    parser.add_argument("--compare", metavar="A,B",
-                        help="run several controllers, e.g. simple,precise, on one figure")
-    parser.add_argument("--list", action="store_true", help="list the catalog and exit")
-    parser.add_argument("--montecarlo", type=int, metavar="N",
-                        help="N runs with drawn mismatch (±spread on α β γ δ), noise seeds "
-                             "and disturbance sizes")
-    parser.add_argument("--spread", type=float, default=0.5,
-                        help="Monte-Carlo parameter spread (default 0.5 = ±50 %%)")
-    parser.add_argument("--delay-max", type=float, default=0.0, metavar="S",
-                        help="Monte-Carlo: also draw a thruster delay in [0, S]")
-    parser.add_argument("--map", default="alpha,gamma", metavar="X,Y",
-                        help="Monte-Carlo stability-map axes, two of "
-                             + ", ".join(montecarlo.FACTORS) + " (default alpha,gamma)")
-    parser.add_argument("--hazards", type=int, metavar="N",
-                        help="the hazard campaign: N seeded episodes of random faults and "
-                             "conflicting commands from --seed on, judged by the world's truth "
-                             "(no SCENARIO; see docs/safety.md)")
-    parser.add_argument("--workers", type=int,
-                        help="Monte-Carlo / hazard processes (default: cores)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def _scenario(args: argparse.Namespace) -> scenarios.Scenario:
@@ -133,9 +96,9 @@ def _controllers(args: argparse.Namespace, sc: scenarios.Scenario) -> list[str]:
 def _montecarlo(args: argparse.Namespace, sc: scenarios.Scenario) -> int:
     """`--montecarlo N`: run the study, print its summary, write JSON and the map."""
     axes = [a.strip() for a in args.map.split(",")]
-    if len(axes) != 2 or any(a not in montecarlo.FACTORS for a in axes):
+    if len(axes) != 2 or any(a not in FACTORS for a in axes):
         raise ConfigError(f"--map: got {args.map!r}; expected two of "
-                          + ", ".join(montecarlo.FACTORS))
+                          + ", ".join(FACTORS))
     if args.montecarlo < 1:
         raise ConfigError(f"--montecarlo: got {args.montecarlo}; expected N ≥ 1")
     if not 0.0 <= args.spread < 1.0:

@@ -15,7 +15,7 @@ import sys
 import tomllib
 from collections.abc import Sequence
 
-from config.load import DEFAULT_CONFIG, load, with_overrides
+from config.load import load, with_overrides
 from config.schema import ConfigError
 from config.settings import Settings
 from protocol.mavlink.url import parse_url
@@ -77,14 +77,6 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
         except ValueError as exc:
             raise ConfigError(f"mavlink.{key}: {exc}") from None
     return settings
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of `fathom run`."""
-    parser.add_argument("--config", metavar="FILE",
-                        help=f"vehicle config TOML (default: the shipped {DEFAULT_CONFIG.name})")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="override one config key, e.g. mavlink.tick_hz=20 (repeatable)")
 
 
 def run(args: argparse.Namespace, plugins: Sequence[Plugin] | None = None) -> int:
