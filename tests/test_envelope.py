@@ -436,3 +436,37 @@ def test_the_core_state_forks_and_compares() -> None:
     assert a == b and fork.state == p.core.state
     fork.disengage(p.t)
     assert fork.state != p.core.state and p.core.engaged
+
+
+@pytest.mark.parametrize("controller", ["simple", "precise", "altitude"])
+def test_no_broach_on_a_fast_ascent_to_a_target_below_the_surface(controller: str) -> None:
+    """A 4 m ascent to 1 m near the vehicle's capability, 5 Hz depth with 2 cm noise: the
+    simple law overshoots ~1 m and rode through to the surface; the surface guard's braking
+    curve keeps every law below the surface margin — judged from the world's truth."""
+    from dataclasses import replace
+
+    from service.offline import closed_loop
+    from sim.scenarios import Scenario
+    from sim.world import Altimeter, DepthSensor, SeaFloor
+
+    base = Settings()
+    settings = replace(base, reference=replace(base.reference, max_speed_mps=0.74,
+                                               max_accel_mps2=1.55))
+    depth = DepthSensor(rate_hz=5.0, noise_m=0.02)
+    if controller == "altitude":  # 5 m → 1 m depth over a flat floor at 10 m
+        sc = Scenario("ascent", frame="altitude", controller="altitude", duration_s=30.0,
+                      z0=5.0, points=((0.0, 5.0), (2.0, 9.0)), depth_sensor=depth,
+                      floor=SeaFloor(depth=10.0), altimeter=Altimeter(noise_m=0.05))
+    else:
+        sc = Scenario("ascent", duration_s=30.0, z0=5.0, points=((0.0, 5.0), (2.0, 1.0)),
+                      depth_sensor=depth)
+    run = closed_loop.run(sc, controller, settings)
+    assert float(run["depth"].min()) >= 0.25  # half the 0.5 m stop depth, never the surface
+
+
+def test_the_surface_guard_lets_a_commanded_surfacing_through() -> None:
+    """Asked for the surface, the vehicle may reach it: the guard is for deeper targets."""
+    p = Plant(z0=3.0)
+    p.engage(0.0)
+    p.run(30.0)
+    assert p.z < 0.05

@@ -20,9 +20,12 @@ the vehicle or the operator's screen chatter:
   last clearance depth stays a ceiling.
 - max vertical speed: |ŵ| > max_vertical_speed bounds the thrust to what brakes the motion
   back to the limit (the law keeps control inside the bound; anti-windup sees the bound).
-- surface guard: rising shallower than SURFACE_GUARD_M while the target is at least twice
-  that deep bounds the thrust to what stops the ascent (a push, or a reference still
-  carrying a climb, must not broach the vehicle).
+- surface guard: rising toward the surface while the target is below it, the thrust is bounded
+  below by what stops the ascent at the stop depth min(SURFACE_GUARD_M, target / 2) — a
+  braking curve, engaged once stopping there needs SURFACE_BRAKE_SHARE of the believed
+  vehicle's downward acceleration at rest, then braking at exactly the deceleration that stops
+  on it (a push, an overshooting law, or a reference still carrying a climb must not broach
+  the vehicle: no broach unless commanded).
 - ground station lost (GCS_LOST supplied by the runtime): continue, hold where the vehicle is,
   or surface (depth target 0 m), per `gcs_lost_action`; hold and surface stay until the link
   is back and the operator acknowledges.
@@ -39,7 +42,9 @@ from config.vehicle import HeaveModel, ThrusterCurve
 
 SPEED_TAU_S = 1.0  # time constant of the speed regulation used by surfacing and braking
 OVERSPEED_REARM = 0.8  # an overspeed notice re-arms below this share of the limit
-SURFACE_GUARD_M = 0.5  # rising shallower than this toward a deeper target is stopped
+SURFACE_GUARD_M = 0.5  # an ascent toward a deeper target is stopped this deep (at most)
+SURFACE_BRAKE_SHARE = 0.5  # the guard brakes once stopping needs this share of the capability
+SURFACE_NEAR_M = 0.02  # closer to the stop depth than this, the braking is that of 2 cm
 
 
 @dataclass(frozen=True)
@@ -121,6 +126,7 @@ class Envelope:
     _clear: _Clearance = field(default_factory=_Clearance)
     _gcs: _Gcs = field(default_factory=_Gcs)
     _overspeed: bool = False
+    _surface_braking: bool = False  # the surface guard is on its braking curve
     _notices: list[Notice] = field(default_factory=list)
 
     # -- operator ------------------------------------------------------------------------
@@ -128,7 +134,7 @@ class Envelope:
         """Forget every latch (a fresh engage re-evaluates the envelope from scratch)."""
         lost = self._gcs.lost
         self._surf, self._clear, self._gcs = _Surfacing(), _Clearance(), _Gcs(lost=lost)
-        self._overspeed = False
+        self._overspeed = self._surface_braking = False
 
     def acknowledge(self, view: View) -> tuple[str | None, bool]:
         """The operator's acknowledgement: (refusal, resume_here). A refusal names the cause
@@ -184,8 +190,10 @@ class Envelope:
         if self._clear.breach:  # climb now: the reference's gentle limits are no escape
             climb = speed_thrust(self.model, est, -self.settings.max_vertical_speed_mps)
             hi = max(lo, min(hi, climb))
-        elif self._surface_guard(view, est, target):  # rising into the surface: stop it
-            lo = min(hi, max(lo, speed_thrust(self.model, est, 0.0)))
+        else:  # rising into the surface toward a deeper target: brake to stop short of it
+            guard = self._surface_guard(view, est, target)
+            if guard is not None:
+                lo = min(hi, max(lo, guard))
         return self._directive(Directive(
             reasons=self.latched() | (Reason.OVERSPEED if self._overspeed else 0),
             target=target, thrust=thrust, thrust_lo=lo, thrust_hi=hi,
@@ -254,17 +262,33 @@ class Envelope:
                 else min(wanted, c.depth_ceiling)), restart
 
     def _surface_guard(self, view: View, est: Estimate,
-                       target: tuple[Frame, float] | None) -> bool:
-        """Rising within SURFACE_GUARD_M of the surface while the target (the operator's, or
-        the envelope's own) is below it: no broach unless commanded."""
-        if est.z >= SURFACE_GUARD_M or est.w >= 0.0:
-            return False
+                       target: tuple[Frame, float] | None) -> float | None:
+        """The least thrust that stops an ascent at the stop depth above a target (the
+        operator's, or the envelope's own) that is below the surface; None while no braking
+        is needed. The braking curve: stopping within d from speed w needs w²/2d; from the
+        moment that is SURFACE_BRAKE_SHARE of what full downward thrust gives at rest, the
+        thrust gives that deceleration (drag and δ̂ included), which then stays constant."""
+        self._surface_braking &= est.w < 0.0
+        if est.w >= 0.0:
+            return None
         frame, wanted = target if target is not None else (view.frame, view.target)
-        if wanted is None:
-            return False
-        depth = wanted if frame == "depth" else (
+        depth = None if wanted is None else wanted if frame == "depth" else (
             None if est.altitude is None else est.z + est.altitude - wanted)
-        return depth is not None and depth >= 2.0 * SURFACE_GUARD_M
+        if depth is None or depth <= 0.0:  # no target, or the surface was asked for
+            self._surface_braking = False
+            return None
+        w = est.w
+        stop = min(SURFACE_GUARD_M, 0.5 * depth)
+        need = w * w / (2.0 * max(est.z - stop, SURFACE_NEAR_M))
+        if est.z - stop <= SURFACE_NEAR_M:  # at the stop depth: no ascent at all
+            need = max(need, -w / SPEED_TAU_S)
+        elif not self._surface_braking:
+            capability = self.model.gamma * self.thrusters.t_max + est.delta
+            if need < SURFACE_BRAKE_SHARE * capability:
+                return None
+        self._surface_braking = True  # on the curve until the ascent has stopped
+        return (need - self.model.alpha * w - self.model.beta * w * abs(w)
+                - est.delta) / self.model.gamma
 
     def _speed_bounds(self, est: Estimate) -> tuple[float, float]:
         """Max-vertical-speed rule: thrust bounds that brake |ŵ| back to the limit."""
