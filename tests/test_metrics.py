@@ -87,3 +87,17 @@ def test_command_rms_and_saturation_fraction() -> None:
     m = metrics.compute(tr)
     assert abs(m["u_rms_pct"] - 30.0) < 1e-9  # type: ignore[operator]
     assert m["saturation_fraction"] == 0.5
+
+
+def test_saturation_fraction_is_per_step_from_the_step_to_its_settling() -> None:
+    """A step saturated for its first second of 1.9 s to settle reads 10/19, however long
+    the holds around it (over the whole run it would read 10 / 600)."""
+    t = np.arange(0, 60, 0.1)
+    ref = np.where(t < 10, 1.0, 2.0)
+    y = np.where(t < 10, 1.0, np.minimum(1.0 + 0.5 * (t - 10), 2.0))  # settled from 11.9 s
+    tr = make(t, ref, y)
+    tr.columns["reasons"][(t >= 10 - 1e-9) & (t < 11 - 1e-9)] = 8.0  # THRUST_SATURATED
+    m = metrics.compute(tr)
+    assert m["settling_time_s"] is not None
+    settled = float(m["settling_time_s"])  # type: ignore[arg-type]
+    assert abs(m["saturation_fraction"] - 10 / round(settled / 0.1)) < 1e-6  # type: ignore[operator]

@@ -11,6 +11,9 @@ over the ticks the controller was engaged, unless the name says otherwise:
   is the engaged part, so a scenario that ends disengaged is judged on its last dive;
 - `disturbance_peak_m` / `recovery_time_s`: largest error to the filtered reference after a
   step or pulse disturbance starts, and the time until it is back within 5 cm for good;
+- `saturation_fraction`: the largest share of saturated ticks between a step and its settling
+  (the step's window when it never settles), over every step; the whole engaged run when
+  there is no step — a saturated step is not diluted by the holds around it;
 - `diverged`: a non-finite state, a failsafe, or the filtered-reference error over that last
   20 % beyond `DIVERGED_M`.
 """
@@ -136,6 +139,23 @@ def recovery(trace: Trace, onset: float) -> tuple[float, float | None]:
     return float(e.max()), (None if last == len(tw) - 1 else float(tw[last + 1] - onset))
 
 
+def saturation_fraction(trace: Trace, steps_: list[Step]) -> float:
+    """Largest share of engaged ticks with saturated thrust from a step to its settling (the
+    step's window when it never settles); over the engaged run when there is no step."""
+    t = trace["t"]
+    engaged = trace["engaged"] > 0.5
+    sat = (trace["reasons"].astype(np.int64) & int(Reason.THRUST_SATURATED)) != 0
+    windows = []
+    for s in steps_:
+        settled = settling_time(trace, s)
+        windows.append(np.logical_and(engaged, _window(
+            t, s.t, s.end_t if settled is None else s.t + max(settled, 1e-9))))
+    shares = [float(np.mean(sat[w])) for w in windows if w.any()]
+    if not shares:
+        return float(np.mean(sat[engaged])) if engaged.any() else 0.0
+    return max(shares)
+
+
 def compute(trace: Trace) -> dict[str, object]:
     """The metrics of INTERFACES §1 (exact keys first), then the extras."""
     t = trace["t"]
@@ -149,7 +169,6 @@ def compute(trace: Trace) -> dict[str, object]:
     os_m = [overshoot(trace, s) for s in st]
     os_pct = [100.0 * o / abs(s.target - s.start) for o, s in zip(os_m, st, strict=True)]
     rpm = trace["rpm_pct"][engaged]
-    sat = (trace["reasons"][engaged].astype(np.int64) & int(Reason.THRUST_SATURATED)) != 0
     failsafes = [ev for ev in trace.events if ev.code == "failsafe"]
     finite = bool(np.all(np.isfinite(trace["value"])) and np.all(np.isfinite(trace["velocity"])))
     tail_err = float(np.max(np.abs(tail_track))) if tail_track.size else math.inf
@@ -162,7 +181,7 @@ def compute(trace: Trace) -> dict[str, object]:
         "settling_time_s": _f(settling_time(trace, st[-1])) if st else None,
         "steady_pp_m": _f(np.ptp(tail_track) if tail_track.size else math.nan),
         "u_rms_pct": _f(np.sqrt(np.mean(rpm**2)) if rpm.size else 0.0),
-        "saturation_fraction": _f(np.mean(sat) if sat.size else 0.0),
+        "saturation_fraction": _f(saturation_fraction(trace, st)),
         "diverged": diverged,
     }
     tr = track[scored]
