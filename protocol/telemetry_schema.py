@@ -53,7 +53,7 @@ RUN_MAX = 32  # characters of a publisher run id (8 hex digits)
 SEQ_MAX = 0xFFFFFFFF  # sequence numbers are u32 on the record; the JSON ones likewise
 TIME_MAX = 1e12  # |t| of service monotonic time and UNIX wall time, s
 VALUE_MAX = 1e9  # |x| of any other float a record or estimate carries
-KNOWN_MODES = range(4)  # off, depth-simple, depth-precise, altitude (service Mode)
+KNOWN_MODES = range(5)  # off, depth-simple, depth-precise, altitude, formation (service Mode)
 _FLAG_BITS = 0x0F
 _LINK_BITS = 0x1F
 

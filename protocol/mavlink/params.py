@@ -18,7 +18,6 @@ import dataclasses
 import json
 import logging
 import math
-import os
 import struct
 import threading
 import typing
@@ -31,6 +30,7 @@ from typing import Any
 from config.load import atomic_write, with_overrides
 from config.schema import ConfigError, validate_value
 from config.settings import ConflictError, Settings
+from config.state import state_dir
 from config.types import Severity
 from protocol.mavlink.control_port import VehicleControl
 from protocol.mavlink.dialect import MAV_PARAM_TYPE_REAL32
@@ -119,6 +119,13 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("FTH_SP_TMO", "mavlink.setpoint_timeout_s"),
     ParamDef("FTH_OBS_COAST", "observer.max_coast_s"),
     ParamDef("FTH_ALT_COAST", "observer.max_altitude_coast_s"),
+    ParamDef("FTH_FORM_LEAD", "formation.leader",
+             doc="formation leader: its position in [formation].fleet (1 = the first); 0 none"),
+    ParamDef("FTH_FORM_OFFSET", "formation.offset_m"),
+    ParamDef("FTH_FORM_FRAME", "formation.frame", ("depth", "altitude"), 0,
+             "formation frame: 0 depth offset, 1 altitude offset (each over its own floor)"),
+    ParamDef("FTH_FORM_AGE", "formation.max_age_s"),
+    ParamDef("FTH_FORM_SKEW", "formation.max_skew_s"),
 )
 BY_NAME: dict[str, ParamDef] = {p.name: p for p in PARAMS}
 BY_KEY: dict[str, ParamDef] = {p.key: p for p in PARAMS}
@@ -184,9 +191,7 @@ def default_param_file(settings: Settings) -> Path:
     """Where accepted sets persist: `[mavlink].param_file` or `<state_dir>/params.json`."""
     if settings.mavlink.param_file:
         return Path(settings.mavlink.param_file).expanduser()
-    state = settings.service.state_dir or os.environ.get("STATE_DIRECTORY", "") \
-        or "~/.local/state/fathom"
-    return Path(state.split(":")[0]).expanduser() / "params.json"
+    return state_dir(settings) / "params.json"
 
 
 def _backup(path: Path) -> Path:

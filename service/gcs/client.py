@@ -43,7 +43,7 @@ def _names(enum: str, prefix: str) -> dict[int, str]:
 RESULT_NAMES = _names("MAV_RESULT", "MAV_RESULT_")
 MISSION_RESULT_NAMES = _names("MAV_MISSION_RESULT", "MAV_MISSION_")
 STATES = _names("MAV_STATE", "MAV_STATE_")
-MODES = {0: "off", 1: "depth-simple", 2: "depth-precise", 3: "altitude"}
+MODES = {0: "off", 1: "depth-simple", 2: "depth-precise", 3: "altitude", 4: "formation"}
 MISSION_STATES = {mavlink2.MISSION_STATE_NO_MISSION: "no profile",
                   mavlink2.MISSION_STATE_NOT_STARTED: "not started",
                   mavlink2.MISSION_STATE_ACTIVE: "running",
