@@ -1,5 +1,6 @@
-"""Shared test helpers: one wait-for-a-predicate and one free-port helper, so no test sleeps a
-guessed time and then asserts, and no test carries its own copy of the bind-and-release trick.
+"""Shared test helpers: one wait-for-a-predicate, one free-port helper and one way to end a
+started process, so no test sleeps a guessed time and then asserts, and no test carries its
+own copy of the bind-and-release trick or of terminate-wait-kill.
 
 Test modules import them directly (`from conftest import free_port, wait_for`): pytest puts
 tests/ on sys.path, and the module is the same one pytest loaded as the conftest.
@@ -44,6 +45,18 @@ def free_port(kind: Literal["tcp", "udp"] = "tcp") -> int:
     with socket.socket(socket.AF_INET, family) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def stop_process(proc: subprocess.Popen[bytes], timeout: float = 10.0) -> None:
+    """End a process a test started: SIGTERM if it still runs, then SIGKILL if it has not
+    exited within `timeout` s (and reap it)."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout)
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:

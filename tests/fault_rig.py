@@ -285,6 +285,16 @@ class Rig:
         worst = max(abs(v) for _, v in u)
         assert worst <= NEUTRAL_PCT, f"{self.row.name}: rpm {worst:.1f} % after the failsafe"
 
+    def fails_safe_without_a_kick(self, reason: str, within: float,
+                                  band: float | None = 12.0) -> float:
+        """Settled before the fault, then `assert_failsafe(reason, within)`; with a `band`,
+        no kick (`assert_no_kick`) from the fault until the failsafe. Returns its time."""
+        steady = self.settled_before_fault()
+        t = self.assert_failsafe(reason, within)
+        if band is not None:
+            self.assert_no_kick(FAULT_AT, t, steady, band)
+        return t
+
     def assert_failsafe(self, reason: str, within: float) -> float:
         """The service failed safe naming `reason` within `within` s of the fault, said so
         at critical severity, released (neutral) and stayed disengaged; returns when."""

@@ -69,9 +69,7 @@ def rigs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Rig]]:
 
 def test_depth_stale_fails_safe_and_releases(rigs: dict[str, Rig]) -> None:
     rig = rigs["depth_stale"]
-    steady = rig.settled_before_fault()
-    t = rig.assert_failsafe("depth_stale", within=3.0)
-    rig.assert_no_kick(FAULT_AT, t, steady)
+    rig.fails_safe_without_a_kick("depth_stale", within=3.0)
 
 
 def test_depth_frozen_while_thrust_acts_fails_safe(rigs: dict[str, Rig]) -> None:
@@ -85,9 +83,7 @@ def test_depth_frozen_while_thrust_acts_fails_safe(rigs: dict[str, Rig]) -> None
 
 def test_depth_nan_is_rejected_then_stale_fails_safe(rigs: dict[str, Rig]) -> None:
     rig = rigs["depth_nan"]
-    steady = rig.settled_before_fault()
-    t = rig.assert_failsafe("depth_stale", within=3.0)
-    rig.assert_no_kick(FAULT_AT, t, steady)
+    rig.fails_safe_without_a_kick("depth_stale", within=3.0)
 
 
 def test_depth_out_of_range_is_rejected_without_a_kick(rigs: dict[str, Rig]) -> None:
@@ -129,31 +125,25 @@ def test_altimeter_lost_in_altitude_mode_falls_back_to_depth_hold(rigs: dict[str
 
 def test_observer_divergence_fails_safe(rigs: dict[str, Rig]) -> None:
     rig = rigs["observer_divergence"]
-    steady = rig.settled_before_fault()
+    rig.fails_safe_without_a_kick("observer_unhealthy", within=4.0)
     rig.first_said("observer reset", after=FAULT_AT - 0.5)
-    t = rig.assert_failsafe("observer_unhealthy", within=4.0)
-    rig.assert_no_kick(FAULT_AT, t, steady)
 
 
 # -- autopilot ---------------------------------------------------------------------------------
 
 def test_autopilot_heartbeat_lost_fails_safe_and_does_not_reengage(rigs: dict[str, Rig]) -> None:
     rig = rigs["autopilot_lost"]
-    steady = rig.settled_before_fault()
-    t = rig.assert_failsafe("autopilot_lost", within=4.0)
-    rig.assert_no_kick(FAULT_AT, t, steady)  # and the link came back at F + 6: still off
+    rig.fails_safe_without_a_kick("autopilot_lost", within=4.0)  # link back at F + 6: still off
 
 
 def test_autopilot_disarmed_under_us_fails_safe(rigs: dict[str, Rig]) -> None:
     rig = rigs["autopilot_disarmed"]
-    rig.settled_before_fault()
-    rig.assert_failsafe("autopilot_disarmed", within=3.0)
+    rig.fails_safe_without_a_kick("autopilot_disarmed", within=3.0, band=None)
 
 
 def test_autopilot_mode_changed_under_us_fails_safe(rigs: dict[str, Rig]) -> None:
     rig = rigs["autopilot_mode"]
-    rig.settled_before_fault()
-    rig.assert_failsafe("autopilot_mode", within=3.0)
+    rig.fails_safe_without_a_kick("autopilot_mode", within=3.0, band=None)
 
 
 # -- ground station, the service itself --------------------------------------------------------
@@ -181,9 +171,7 @@ def test_task_raising_fails_safe(rigs: dict[str, Rig]) -> None:
 
 def test_tick_overrun_fails_safe(rigs: dict[str, Rig]) -> None:
     rig = rigs["tick_overrun"]
-    steady = rig.settled_before_fault()
-    t = rig.assert_failsafe("tick_overrun", within=4.0)
-    rig.assert_no_kick(FAULT_AT, t, steady)
+    rig.fails_safe_without_a_kick("tick_overrun", within=4.0)
 
 
 # -- the envelope ------------------------------------------------------------------------------

@@ -13,7 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import free_port
+from conftest import free_port, stop_process
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.e2e
@@ -33,15 +33,6 @@ def _start(port: int, state: Path) -> subprocess.Popen[bytes]:
                             stderr=subprocess.DEVNULL, env={**os.environ, "MAVLINK20": "1"})
 
 
-def _stop(proc: subprocess.Popen[bytes]) -> None:
-    proc.terminate()
-    try:
-        proc.wait(10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(10)
-
-
 @pytest.fixture
 def vehicle(tmp_path: Path) -> Iterator[int]:
     port = free_port("udp")
@@ -49,7 +40,7 @@ def vehicle(tmp_path: Path) -> Iterator[int]:
     try:
         yield port
     finally:
-        _stop(proc)
+        stop_process(proc)
 
 
 def test_parameters(vehicle: int) -> None:

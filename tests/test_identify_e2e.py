@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import free_port
+from conftest import free_port, stop_process
 
 from config.load import DEFAULT_CONFIG, update_file
 from config.vehicle import HeaveModel
@@ -64,10 +64,5 @@ def test_manoeuvre_on_sitl_identifies_the_plant(tmp_path: Path) -> None:
         assert abs(doc["output_error"]["timing_s"]) < 0.03, text
     finally:
         for proc in (ident, sitl):
-            if proc is not None and proc.poll() is None:
-                proc.terminate()
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+            if proc is not None:
+                stop_process(proc)

@@ -21,7 +21,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
-from conftest import free_port
+from conftest import free_port, stop_process
 
 ROOT = Path(__file__).resolve().parent.parent
 DEADLINE_S = 60.0
@@ -30,16 +30,6 @@ QUIET_S = 4.0  # the part of the stall we check for silence (margin for signal l
 WATCHDOG_USEC = 2_000_000  # the service pings every 0.5 s (a quarter of the period)
 
 pytestmark = pytest.mark.e2e
-
-
-def _stop(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
 
 
 class Notifications:
@@ -108,7 +98,7 @@ def sitl_port(tmp_path: Path) -> Iterator[int]:
                 raise AssertionError(f"sitl did not start: {log.read_text()}")
             time.sleep(0.05)
     finally:
-        _stop(proc)
+        stop_process(proc, 15.0)
 
 
 def test_ready_watchdog_stall_reload_and_stop_over_the_notify_socket(
@@ -174,7 +164,7 @@ def test_ready_watchdog_stall_reload_and_stop_over_the_notify_socket(
         assert proc.wait(30) == 0
         assert notes.having("STOPPING", t_term)
     finally:
-        _stop(proc)
+        stop_process(proc, 15.0)
         notes.close()
     recordings = list((state / "recordings").glob("fathom-*.tlog"))
     assert recordings, "the recorder did not write under $STATE_DIRECTORY"

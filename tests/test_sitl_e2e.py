@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import stop_process
 
 from config.settings import MavlinkSettings
 from protocol.mavlink import messages as mm
@@ -51,12 +52,7 @@ def start_sitl(tmp_path: Path, *extra: str) -> Iterator[tuple[int, Path]]:
                 time.sleep(0.05)
         yield port, truth
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_process(proc)
 
 
 @pytest.fixture
