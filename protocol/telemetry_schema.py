@@ -409,3 +409,77 @@ def identification_dict(m: IdentificationMessage) -> dict[str, object]:
     out.update({"drift": _sig(m.drift), "drifting": m.drifting, "rows": m.rows,
                 "data_s": m.data_s})
     return out
+
+
+# -- fathom/<vehicle>/formation (issue #17, docs/formation.md) -------------------------------
+FORMATION_VERSION = 1  # fathom/<vehicle>/formation: versioned on its own
+PLAN_FIELDS = ("r", "r_dot", "r_ddot", "p", "p_dot", "p_ddot", "target", "max_speed_mps",
+               "max_accel_mps2", "smoothing_s", "dt")  # the wire order of a plan
+
+
+@dataclass(frozen=True, slots=True)
+class FormationMessage:
+    """One vehicle's formation state: its reference as a plan a follower can roll forward,
+    stamped with its wall clock, and what a follower must know to trust it."""
+
+    seq: int
+    wall: float  # UNIX time when the plan stood (s): the follower measures delay on it
+    frame_altitude: bool  # the plan is in altitude (else depth)
+    plan: tuple[float, ...]  # PLAN_FIELDS
+    z: float  # the depth estimate (m)
+    floor: float | None  # the believed floor depth (m), None while unknown
+    engaged: bool
+    failsafe: int  # latched failsafe Reason bits
+    holding: bool  # in formation and holding: its own leader is lost
+    leader: str = ""  # whom it follows ("" none)
+    chain: tuple[str, ...] = ()  # the leaders upstream, nearest first
+    error: float | None = None  # its own offset error (estimate − desired, m) while it follows
+    run: str = ""  # the publisher's run id: seq restarts at 0 with each new run
+
+
+def encode_formation(m: FormationMessage) -> bytes:
+    """Compact JSON: {"v", "r", "n", "w", "a", "p", "z", "f", "e", "x", "h", "l", "c", "o"}."""
+    return json.dumps({"v": FORMATION_VERSION, "r": m.run, "n": m.seq, "w": round(m.wall, 4),
+                       "a": m.frame_altitude, "p": [_sig(x) for x in m.plan],
+                       "z": _sig(m.z), "f": None if m.floor is None else _sig(m.floor),
+                       "e": m.engaged, "x": m.failsafe, "h": m.holding, "l": m.leader,
+                       "c": list(m.chain),
+                       "o": None if m.error is None else _sig(m.error)},
+                      separators=(",", ":"), ensure_ascii=False).encode()
+
+
+def _flag(d: dict[str, object], name: str) -> bool:
+    v = _field(d, name)
+    if not isinstance(v, bool):
+        raise SchemaError(f"field {name!r} must be true or false")
+    return v
+
+
+def _names(d: dict[str, object], name: str, most: int) -> tuple[str, ...]:
+    v = _field(d, name)
+    if not isinstance(v, list) or len(v) > most or not all(isinstance(x, str) for x in v):
+        raise SchemaError(f"field {name!r} must list at most {most} names")
+    return tuple(clean_text(x, NAME_MAX) for x in v)
+
+
+def decode_formation(payload: bytes) -> FormationMessage:
+    """A formation message from its JSON; refuses unknown versions, missing fields, wrong
+    shapes and types, non-finite or out-of-range numbers and oversized payloads."""
+    d = _object(payload, "formation message")
+    if d.get("v") != FORMATION_VERSION:
+        raise SchemaError(f"formation schema version {str(d.get('v'))[:20]}; this build "
+                          f"reads {FORMATION_VERSION}", "version")
+    plan = _field(d, "p")
+    if not isinstance(plan, list) or len(plan) != len(PLAN_FIELDS):
+        raise SchemaError(f"formation field 'p' must list {len(PLAN_FIELDS)} numbers")
+    values = tuple(_bounded(x, "p", VALUE_MAX) for x in plan)
+    if not all(v > 0.0 for v in values[7:9]) or values[9] < 0.0 or values[10] <= 0.0:
+        raise SchemaError("formation plan limits must be positive", "range")
+    floor = _field(d, "f")
+    err = d.get("o")
+    return FormationMessage(
+        _int(d, "n", 0, SEQ_MAX), _num(d, "w", TIME_MAX), _flag(d, "a"), values,
+        _num(d, "z", VALUE_MAX), None if floor is None else _bounded(floor, "f", VALUE_MAX),
+        _flag(d, "e"), _int(d, "x", 0, SEQ_MAX), _flag(d, "h"), _text(d, "l", NAME_MAX),
+        _names(d, "c", 16), None if err is None else _bounded(err, "o", VALUE_MAX),
+        _text(d, "r", RUN_MAX, default=""))

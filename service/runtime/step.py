@@ -5,7 +5,10 @@ supervised fault (the thrusters are released at once)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from config.types import Measurement
+from service.core.formation import LeaderState
 from service.core.tick import TickInputs, TickOutput
 from service.runtime import status, ticklog
 from service.runtime.host import Host, TickHook
@@ -21,6 +24,8 @@ class Step:
         self.measurements: tuple[Measurement, ...] = ()  # the last tick's
         self.ticks = 0
         self.ready = False
+        # the formation plug-in's newest leader state for a tick at `now` (None: no formation)
+        self.leader: Callable[[float], LeaderState | None] = lambda now: None
 
     def __call__(self, now: float, late: float) -> None:
         """One control step at `now` (`late` s behind its slot)."""
@@ -32,7 +37,7 @@ class Step:
             self.measurements = host.inputs.buffer.take()
             faults = host.supervisor.faults | host.dispatch.gcs_fault(now)
             out = host.core.tick(TickInputs(now, self.measurements, host.inputs.autopilot(),
-                                            faults, late))
+                                            faults, late, self.leader(now)))
         except Exception as exc:
             host.supervisor.fault("tick", exc)
         host.thrusters.output(out.command if out is not None else None, host.supervisor.faults)

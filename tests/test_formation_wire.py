@@ -1,0 +1,51 @@
+"""The formation message on `fathom/<vehicle>/formation` (protocol/telemetry_schema.py) and its
+translation into the core's LeaderState (service/runtime/formation.py)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from protocol.formation_link import Heard
+from protocol.telemetry_schema import (
+    FormationMessage,
+    SchemaError,
+    decode_formation,
+    encode_formation,
+)
+from service.runtime.formation import leader_state
+
+PLAN = (2.0, 0.1, 0.01, 2.1, 0.12, 0.0, 3.0, 0.36, 0.072, 1.0, 0.05)
+MSG = FormationMessage(7, 1.7e9, False, PLAN, 2.01, 12.0, True, 0, False, "a", ("a", "x"),
+                       0.03, "abcd1234")
+
+
+def test_round_trip_keeps_every_field() -> None:
+    back = decode_formation(encode_formation(MSG))
+    assert back == MSG
+    assert len(encode_formation(MSG)) < 300  # ~2 kbit/s at 1 Hz on the radio
+
+
+@pytest.mark.parametrize(("change", "reason"), [
+    ({"v": 2}, "version"),
+    ({"p": [1.0] * 10}, "field"),
+    ({"p": [1.0] * 7 + [0.0, 1.0, 1.0, 0.05]}, "range"),
+    ({"z": 1e400}, "range"),
+    ({"e": 1}, "field"),
+    ({"c": ["a"] * 17}, "field"),
+])
+def test_a_malformed_message_is_refused(change: dict[str, object], reason: str) -> None:
+    d = json.loads(encode_formation(MSG))
+    d.update(change)
+    raw = json.dumps(d).replace("Infinity", "1e400").encode()
+    with pytest.raises(SchemaError) as err:
+        decode_formation(raw)
+    assert err.value.reason == reason
+
+
+def test_leader_state_measures_the_delay_on_the_wall_clocks() -> None:
+    lead = leader_state("a", Heard(MSG, wall=MSG.wall + 0.25, mono=500.0))
+    assert lead.delay_s == pytest.approx(0.25)
+    assert lead.received == 500.0 and lead.frame == "depth"
+    assert lead.plan.target == 3.0 and lead.floor == 12.0 and lead.chain == ("a", "x")
