@@ -21,23 +21,28 @@ Speed = TypeVar("Speed", float, npt.NDArray[np.float64])  # one vehicle, or many
 
 
 def heave_rk4_step(alpha: float, beta: float, z: Speed, w: Speed, h: float, f0: Speed,
-                   f_half: Speed, f1: Speed) -> tuple[Speed, Speed]:
-    """One RK4 step h of z¨ = α ż + β ż|ż| + f: the one heave integrator of the project.
+                   f_half: Speed, f1: Speed, steps: int = 1) -> tuple[Speed, Speed]:
+    """`steps` RK4 steps h of z¨ = α ż + β ż|ż| + f: the one heave integrator of the project.
 
     `f` is the rest of the acceleration (γ (T + F) + δ) at the stage times 0, h/2 and h, so a
-    lagged thrust is sampled at its stages and a constant one passes the same value thrice.
-    Works on floats (the world) and on numpy arrays of many vehicles (the identification's
-    simulator) alike; returns (z, ż) after the step.
+    lagged thrust is sampled at its stages and a constant one passes the same value thrice;
+    with `steps` > 1 the same f acts in every step (a held command: the plant's common case,
+    integrated here in one call instead of one call per step). Works on floats (the world)
+    and on numpy arrays of many vehicles (the identification's simulator) alike; returns
+    (z, ż) after the steps.
     """
-    a1 = alpha * w + beta * w * abs(w) + f0
-    w2 = w + 0.5 * h * a1
-    a2 = alpha * w2 + beta * w2 * abs(w2) + f_half
-    w3 = w + 0.5 * h * a2
-    a3 = alpha * w3 + beta * w3 * abs(w3) + f_half
-    w4 = w + h * a3
-    a4 = alpha * w4 + beta * w4 * abs(w4) + f1
-    return (z + h * (w + 2.0 * w2 + 2.0 * w3 + w4) / 6.0,
-            w + h * (a1 + 2.0 * a2 + 2.0 * a3 + a4) / 6.0)
+    half = 0.5 * h
+    for _ in range(steps):
+        a1 = alpha * w + beta * w * abs(w) + f0
+        w2 = w + half * a1
+        a2 = alpha * w2 + beta * w2 * abs(w2) + f_half
+        w3 = w + half * a2
+        a3 = alpha * w3 + beta * w3 * abs(w3) + f_half
+        w4 = w + h * a3
+        a4 = alpha * w4 + beta * w4 * abs(w4) + f1
+        z, w = (z + h * (w + 2.0 * w2 + 2.0 * w3 + w4) / 6.0,
+                w + h * (a1 + 2.0 * a2 + 2.0 * a3 + a4) / 6.0)
+    return z, w
 
 
 @dataclass(frozen=True)
@@ -110,7 +115,10 @@ class ThrusterCurve:
 
     T(u) = up_a u² + up_b u for u < 0 (pushing up, T < 0), down_a u² + down_b u for u ≥ 0.
     Each branch is a quadratic through the origin; the inverse solves the branch that matches
-    the sign of T after saturating T to the range the commands can give.
+    the sign of T after saturating T to the range the commands can give. Within ±`dead_band`
+    of neutral the thrusters give nothing (an ESC's dead band: ArduSub's ±25 µs is ±6.25 %),
+    so the inverse never asks for a nonzero thrust from inside it: it lifts the command to
+    the band's edge.
     """
 
     up_a: float = num(-8.9241e-3, -1.0, 1.0, "u² coefficient of the up branch (u < 0)", "N/%²")
@@ -120,10 +128,15 @@ class ThrusterCurve:
     down_b: float = num(18.9623e-3, -1.0, 1.0, "u coefficient of the down branch (u ≥ 0)", "N/%")
     u_min: float = num(-100.0, -100.0, 0.0, "most negative (upward) command", "%")
     u_max: float = num(100.0, 0.0, 100.0, "most positive (downward) command", "%")
+    dead_band: float = num(0.0, 0.0, 50.0, "commands closer to neutral than this give no "
+                                           "thrust (the ESC's dead band); a nonzero thrust is "
+                                           "never commanded from inside it", "%")
 
     def thrust(self, u: float) -> float:
         """Thrust (N) produced by command u (rpm %); u is saturated to the range first."""
         u = min(max(u, self.u_min), self.u_max)
+        if abs(u) < self.dead_band:
+            return 0.0
         if u < 0.0:
             # The fitted up-branch crosses zero at u = −b/a ≈ −0.26 %: below that magnitude the
             # curve would push (a hair) downward, so clip it to zero to keep T(u) monotonic.
@@ -156,4 +169,6 @@ class ThrusterCurve:
         # u = (−b + √(b² + 4 a t)) / 2a (a > 0, t > 0 gives u > 0; a < 0, t < 0 gives u < 0).
         disc = max(b * b + 4.0 * a * t, 0.0)
         u = t / b if a == 0.0 else (-b + math.sqrt(disc)) / (2.0 * a)
+        if abs(u) < self.dead_band:  # inside it nothing would come: the band's edge
+            u = math.copysign(self.dead_band, u)
         return min(max(u, self.u_min), self.u_max)
