@@ -2,7 +2,7 @@
 
 Built in (INTERFACES §2): `MAV_CMD_COMPONENT_ARM_DISARM` (param1 1 engage / 0 disengage the
 vertical controller), `MAV_CMD_DO_SET_MODE` (param2 = custom mode 0 off, 1 depth-simple,
-2 depth-precise, 3 altitude), `MAV_CMD_DO_CHANGE_ALTITUDE` (param1 value, param2 frame:
+2 depth-precise, 3 altitude, 4 formation), `MAV_CMD_DO_CHANGE_ALTITUDE` (param1 value, param2 frame:
 GLOBAL_RELATIVE_ALT = −depth, GLOBAL_TERRAIN_ALT = altitude above the floor, LOCAL_NED =
 depth; in COMMAND_INT the message's own frame field counts when param2 is 0),
 `MAV_CMD_USER_1` (the identification manoeuvre: `manoeuvre_request`). Anyone may add
@@ -51,7 +51,7 @@ RESULTS = {"denied": MAV_RESULT_DENIED, "temporarily_rejected": MAV_RESULT_TEMPO
            "failed": MAV_RESULT_FAILED, "unsupported": MAV_RESULT_UNSUPPORTED}
 
 
-MODES = (0, 1, 2, 3)  # Fathom custom modes (INTERFACES §2)
+MODES = (0, 1, 2, 3, 4)  # Fathom custom modes (INTERFACES §2; 4 formation, docs/formation.md)
 
 
 @dataclass(frozen=True)
@@ -183,7 +183,7 @@ class CommandService:
     def _set_mode(self, req: CommandRequest) -> Refusal | None:
         mode = req.params[1]
         if not math.isfinite(mode) or mode != int(mode) or int(mode) not in MODES:
-            return Refusal("denied", f"mode {mode:g} unknown (0 off,1,2,3)")
+            return Refusal("denied", f"mode {mode:g} unknown (0 off,1,2,3,4)")
         return self.control.set_mode(int(mode))
 
     def _change_altitude(self, req: CommandRequest) -> Refusal | None:

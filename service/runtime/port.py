@@ -61,11 +61,11 @@ class CorePort:
         return None
 
     def set_mode(self, mode: int) -> Refusal | None:
-        """Select the Fathom mode 0..3."""
+        """Select the Fathom mode 0..4."""
         try:
             m = Mode(mode)
         except ValueError:
-            return Refusal("denied", f"mode {mode} unknown (0 off, 1, 2, 3)")
+            return Refusal("denied", f"mode {mode} unknown (0 off, 1, 2, 3, 4)")
         return _temporarily(self.core.set_mode(self.host.now(), m))
 
     def mode(self) -> int:
