@@ -288,8 +288,10 @@ class RecorderSettings:
 class ServiceSettings:
     """Process-level settings of `fathom run`."""
 
-    state_dir: str = text("", "persisted state (surface pressure, parameters); empty: "
-                              "$STATE_DIRECTORY or ~/.local/state/fathom")
+    state_dir: str = text("", "persisted state (surface pressure, parameters, the uploaded "
+                              "profile; one service at a time: a lock refuses a second); "
+                              "empty: $STATE_DIRECTORY, else "
+                              "~/.local/state/fathom/<vehicle.name>-<mavlink.system_id>")
     log_level: str = choice("info", ("debug", "info", "warning", "error"), "journal log level")
 
 

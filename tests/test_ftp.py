@@ -5,9 +5,11 @@ and falls back to the parameter protocol instead of waiting out its retries."""
 from __future__ import annotations
 
 import struct
+from pathlib import Path
 
 from gcs_fakes import FakeControl, Wire
 
+from config.load import load, with_overrides
 from protocol.mavlink.dialect import (
     MAV_FTP_ERR_FILENOTFOUND,
     MAV_FTP_ERR_INVALIDSESSION,
@@ -78,8 +80,9 @@ def test_a_retried_request_gets_the_same_answer_and_others_targets_are_left_alon
     assert len(wire.of_type("FILE_TRANSFER_PROTOCOL")) == 2 and ftp.answered == 2
 
 
-def test_the_ground_station_services_answer_ftp_and_count_it() -> None:
-    control, wire = FakeControl(), Wire()
+def test_the_ground_station_services_answer_ftp_and_count_it(tmp_path: Path) -> None:
+    control = FakeControl(current=with_overrides(load(), {"service.state_dir": str(tmp_path)}))
+    wire = Wire()
     svc = GcsServices(wire.vehicle, wire.send, control, ProfileRunner())
     assert svc.handle(request(wire, 1, MAV_FTP_OPCODE_OPENFILERO, b"@PARAM/param.pck"), 0.0)
     assert len(wire.of_type("FILE_TRANSFER_PROTOCOL")) == 1

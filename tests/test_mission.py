@@ -2,14 +2,20 @@
 
 from __future__ import annotations
 
+import errno
+import json
+from pathlib import Path
 from typing import Any
 
+import pytest
 from gcs_fakes import FakeControl, Wire
 
+from config.load import with_overrides
 from config.types import Severity
-from protocol.mavlink import dialect
+from protocol.mavlink import dialect, params
 from protocol.mavlink import mission as m
 from protocol.mavlink.mission import MissionServer
+from protocol.mavlink.params import Persister
 from service.core.profile import ProfileRunner, RunState
 
 
@@ -54,7 +60,7 @@ def test_upload_with_home_item_loads_the_profile_in_each_items_frame() -> None:
     assert [(i.frame, i.value, i.hold_s) for i in runner.items] == [
         ("depth", 2.0, 3.0), ("depth", 4.0, 1.0), ("altitude", 5.0, 0.5)]
     assert srv.offset == 1
-    assert control.texts[-1][0] == "profile of 3 items loaded"
+    assert control.texts[-1][0] == "profile of 3 items loaded (home at seq 0 ignored)"
 
 
 def test_download_returns_what_was_uploaded() -> None:
@@ -265,3 +271,81 @@ def test_an_item_gets_the_bounds_the_same_target_commanded_gets() -> None:
         assert control.texts[-1][0] == f"upload refused: item 0: " \
             f"{target_allowed(safety, kind, value)}"  # type: ignore[arg-type]
     assert runner.items == before
+
+
+def _stored(path: Path) -> tuple[MissionServer, ProfileRunner, FakeControl, Wire]:
+    control, wire, runner = FakeControl(), Wire(), ProfileRunner()
+    srv = MissionServer(wire.vehicle, wire.send, control, runner, store=Persister(path))
+    srv.restore()
+    return srv, runner, control, wire
+
+
+def test_an_upload_without_home_says_so_plainly() -> None:
+    srv, _, control, wire = _server()
+    _upload(srv, wire, [_item(wire, 0, 2.0), _item(wire, 1, 3.0)])
+    assert control.texts[-1][0] == "profile of 2 items loaded"
+
+
+def test_an_upload_is_on_disk_before_its_ack_and_comes_back_after_a_restart(
+        tmp_path: Path) -> None:
+    path = tmp_path / "profile.json"
+    srv, _, _, wire = _stored(path)
+    on_disk_at_ack: list[bool] = []
+    send = wire.send
+
+    def watching(msg: Any) -> None:
+        if msg.get_type() == "MISSION_ACK":
+            on_disk_at_ack.append(path.exists() and "items" in path.read_text())
+        send(msg)
+
+    srv.send = watching
+    _upload(srv, wire, [_home(wire), _item(wire, 1, 2.0, 3.0), _item(wire, 2, 4.0)])
+    assert wire.sent[-1].type == dialect.MAV_MISSION_ACCEPTED and on_disk_at_ack == [True]
+    again, runner, _, wire2 = _stored(path)  # the service restarted
+    assert [(i.frame, i.value, i.hold_s) for i in runner.items] == [
+        ("depth", 2.0, 3.0), ("depth", 4.0, 1.0)]
+    assert runner.state is RunState.READY and again.offset == 1
+    again.handle(wire2.to_vehicle(wire2.gcs.mission_request_list_encode(1, 191, 0)), 0.0)
+    assert wire2.sent[-1].count == 3  # the home item is kept for download too
+
+
+def test_a_failed_write_is_an_error_ack_and_leaves_the_old_profile_in_force_and_on_disk(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "profile.json"
+    srv, runner, control, wire = _stored(path)
+    _upload(srv, wire, [_item(wire, 0, 2.0)])
+    before = path.read_text()
+
+    def broken(p: Any, data: str) -> None:
+        raise OSError(errno.EIO, "Input/output error")
+
+    monkeypatch.setattr(params, "atomic_write", broken)
+    _upload(srv, wire, [_item(wire, 0, 5.0), _item(wire, 1, 6.0)])
+    ack = wire.sent[-1]
+    assert ack.get_type() == "MISSION_ACK" and ack.type == dialect.MAV_MISSION_ERROR
+    assert control.texts[-1][0] == "upload refused: not saved (Input/output error)"
+    assert [i.value for i in runner.items] == [2.0] and srv.failed_uploads == 1
+    assert path.read_text() == before
+    srv.handle(wire.to_vehicle(wire.gcs.mission_clear_all_encode(1, 191, 0)), 0.0)
+    assert wire.sent[-1].type == dialect.MAV_MISSION_ERROR and runner.items  # not cleared
+    monkeypatch.undo()
+    srv.handle(wire.to_vehicle(wire.gcs.mission_clear_all_encode(1, 191, 0)), 0.0)
+    assert wire.sent[-1].type == dialect.MAV_MISSION_ACCEPTED
+    assert json.loads(path.read_text())["values"] == {"items": []}
+    _, cleared, _, _ = _stored(path)
+    assert cleared.state is RunState.EMPTY  # a clear survives the restart too
+
+
+def test_a_stored_profile_outside_the_limits_now_in_force_is_not_loaded(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    path = tmp_path / "profile.json"
+    srv, _, _, wire = _stored(path)
+    _upload(srv, wire, [_item(wire, 0, 2.0), _item(wire, 1, 15.0)])
+    control, wire2, runner = FakeControl(), Wire(), ProfileRunner()
+    control.current = with_overrides(control.current, {"safety.max_depth_m": 10.0,
+                                                       "safety.surface_margin_m": 2.0})
+    restarted = MissionServer(wire2.vehicle, wire2.send, control, runner,
+                              store=Persister(path))
+    restarted.restore()
+    assert runner.state is RunState.EMPTY and restarted.items == []
+    assert "stored profile not loaded: item 1: depth 15" in caplog.text

@@ -18,8 +18,8 @@ from config.types import Severity
 from protocol.mavlink.control_port import Refusal, VehicleControl
 from protocol.mavlink.ftp import FtpRefusal
 from protocol.mavlink.gcs_telemetry import GcsTelemetry
-from protocol.mavlink.mission import MissionServer, ProfileControl
-from protocol.mavlink.params import ParamService, apply_persisted, default_param_file
+from protocol.mavlink.mission import MissionServer, ProfileControl, default_profile_file
+from protocol.mavlink.params import ParamService, Persister, apply_persisted, default_param_file
 from protocol.mavlink.setpoints import SetpointStream
 from protocol.mavlink.signing import SigningGuard, key_file_is_private, load_key
 
@@ -52,7 +52,9 @@ class GcsServices:
         ids = {"system_id": s.mavlink.system_id, "component_id": s.mavlink.component_id}
         self.guard = guard
         self.params = ParamService(mav, send, control, default_param_file(s), persisted, **ids)
-        self.mission = MissionServer(mav, send, control, profile, **ids)
+        self.mission = MissionServer(mav, send, control, profile, **ids,
+                                     store=Persister(default_profile_file(s)))
+        self.mission.restore()  # the profile uploaded before a restart, READY
         self.setpoints = SetpointStream(control, **ids)
         self.ftp = FtpRefusal(mav, send, **ids)
         self.telemetry = GcsTelemetry(mav, send, s.mavlink.telemetry_hz, self._extra)

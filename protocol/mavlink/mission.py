@@ -9,15 +9,28 @@ the profile when every item arrived and passed the checks; a timeout, a wrong se
 or a bad item leaves the previous profile intact. The profile runs in the service's tick
 through `ProfileControl`; MAV_CMD_MISSION_START and MAV_CMD_DO_PAUSE_CONTINUE arrive through
 the command dispatch (`command()`).
+
+Durable before acknowledged, as the parameters are: with a store (`<state_dir>/profile.json`,
+written by the parameters' `Persister` — atomic, fsync'd, a last-good copy, off the loop) a
+complete upload, or a clear, is on disk before it takes effect and before its MISSION_ACK
+ACCEPTED; a write that fails is MISSION_ACK ERROR with the reason, the previous profile in
+force and on disk. `restore()` loads the stored profile at start (READY, not running), each
+item checked again against the limits in force; one that no longer passes drops the whole
+profile, loudly.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal, Protocol
 
+from config.settings import Settings
+from config.state import state_dir
 from config.types import Severity
 from protocol.mavlink.control_port import Refusal, VehicleControl
 from protocol.mavlink.dialect import (
@@ -44,6 +57,9 @@ from protocol.mavlink.dialect import (
     MAV_MISSION_UNSUPPORTED,
     MAV_MISSION_UNSUPPORTED_FRAME,
 )
+from protocol.mavlink.params import Persister, read_persisted
+
+log = logging.getLogger("fathom.mission")
 
 HOME_FRAMES = (MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT)
 ITEM_COMMANDS = (MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LOITER_TIME)
@@ -53,6 +69,12 @@ ITEM_TIMEOUT_S = 1.5  # wait this long for a requested item before asking again
 ITEM_RETRIES = 4  # requests per item before the upload is abandoned
 CURRENT_PERIOD_S = 1.0  # MISSION_CURRENT is repeated at this period
 MAX_ITEMS = 500
+PROFILE_FILE = "profile.json"
+
+
+def default_profile_file(settings: Settings) -> Path:
+    """Where the uploaded profile persists: `<state_dir>/profile.json`."""
+    return state_dir(settings) / PROFILE_FILE
 
 
 @dataclass(frozen=True)
@@ -153,9 +175,12 @@ class MissionServer:
     """MISSION_* messages for component 191 and the profile commands."""
 
     def __init__(self, mav: Any, send: Callable[[Any], None], control: VehicleControl,
-                 profile: ProfileControl, system_id: int = 1, component_id: int = 191) -> None:
+                 profile: ProfileControl, system_id: int = 1, component_id: int = 191,
+                 store: Persister | None = None) -> None:
         self.mav, self.send, self.control, self.profile = mav, send, control, profile
         self.system_id, self.component_id = system_id, component_id
+        self.store = store  # None: the profile lives in memory only (tools, tests)
+        self.saving = False  # a profile (or a clear) is being written
         self.items: list[WireItem] = []  # the profile in force, as uploaded
         self.upload: _Upload | None = None
         self.failed_uploads = 0
@@ -229,6 +254,10 @@ class MissionServer:
             self._say(f"profile of {msg.count} items: at most {MAX_ITEMS}")
             self._ack(src, comp, MAV_MISSION_ERROR)
             return
+        if self.saving:
+            self._say("profile upload refused: the last one is being saved")
+            self._ack(src, comp, MAV_MISSION_DENIED)
+            return
         busy = self.upload
         if busy is not None and (busy.sysid, busy.compid) != (src, comp):
             self._say(f"profile upload from {src}/{comp} refused: another in progress")
@@ -271,18 +300,69 @@ class MissionServer:
 
     def _commit(self, up: _Upload) -> None:
         self.upload = None
-        items = profile_items(up.items)
-        if not items:
+        if not profile_items(up.items):
             self._say("upload refused: no items besides home")
             self._ack(up.sysid, up.compid, MAV_MISSION_ERROR)
             self.failed_uploads += 1
             return
-        self.items = up.items
-        self.profile.load(items)
+        self._save(up.items, lambda why: self._committed(up, why))
+
+    def _save(self, items: list[WireItem], done: Callable[[str | None], None]) -> None:
+        """Write `items` as the stored profile, then `done(None)`, or `done(why)`."""
+        if self.store is None:
+            done(None)
+            return
+        self.saving = True
+
+        def written(why: str | None) -> None:
+            self.saving = False
+            done(why)
+
+        self.store.submit({"items": [dataclasses.asdict(it) for it in items]}, written)
+
+    def _committed(self, up: _Upload, why: str | None) -> None:
+        if why is not None:  # not on disk: not in force either, the previous one stays
+            self.failed_uploads += 1
+            self._say(f"upload refused: not saved ({why})")
+            self._ack(up.sysid, up.compid, MAV_MISSION_ERROR)
+            return
+        self._install(up.items)
+        self._ack(up.sysid, up.compid, MAV_MISSION_ACCEPTED)
+        self._say(self._loaded_text(), Severity.INFO)
+
+    def _install(self, items: list[WireItem]) -> None:
+        self.items = items
+        self.profile.load(profile_items(items))
         self._reached_sent = 0
         self._last_current = None
-        self._ack(up.sysid, up.compid, MAV_MISSION_ACCEPTED)
-        self._say(f"profile of {len(items)} items loaded", Severity.INFO)
+
+    def _loaded_text(self) -> str:
+        home = " (home at seq 0 ignored)" if self.offset else ""
+        return f"profile of {len(self.items) - self.offset} items loaded{home}"
+
+    def restore(self) -> None:
+        """Load the stored profile (at start): READY, each item checked again."""
+        if self.store is None:
+            return
+        values, source = read_persisted(self.store.path)
+        if source and source != str(self.store.path):
+            log.warning("profile restored from %s", source)
+        raw = values.get("items", [])
+        try:
+            if not isinstance(raw, list):
+                raise TypeError(f"items is {type(raw).__name__}, not a list")
+            items = [WireItem(**entry) for entry in raw]
+            problems = [p for it in items if not it.home
+                        and (p := item_problem(it, self.control.target_refusal)) is not None]
+        except (TypeError, ValueError) as exc:
+            log.warning("%s: stored profile unreadable, not loaded: %s", self.store.path, exc)
+            return
+        if problems:
+            log.warning("%s: stored profile not loaded: %s", self.store.path, problems[0][1])
+            return
+        if profile_items(items):
+            self._install(items)
+            log.info("%s restored from %s", self._loaded_text(), self.store.path)
 
     def _request_list(self, msg: Any, now: float) -> None:
         if not self._type_ok(msg):
@@ -319,12 +399,23 @@ class MissionServer:
     def _clear(self, msg: Any, now: float) -> None:
         if not self._type_ok(msg):
             return
+        src, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if self.saving:
+            self._say("clear refused: a profile is being saved")
+            self._ack(src, comp, MAV_MISSION_DENIED)
+            return
         self.upload = None
-        self.items = []
-        self.profile.load(())
-        self._reached_sent = 0
-        self._ack(msg.get_srcSystem(), msg.get_srcComponent(), MAV_MISSION_ACCEPTED)
-        self._say("profile cleared", Severity.INFO)
+
+        def cleared(why: str | None) -> None:
+            if why is not None:
+                self._say(f"clear refused: not saved ({why})")
+                self._ack(src, comp, MAV_MISSION_ERROR)
+                return
+            self._install([])
+            self._ack(src, comp, MAV_MISSION_ACCEPTED)
+            self._say("profile cleared", Severity.INFO)
+
+        self._save([], cleared)
 
     def _set_current(self, msg: Any, now: float) -> None:
         index = max(msg.seq - self.offset, 0)

@@ -20,6 +20,7 @@ from collections.abc import Sequence
 
 from config.load import digest
 from config.settings import Settings
+from config.state import state_dir
 from protocol.mavlink.commands import CommandService
 from protocol.mavlink.gcs_services import load_parameters, signing_guard
 from protocol.mavlink.link import Link
@@ -33,7 +34,7 @@ from service.runtime.dispatch import Dispatch
 from service.runtime.ground_station import GroundStation, Profile
 from service.runtime.host import MessageHandler, Plugin, TaskFactory, TickHook
 from service.runtime.identification import Identification
-from service.runtime.inputs import Inputs, default_state_dir
+from service.runtime.inputs import Inputs
 from service.runtime.notify import SystemdNotifier
 from service.runtime.pilot_failsafe import PilotFailsafeCheck
 from service.runtime.port import CorePort
@@ -77,7 +78,7 @@ class Runtime:
         self.core = ControlCore(settings)
         self.port = CorePort(self)
         self.commands = CommandService(self.port, m.system_id, m.component_id)
-        self.state_dir = default_state_dir(settings.service.state_dir)
+        self.state_dir = state_dir(settings)  # this vehicle's (config/state.py)
         self.calibration = SurfaceCalibration.load(self.state_dir / SURFACE_FILE)
         self.inputs = Inputs(m, self.calibration, self.say, self.autopilot_back)
         self.inputs.engaged = lambda: self.core.engaged

@@ -2,7 +2,8 @@
 
 Shutdown (SIGINT/SIGTERM): the thrusters are released, the links closed, exit 0. SIGHUP
 re-reads the config (`service.runtime.reloading`): safe changes apply, the rest are refused.
-A link that cannot be opened is exit 1; a bad config exit 2 (`service.cli`).
+A link that cannot be opened is exit 1; a bad config exit 2 (`service.cli`); a state
+directory another service holds (`config.state.StateLock`) is one line and exit 2.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from collections.abc import Sequence
 from config.load import load, with_overrides
 from config.schema import ConfigError
 from config.settings import Settings
+from config.state import StateLock, StateLocked, legacy_note, state_dir
 from protocol.mavlink.url import parse_url
 from service.runtime import journal
 from service.runtime.app import Runtime
@@ -84,6 +86,18 @@ def run(args: argparse.Namespace, plugins: Sequence[Plugin] | None = None) -> in
     the shipped ones (`app.default_plugins`) — a test's entry point adds its own."""
     settings = settings_from_args(args)
     journal.setup(settings.service.log_level)
+    lock = StateLock(state_dir(settings))  # one service per state directory, held to exit
+    try:
+        lock.acquire()
+    except StateLocked as exc:
+        sys.stderr.write(f"fathom run: {exc}\n")
+        return 2
+    except OSError as exc:
+        sys.stderr.write(f"fathom run: cannot lock {lock.path}: {exc.strerror or exc}\n")
+        return 2
+    note = legacy_note(settings)
+    if note:
+        log.warning("%s", note)
     try:
         return asyncio.run(serve(settings, args.config, parse_overrides(args.set), plugins))
     except OSError as exc:

@@ -12,9 +12,7 @@ calibration. What is known of the autopilot is the decoder's: `inputs.decoder`, 
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 from config.settings import MavlinkSettings
@@ -27,17 +25,6 @@ from protocol.mavlink.autopilot import (
     keep_per_tick,
 )
 from protocol.mavlink.surface import CALIBRATION_WINDOW_S, SurfaceCalibration, SurfaceZero
-
-
-def default_state_dir(configured: str) -> Path:
-    """The state directory: configured, else `$STATE_DIRECTORY` (systemd), else XDG state."""
-    if configured:
-        return Path(configured).expanduser()
-    env = os.environ.get("STATE_DIRECTORY", "").split(":")[0]
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
-    return Path(base) / "fathom"
 
 
 class Inputs:
