@@ -83,6 +83,15 @@ class ReferenceSettings:
     profile_tolerance_m: float = num(0.1, 0.005, 10.0, "a reference-profile item is reached "
                                      "when the estimate is this close to its value (and the "
                                      "reference has arrived)", "m")
+    speed_fraction: float = num(0.0, 0.0, 1.0, "> 0: the top speed is this fraction of the "
+                                "vehicle's terminal speed in each direction (config/"
+                                "capability.py, asymmetric up/down) instead of "
+                                "max_speed_mps; 0: max_speed_mps both ways")
+    accel_fraction: float = num(0.0, 0.0, 1.0, "> 0: speeding up, the acceleration is this "
+                                "fraction of what full thrust gives less the drag at the "
+                                "reference's speed; braking, this fraction of full thrust "
+                                "the other way at rest (asymmetric, never saturating the "
+                                "feed-forward) instead of max_accel_mps2; 0: max_accel_mps2")
 
 
 @dataclass(frozen=True)
@@ -470,11 +479,17 @@ def _periods(settings: Settings, key: str, rates: tuple[str, ...], n: float, why
 
 
 def _reference_trackable(settings: Settings) -> Conflict | None:
-    """At the reference's top speed the thrusters still give its top acceleration, both ways."""
+    """At the reference's top speed the thrusters still give its top acceleration, both ways
+    (an acceleration given as a fraction of the capability is trackable by construction)."""
     m, th, ref = settings.vehicle.model, settings.vehicle.thrusters, settings.reference
+    if ref.accel_fraction > 0.0:
+        return None  # speeding up tapers with the drag: never more than full thrust gives
     # what full thrust leaves for acceleration after the buoyancy, in the weaker direction
     spare = min(m.gamma * th.t_max + m.delta, -m.gamma * th.t_min - m.delta)
-    v, a = ref.max_speed_mps, ref.max_accel_mps2
+    top = max(m.terminal_speed(th.t_max), -m.terminal_speed(th.t_min), 1e-9)
+    v_key = "reference.speed_fraction" if ref.speed_fraction > 0.0 else "reference.max_speed_mps"
+    v = ref.speed_fraction * top if ref.speed_fraction > 0.0 else ref.max_speed_mps
+    a = ref.max_accel_mps2
 
     def left(speed: float) -> float:  # drag (α, β ≤ 0) eats into it as the speed grows
         return spare + m.alpha * speed + m.beta * speed * speed
@@ -487,12 +502,13 @@ def _reference_trackable(settings: Settings) -> Conflict | None:
         v_top = (-m.alpha - math.sqrt(m.alpha ** 2 - 4.0 * m.beta * (spare - a))) / (2 * m.beta)
     else:
         v_top = (spare - a) / -m.alpha if m.alpha < 0.0 else math.inf
+    if v_key == "reference.speed_fraction":
+        v_top = v_top / top
     return Conflict(
-        ("reference.max_speed_mps", "reference.max_accel_mps2"), (v, a),
-        f"at {v:g} m/s the thrusters (vehicle.thrusters, vehicle.model) leave "
+        (v_key, "reference.max_accel_mps2"), (_get(settings, v_key), a),
+        f"at {v:.3g} m/s the thrusters (vehicle.thrusters, vehicle.model) leave "
         f"{max(left(v), 0.0):.3g} m/s² of acceleration, less than the reference asks",
-        (("reference.max_speed_mps",
-          f"≤ {v_top:.3g}" if v_top > 0 else "none: lower reference.max_accel_mps2"),
+        ((v_key, f"≤ {v_top:.3g}" if v_top > 0 else "none: lower reference.max_accel_mps2"),
          ("reference.max_accel_mps2", f"≤ {max(left(v), 0.0):.3g}")))
 
 

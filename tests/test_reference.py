@@ -109,3 +109,73 @@ def test_speed_and_acceleration_bounds_hold_with_irregular_periods(
             gen.step(dt, target)
             assert abs(gen.r_dot) <= LIMITS.max_speed_mps + EPS
             assert abs(gen.r_ddot) <= LIMITS.max_accel_mps2 + EPS
+
+
+FRACTIONS = ReferenceSettings(speed_fraction=0.9, accel_fraction=0.9, smoothing_s=0.3)
+
+
+def _ff_thrust(r_dot: float, r_ddot: float, frame: str) -> float:
+    """The thrust the precise law's feed-forward asks for on the reference (depth or
+    altitude frame), with the believed buoyancy."""
+    from config.vehicle import HeaveModel
+
+    m = HeaveModel()
+    w, a = (r_dot, r_ddot) if frame == "depth" else (-r_dot, -r_ddot)
+    return (a - m.alpha * w - m.beta * w * abs(w) - m.delta) / m.gamma
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(-20, 20), st.integers(1, 120)), min_size=1, max_size=8),
+       st.sampled_from(["depth", "altitude"]), st.sampled_from([0.0, 0.3, 1.0]),
+       st.sampled_from([0.9, 1.0]))
+def test_capability_fractions_never_ask_more_than_the_thrusters_give(
+        segments: list[tuple[float, int]], frame: str, tau: float, fraction: float) -> None:
+    """With speed and acceleration as fractions of the capability, each direction has its
+    own limits and the feed-forward (r̈ + drag − δ) stays inside the thruster range."""
+    from dataclasses import replace
+
+    from config.capability import capability
+    from config.vehicle import HeaveModel, ThrusterCurve
+    from service.core.reference import Limits
+
+    curve = ThrusterCurve()
+    cap = capability(HeaveModel(), curve)
+    ref = replace(FRACTIONS, smoothing_s=tau, speed_fraction=fraction, accel_fraction=fraction)
+    lim = Limits.of(ref, cap, frame)  # type: ignore[arg-type]
+    gen = ReferenceGenerator(ref, limits=lim)
+    down = 1.0 if frame == "depth" else -1.0  # the direction of r that goes down
+    for target, steps in segments:
+        for _ in range(steps):
+            gen.step(0.1, target)
+            top = fraction * (cap.speed_down if gen.r_dot * down > 0 else cap.speed_up)
+            assert abs(gen.r_dot) <= top + EPS
+            t = _ff_thrust(gen.r_dot, gen.r_ddot, frame)
+            assert curve.t_min - 1e-6 <= t <= curve.t_max + 1e-6
+
+
+def test_fractions_shape_an_asymmetric_profile_near_the_bang_bang_time() -> None:
+    """A 4 m step at 90 % of the capability: up is quicker than down (more thrust up), both
+    within 30 % of the vehicle's own bang-bang time."""
+    from config.capability import capability, rest_to_rest_s
+    from config.vehicle import HeaveModel, ThrusterCurve
+    from service.core.reference import Limits
+
+    m, curve = HeaveModel(), ThrusterCurve()
+    lim = Limits.of(replace_smoothing(0.0), capability(m, curve), "depth")
+    times = {}
+    for name, target in (("down", 4.0), ("up", -4.0)):
+        gen = ReferenceGenerator(replace_smoothing(0.0), limits=lim)
+        t = 0.0
+        while gen.p != target:
+            gen.step(0.01, target)
+            t += 0.01
+        times[name] = t
+        assert t <= 1.3 * rest_to_rest_s(m, curve, 4.0, down=name == "down")
+    assert times["up"] < times["down"]
+
+
+def replace_smoothing(tau: float) -> ReferenceSettings:
+    """FRACTIONS with another smoother."""
+    from dataclasses import replace
+
+    return replace(FRACTIONS, smoothing_s=tau)

@@ -18,6 +18,7 @@ from service.core.envelope import View
 from service.core.excitation import Excitation, ExcitationPlan, band_refusal
 from service.core.governor import FAILSAFE, clamp_target, target_allowed
 from service.core.monitors import health_reasons
+from service.core.reference import reference_limits
 from service.core.state import CoreState, make_law
 
 # Runtime-supplied faults that refuse an engage (the ground station lost, and the failsafes)
@@ -65,6 +66,7 @@ def switch(settings: Settings, state: CoreState, now: float, mode: Mode,
            announce: bool = True) -> None:
     """Put `mode`'s law in force (a flying manoeuvre stays on top of it), bumpless."""
     state.mode = mode
+    state.reference.limits = reference_limits(settings, state.frame)
     law = make_law(settings, mode)
     m = state.manoeuvre
     if m is not None and law is not None:

@@ -8,6 +8,12 @@ feed-forward (a_max/γ ≈ 4 N on Medusa), so the profile then passes through a 
 smoother of time constant τ. Its kernel is non-negative with unit gain, so it keeps every
 bound of the profile: `|ṙ| ≤ v_max`, `|r̈| ≤ a_max`, no overshoot, at every step, for any
 sequence of targets and sample periods — and r̈ becomes continuous (jerk ≤ 2·a_max/τ).
+
+The limits (`Limits`) may be the vehicle's own (`[reference]` speed_fraction, accel_fraction,
+config/capability.py): then they differ up and down, and speeding up the acceleration is the
+fraction of what full thrust gives less the drag at the profile's speed, so the feed-forward
+r̈ + drag − δ never asks more than the thrusters have (a share 1 − fraction is left for the
+feedback); braking uses the fraction of full thrust the other way at rest (drag only helps).
 """
 
 from __future__ import annotations
@@ -15,7 +21,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from config.settings import ReferenceSettings
+from config.capability import Capability, capability
+from config.settings import ReferenceSettings, Settings
+from config.types import Frame
 
 _SNAP = 1e-9  # below this distance and speed the profile sits on the target
 _SETTLED = 1e-6  # below this the smoothed output joins the profile on the target
@@ -39,6 +47,63 @@ def braking_speed(distance: float, speed: float, a_max: float, dt: float) -> flo
     return (n + min(max(f, 0.0), 1.0)) * a_max * dt
 
 
+@dataclass(frozen=True)
+class Limits:
+    """The reference's limits per direction of r (pos: r increasing, neg: decreasing)."""
+
+    speed_pos: float
+    speed_neg: float
+    accel_pos: float  # speeding up from rest toward pos
+    accel_neg: float
+    brake_pos: float  # braking a motion toward pos (constant: the braking curve's)
+    brake_neg: float
+    drag_linear: float = 0.0  # speeding up at speed s loses drag_linear s + drag_quad s²
+    drag_quad: float = 0.0
+
+    @classmethod
+    def of(cls, settings: ReferenceSettings, cap: Capability | None = None,
+           frame: Frame = "depth") -> Limits:
+        """The limits `settings` give; fractions need the vehicle's capability `cap`, in the
+        frame's directions (depth grows down, altitude up)."""
+        v, a = settings.max_speed_mps, settings.max_accel_mps2
+        fv, fa = settings.speed_fraction, settings.accel_fraction
+        if cap is None or (fv <= 0.0 and fa <= 0.0):
+            return cls(v, v, a, a, a, a)
+        sp, sn = (fv * cap.speed_down, fv * cap.speed_up) if fv > 0.0 else (v, v)
+        if fa > 0.0:
+            ap, an = fa * cap.accel_down, fa * cap.accel_up
+            lims = cls(sp, sn, ap, an, an, ap, fa * cap.drag_linear, fa * cap.drag_quad)
+        else:
+            lims = cls(sp, sn, a, a, a, a)
+        if frame == "altitude":  # r increasing is the vehicle going up
+            lims = cls(lims.speed_neg, lims.speed_pos, lims.accel_neg, lims.accel_pos,
+                       lims.brake_neg, lims.brake_pos, lims.drag_linear, lims.drag_quad)
+        return lims
+
+    def speed(self, direction: float) -> float:
+        """Top speed toward `direction` (its sign)."""
+        return self.speed_pos if direction > 0.0 else self.speed_neg
+
+    def speeding(self, direction: float, speed: float) -> float:
+        """Acceleration allowed speeding up toward `direction` at `speed` (≥ 0) that way."""
+        a = self.accel_pos if direction > 0.0 else self.accel_neg
+        return max(a - self.drag_linear * speed - self.drag_quad * speed * speed, 0.0)
+
+    def brake(self, direction: float) -> float:
+        """Deceleration allowed braking a motion toward `direction`."""
+        return self.brake_pos if direction > 0.0 else self.brake_neg
+
+
+def reference_limits(settings: Settings, frame: Frame) -> Limits:
+    """The limits of the reference in `frame` under `settings` (the vehicle's capability
+    when `[reference]` gives fractions of it)."""
+    ref = settings.reference
+    cap = None
+    if ref.speed_fraction > 0.0 or ref.accel_fraction > 0.0:
+        cap = capability(settings.vehicle.model, settings.vehicle.thrusters)
+    return Limits.of(ref, cap, frame)
+
+
 @dataclass
 class ReferenceGenerator:
     """Output (r, ṙ, r̈) and planned profile (p, ṗ, p̈); `step` moves one sample on."""
@@ -50,11 +115,19 @@ class ReferenceGenerator:
     p: float = 0.0
     p_dot: float = 0.0
     p_ddot: float = 0.0
+    limits: Limits | None = None  # None: max_speed_mps and max_accel_mps2 of the settings
+
+    def _limits(self) -> Limits:
+        if self.limits is not None:
+            return self.limits
+        s = self.settings
+        return Limits(s.max_speed_mps, s.max_speed_mps, s.max_accel_mps2, s.max_accel_mps2,
+                      s.max_accel_mps2, s.max_accel_mps2)
 
     def reset(self, r: float, r_dot: float = 0.0) -> None:
         """Start from where the vehicle is (bumpless engage); speed clipped to the limit."""
-        v_max = self.settings.max_speed_mps
-        v = max(-v_max, min(v_max, r_dot))
+        lim = self._limits()
+        v = max(-lim.speed_neg, min(lim.speed_pos, r_dot))
         self.r, self.r_dot, self.r_ddot = r, v, 0.0
         self.p, self.p_dot, self.p_ddot = r, v, 0.0
 
@@ -75,17 +148,26 @@ class ReferenceGenerator:
 
     def _plan(self, dt: float, target: float) -> None:
         """One step of the time-optimal profile (p, ṗ, p̈) toward the target."""
-        v_max, a_max = self.settings.max_speed_mps, self.settings.max_accel_mps2
+        lim = self._limits()
         error = target - self.p
         distance = abs(error)
         if distance < _SNAP and abs(self.p_dot) < _SNAP:
             self.p, self.p_dot, self.p_ddot = target, 0.0, 0.0
             return
         toward = math.copysign(1.0, error)
-        approach = braking_speed(distance, toward * self.p_dot, a_max, dt)
-        v_des = max(-v_max, min(v_max, toward * approach))
-        accel = max(-a_max, min(a_max, (v_des - self.p_dot) / dt))
-        v_next = max(-v_max, min(v_max, self.p_dot + accel * dt))
+        approach = braking_speed(distance, toward * self.p_dot, lim.brake(toward), dt)
+        v_des = toward * min(approach, lim.speed(toward))
+        want = (v_des - self.p_dot) / dt
+        if self.p_dot == 0.0 or want * self.p_dot > 0.0:  # speeding up (or from rest):
+            # the drag at the speed this step can end at (r̈ and ṙ are read together)
+            ahead = abs(self.p_dot) + lim.speeding(want, 0.0) * dt
+            a_max = lim.speeding(want, min(ahead, lim.speed(want)))
+        else:  # braking the motion (and, crossing rest within the step, speeding up after)
+            a_max = lim.brake(self.p_dot)
+            if abs(want) * dt > abs(self.p_dot):
+                a_max = min(a_max, lim.speeding(want, lim.speeding(want, 0.0) * dt))
+        accel = max(-a_max, min(a_max, want))
+        v_next = max(-lim.speed_neg, min(lim.speed_pos, self.p_dot + accel * dt))
         r_next = self.p + (self.p_dot + v_next) * dt / 2.0  # exact for constant r̈ per step
         self.p_dot, self.p_ddot = v_next, accel
         if (target - r_next) * error < 0.0:

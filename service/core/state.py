@@ -26,7 +26,7 @@ from service.core.controllers import Controller, ManoeuvreController, make_contr
 from service.core.envelope import Envelope
 from service.core.formation import FormationState
 from service.core.observer import Observer
-from service.core.reference import ReferenceGenerator
+from service.core.reference import ReferenceGenerator, reference_limits
 
 
 @dataclass
@@ -97,7 +97,8 @@ class CoreState:
         mode = Mode.for_controller(settings.controllers.default)
         return cls(settings=settings, mode=mode,
                    observer=Observer(settings.vehicle.model, settings.observer),
-                   reference=ReferenceGenerator(settings.reference),
+                   reference=ReferenceGenerator(settings.reference,
+                                                limits=reference_limits(settings, mode.frame)),
                    envelope=Envelope(settings.safety, settings.vehicle.model,
                                      settings.vehicle.thrusters),
                    controller=make_law(settings, mode))
