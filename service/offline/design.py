@@ -21,9 +21,10 @@ import control
 import numpy as np
 import numpy.typing as npt
 
-from config.load import load, update_file
+from config.load import load
 from config.settings import CONTROLLERS, LqrWeights, PreciseGains, Settings
 from config.vehicle import HeaveModel
+from service.offline.toml_edit import update_file
 from service.paths import first_problem
 
 Matrix = npt.NDArray[np.float64]

@@ -13,16 +13,18 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tomllib
 from pathlib import Path
 from typing import Any
 
-from config.load import load, update_file, with_overrides
+from config.load import load, with_overrides
 from config.schema import ConfigError
 from config.settings import Settings
 from config.vehicle import HeaveModel
 from service.core.ident.regression import PARAMS, SYMBOLS, Fit, model_of
 from service.offline.logs import LogError, TlogOptions, read_log
 from service.offline.plots import plot_identification
+from service.offline.toml_edit import update_file
 from service.offline.trial import Identification, Options, identify_trial
 from service.paths import first_problem
 
@@ -113,8 +115,24 @@ def report(ident: Identification, configured: HeaveModel, source: str) -> str:
     return "\n".join(lines)
 
 
+def mass_note(config: str | None) -> str | None:
+    """A warning when the derived masses rest on the shipped default dry mass because the
+    config does not set `[vehicle.model].mass` (None when it does)."""
+    if not config:
+        return None  # the shipped profile is Medusa's, with Medusa's own mass
+    try:
+        table = tomllib.loads(Path(config).read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError):
+        return None  # load() already read it; nothing more to say
+    if "mass" in table.get("vehicle", {}).get("model", {}):
+        return None
+    return (f"m = {HeaveModel().mass:g} kg is the shipped default (Medusa): set "
+            "[vehicle.model].mass in the config for this vehicle's added mass Ma")
+
+
 def write_model(path: str, model: HeaveModel) -> None:
-    """Put the identified model into `[vehicle.model]` of a config file (atomic, validated)."""
+    """Put the identified model into `[vehicle.model]` of a config file (atomic, validated,
+    the file's comments and layout kept)."""
     update_file(path, {f"vehicle.model.{name}": float(getattr(model, name))
                        for name in PARAMS})
 
@@ -152,6 +170,9 @@ def run(args: argparse.Namespace) -> int:
         return 1
     configured = settings.vehicle.model
     print(report(ident, configured, trial.source))
+    note = mass_note(args.config)
+    if note is not None:
+        print(f"warning: {note}")
     table = result_table(ident, configured.mass)
     table["log"] = log
     if args.json:
