@@ -31,17 +31,17 @@ def heave_rk4_step(alpha: float, beta: float, z: Speed, w: Speed, h: float, f0: 
     and on numpy arrays of many vehicles (the identification's simulator) alike; returns
     (z, ż) after the steps.
     """
-    half = 0.5 * h
+    half, sixth = 0.5 * h, h / 6.0
     for _ in range(steps):
-        a1 = alpha * w + beta * w * abs(w) + f0
+        a1 = (alpha + beta * abs(w)) * w + f0
         w2 = w + half * a1
-        a2 = alpha * w2 + beta * w2 * abs(w2) + f_half
+        a2 = (alpha + beta * abs(w2)) * w2 + f_half
         w3 = w + half * a2
-        a3 = alpha * w3 + beta * w3 * abs(w3) + f_half
+        a3 = (alpha + beta * abs(w3)) * w3 + f_half
         w4 = w + h * a3
-        a4 = alpha * w4 + beta * w4 * abs(w4) + f1
-        z, w = (z + h * (w + 2.0 * w2 + 2.0 * w3 + w4) / 6.0,
-                w + h * (a1 + 2.0 * a2 + 2.0 * a3 + a4) / 6.0)
+        a4 = (alpha + beta * abs(w4)) * w4 + f1
+        z = z + sixth * (w + 2.0 * (w2 + w3) + w4)
+        w = w + sixth * (a1 + 2.0 * (a2 + a3) + a4)
     return z, w
 
 

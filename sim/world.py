@@ -20,6 +20,7 @@ import numpy as np
 from config.vehicle import HeaveModel, ThrusterCurve, heave_rk4_step
 
 MAX_STEP_S = 0.01  # the plant integrates with RK4 at ≥ 100 Hz whatever step the caller asks
+CLEAR_M = 0.5  # beyond this (plus a step's travel) from the surface or floor, no clamp can act
 FloorKind = Literal["flat", "steps", "slope", "rough"]
 
 
@@ -103,6 +104,13 @@ class Disturbance:
         if self.bias_n and t >= self.bias_t:
             f += self.bias_n
         return f
+
+    def steady(self, t0: float, t1: float) -> bool:
+        """Whether the force keeps its value at t0 through (t0, t1]: no change of it inside."""
+        edges = ((self.step_t,) if self.step_n else ()) + (
+            (self.pulse_t, self.pulse_t + self.pulse_s) if self.pulse_n else ()) + (
+            (self.bias_t,) if self.bias_n else ())
+        return not any(t0 < e <= t1 for e in edges)
 
 
 # -- attitude ----------------------------------------------------------------------------
@@ -197,8 +205,21 @@ class Plant:
         u_now = self.rpm_pct
         tc = self._thrust_demand(u_now)
         # the floor is checked per substep only when the vehicle is near it
-        near_floor = floor is not None and z + abs(w) * dt + 0.5 >= min(
+        near_floor = floor is not None and z + abs(w) * dt + CLEAR_M >= min(
             self._floor_at(t0), self._floor_at(t0 + dt))
+        if lag <= 0.0 and not near_floor and z > abs(w) * dt + CLEAR_M and (
+                dist is None or dist.steady(t0, t0 + dt)):
+            while queue and queue[0][0] <= t0 + 1e-9:
+                u_now = queue.popleft()[1]
+            tc = self._thrust_demand(u_now)
+            if not queue or queue[0][0] > t0 + (n - 1) * h + 1e-9:
+                # the common case: one held thrust and force over every substep, nothing to
+                # clamp — the same substeps in one call (bit-identical to the loop below)
+                k1 = g * (dist.force_at(t0) if dist is not None else 0.0) + d + g * tc
+                self.z, self.w = heave_rk4_step(a, b, z, w, h, k1, k1, k1, n)
+                self.thrust, self.rpm_pct = tc, u_now
+                self.t = t0 + dt
+                return
         for i in range(n):
             ts = t0 + i * h
             if queue and queue[0][0] <= ts + 1e-9:

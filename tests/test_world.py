@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 
-from config.vehicle import HeaveModel, ThrusterCurve
+from config.vehicle import HeaveModel, ThrusterCurve, heave_rk4_step
 from sim.world import (
     Altimeter,
     AttitudeMotion,
@@ -173,3 +173,37 @@ def test_flat_and_sloping_floors() -> None:
     plant = Plant(MODEL, CURVE, z0=2.0, floor=slope)
     plant.step(40.0, CURVE.command(MODEL.hold_thrust()))
     assert math.isclose(plant.altitude() or 0.0, 7.0, abs_tol=1e-6)
+
+
+def _substeps(plant: Plant, dt: float, rpm: float,
+              force: Disturbance | None) -> tuple[float, float]:
+    """What the plant's substep loop does for a held command and no lag: one RK4 call per
+    0.01 s substep, the force sampled at each substep's start."""
+    z, w, t, h = plant.z, plant.w, plant.t, dt / math.ceil(dt / 0.01 - 1e-9)
+    m = plant.model
+    for i in range(round(dt / h)):
+        f = m.gamma * (force.force_at(t + i * h) if force is not None else 0.0) + m.delta \
+            + m.gamma * CURVE.thrust(rpm)
+        z, w = heave_rk4_step(m.alpha, m.beta, z, w, h, f, f, f)
+    return z, w
+
+
+def test_a_held_command_in_one_call_is_the_substep_loop_exactly() -> None:
+    """The plant's one-call path for a held thrust and a steady force gives bit for bit the
+    state of one RK4 call per substep, and a force that changes inside the step is still
+    sampled per substep."""
+    for force in (None, Disturbance(step_n=5.0, step_t=0.0),
+                  Disturbance(pulse_n=-20.0, pulse_t=0.13, pulse_s=0.05)):
+        plant = Plant(MODEL, CURVE, z0=5.0, disturbance=force)
+        plant.step(0.1, 30.0)  # the command starts acting
+        for rpm in (30.0, 30.0, -45.0):
+            want = _substeps(plant, 0.1, rpm, force)
+            plant.step(0.1, rpm)
+            assert (plant.z, plant.w) == want
+
+
+def test_a_disturbance_is_steady_between_its_edges_only() -> None:
+    pulse = Disturbance(pulse_n=-20.0, pulse_t=50.0, pulse_s=1.0, step_n=5.0, step_t=10.0)
+    assert pulse.steady(0.0, 9.9) and pulse.steady(10.0, 49.9) and pulse.steady(51.0, 99.0)
+    assert not pulse.steady(9.95, 10.05) and not pulse.steady(50.95, 51.0)
+    assert Disturbance().steady(0.0, 1e9)
