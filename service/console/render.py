@@ -14,6 +14,10 @@ from protocol.telemetry_schema import clean_text
 
 # braille dot bits, indexed [row 0..3][column 0..1] within one character cell
 _DOTS = ((0x01, 0x08), (0x02, 0x10), (0x04, 0x20), (0x40, 0x80))
+# the reference where the estimate is not: a line glyph at its height in the cell (top to
+# bottom), so estimate (braille) and reference read apart without colour (a pipe, a log)
+_REF_GLYPHS = ("‾", "─", "─", "_")
+PLOT_LEGEND = "⣿ estimate, ─ reference"
 Segment = tuple[str, str]  # (style, text); styles: title, ok, warn, bad, dim, plot, ref, text
 Line = list[Segment]
 
@@ -85,8 +89,10 @@ def braille_plot(points: Sequence[tuple[float, float | None, float | None]], wid
                  invert: bool) -> tuple[list[str], list[list[bool]], float, float]:
     """Plot (t, value, reference) over the last `window_s` as braille rows.
 
-    Returns the rows, a per-cell mask "only reference dots here" (so the caller can colour
-    the reference apart), and the value range. `invert` puts larger values lower (depth).
+    The estimate is drawn in braille dots, the reference, where no estimate dot shares its
+    cell, as a line glyph (`_REF_GLYPHS`): the two read apart without colour. Returns the
+    rows, a per-cell mask "reference here" (so the caller can colour it too), and the value
+    range. `invert` puts larger values lower (depth).
     """
     cols, rows = width * 2, height * 4
     grid_v = [[False] * cols for _ in range(rows)]
@@ -115,16 +121,22 @@ def braille_plot(points: Sequence[tuple[float, float | None, float | None]], wid
     for cy in range(height):
         line, mask = [], []
         for cx in range(width):
-            bits_v = bits_r = 0
+            bits_v = 0
+            ref_rows: list[int] = []
             for dy in range(4):
                 for dx in range(2):
                     y, x = cy * 4 + dy, cx * 2 + dx
                     if grid_v[y][x]:
                         bits_v |= _DOTS[dy][dx]
                     if grid_r[y][x]:
-                        bits_r |= _DOTS[dy][dx]
-            line.append(chr(0x2800 + (bits_v | bits_r)) if bits_v | bits_r else " ")
-            mask.append(bool(bits_r) and not bits_v)
+                        ref_rows.append(dy)
+            if bits_v:
+                line.append(chr(0x2800 + bits_v))
+            elif ref_rows:
+                line.append(_REF_GLYPHS[round(sum(ref_rows) / len(ref_rows))])
+            else:
+                line.append(" ")
+            mask.append(bool(ref_rows) and not bits_v)
         out.append("".join(line))
         ref_only.append(mask)
     return out, ref_only, lo, hi
@@ -188,7 +200,7 @@ def vehicle_lines(name: str, v: dict[str, object],
                     line.append((style, ch))
             lines.append(line)
         lines.append([("dim", f"{'':>10} └ last {_span(window_s)} of {frame} "
-                              f"(white: estimate, cyan: reference)"[:width])])
+                              f"({PLOT_LEGEND})"[:width])])
     status = v.get("status")
     if isinstance(status, dict):
         lines.append([("dim", (f"  status: {clean(status.get('health'), 20)}  "
