@@ -135,6 +135,9 @@ def identify(parser: argparse.ArgumentParser) -> None:
     man.add_argument("--depth-rate", type=float, default=20.0, metavar="HZ",
                      help="rate asked of the depth message (default 20; faster than the "
                           "sensor keeps its samples' timing)")
+    man.add_argument("--wait", type=float, default=30.0, metavar="S",
+                     help="wall seconds to wait for the link, the autopilot's heartbeat and "
+                          "its first time_boot_ms (default 30); none: exit 1, no file")
 
 
 

@@ -150,8 +150,13 @@ def run(args: argparse.Namespace) -> int:
     log: list[str] = list(args.log)
     surface_hpa = args.surface_hpa
     if args.manoeuvre:
-        from service.offline.manoeuvre import fly, surface_of
-        log = [fly(args, settings)]
+        from service.offline.manoeuvre import ManoeuvreFailed, fly, surface_of
+        try:
+            log = [fly(args, settings)]
+        except ManoeuvreFailed as exc:  # nothing flown, nothing written: one line (or none
+            if exc.exit_code != 130:    # after an interrupt: the manoeuvre said it)
+                sys.stderr.write(f"fathom identify: {exc}\n")
+            return exc.exit_code
         surface_hpa = surface_of(args)  # read depth back as the manoeuvre saw it
     if not log:
         sys.stderr.write("fathom identify: error: give a LOG (or --manoeuvre URL)\n")

@@ -9,11 +9,14 @@ the core's governor — observer, max depth (surfacing), floor and bottom cleara
 speed, and the failsafes (stale depth, a lost or disarmed autopilot). The run ends when the
 core ends the manoeuvre (complete, or aborted: why is printed); Ctrl-C releases the channel
 at once. Every message received and sent goes into a `.tlog` that `fathom identify` then
-reads. The Fathom service must be disengaged meanwhile (it would fight for the same channel).
+reads; the file is created only once the autopilot is heard (a dead URL leaves nothing). The
+Fathom service must be disengaged meanwhile (it would fight for the same channel).
 
 Times in the log and the core's clock are the autopilot's (`time_boot_ms`), so a SITL run
 faster than real time (`fathom sitl --speed N`, here `--time-scale N`) still gives a trial in
-vehicle seconds, and the envelope's timeouts are vehicle seconds too.
+vehicle seconds, and the envelope's timeouts are vehicle seconds too. A HEARTBEAT carries no
+time of its own, so heartbeats go to the decoder only once a `time_boot_ms` has set the
+clock: an autopilot booted long ago (ArduSub at 13.5 s) must not look 13.5 s silent.
 """
 
 from __future__ import annotations
@@ -25,9 +28,10 @@ import math
 import signal
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 from config.schema import ConfigError
 from config.settings import Settings
@@ -36,8 +40,9 @@ from protocol.mavlink.autopilot import AutopilotDecoder, AutopilotTap, rate_requ
 from protocol.mavlink.defaults import STANDARD_SURFACE_HPA
 from protocol.mavlink.dialect import mavlink2
 from protocol.mavlink.link import Link, open_link
-from protocol.mavlink.messages import DEPTH_MESSAGES, MSG_ID
+from protocol.mavlink.messages import DEPTH_MESSAGES, MSG_ID, is_autopilot_heartbeat
 from protocol.mavlink.sinks import make_sink
+from protocol.mavlink.url import parse_url
 from protocol.recorder import tlog_record
 from service.core.controllers import ManoeuvreController
 from service.core.excitation import ExcitationPlan, band_refusal
@@ -45,7 +50,8 @@ from service.core.modes import default_depth_mode
 from service.core.tick import ControlCore, TickInputs
 
 EPOCH0 = 1.7e9  # tlog timestamps: this Unix time is the autopilot's boot
-HEARTBEAT_WAIT_S = 30.0
+HEARTBEAT_WAIT_S = 30.0  # wall s for the link, heartbeat, first stamp (`--wait`, arguments.py)
+POLL_S = 0.05  # wall seconds between looks while waiting (a stop is seen at once)
 ENGAGE_WAIT_S = 20.0  # vehicle seconds for the core to hear depth and accept the engage
 RECOVERY_LIMIT_S = 60.0  # after an envelope abort, the core's recovery is flown this long
 SILENCE_S = 1.0  # wall seconds without an autopilot stamp: the core's clock runs on
@@ -62,6 +68,11 @@ class AutopilotClock:
     _boot: float | None = None
     _wall: float = 0.0
     _tick_t: float = 0.0
+
+    @property
+    def known(self) -> bool:
+        """A `time_boot_ms` has been received: `now()` is the autopilot's time."""
+        return self._boot is not None
 
     def observe(self, boot_ms: int, wall: float) -> None:
         """A message stamped `boot_ms` arrived at wall time `wall`."""
@@ -85,6 +96,49 @@ class AutopilotClock:
         return self._tick_t
 
 
+class ManoeuvreFailed(Exception):
+    """The manoeuvre could not fly and left no log to identify: one line for the operator,
+    and the exit status (1: the autopilot URL is dead or silent, 130: interrupted)."""
+
+    def __init__(self, text: str, exit_code: int = 1) -> None:
+        super().__init__(text)
+        self.exit_code = exit_code
+
+
+class DeferredLog:
+    """The run's `.tlog`: records are held in memory until `open()` (the autopilot is heard),
+    then the file is created with them; a run that never heard the autopilot writes nothing."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._held: list[bytes] = []
+        self._fh: Any = None
+
+    @property
+    def opened(self) -> bool:
+        """The file exists (the autopilot was heard)."""
+        return self._fh is not None
+
+    def open(self) -> None:
+        """Create the file and write what was held; idempotent."""
+        if self._fh is None:
+            self._fh = self.path.open("wb")
+            self._fh.write(b"".join(self._held))
+            self._held.clear()
+
+    def write(self, record: bytes) -> None:
+        """One record: to the file once open, held until then."""
+        if self._fh is None:
+            self._held.append(record)
+        else:
+            self._fh.write(record)
+
+    def close(self) -> None:
+        """Close the file if it was created."""
+        if self._fh is not None:
+            self._fh.close()
+
+
 def unwrap_usec(usec: int, near_s: float) -> float:
     """A uint32 µs-since-boot stamp (it wraps every 71.6 min) as the seconds nearest
     `near_s`, the autopilot time the clock expects."""
@@ -97,7 +151,7 @@ class Manoeuvre:
     """One identification run on one link, flown by a `ControlCore`; `run()` flies it and
     returns why it ended."""
 
-    def __init__(self, settings: Settings, plan: ExcitationPlan, tlog: IO[bytes],
+    def __init__(self, settings: Settings, plan: ExcitationPlan, tlog: DeferredLog,
                  surface_hpa: float, scale: float = 1.0, depth_rate_hz: float = 20.0) -> None:
         """Check the band against the envelope; nothing is sent yet."""
         s = settings.safety
@@ -126,6 +180,7 @@ class Manoeuvre:
         self.stop = asyncio.Event()
         self.commands = 0
         self.active = False  # the last command sent commanded thrust (not a release)
+        self.heard = False  # an autopilot HEARTBEAT arrived (before or after the clock)
 
     @property
     def guard_events(self) -> int:
@@ -148,8 +203,18 @@ class Manoeuvre:
         return self.clock.now(wall)
 
     def on_message(self, msg: Any) -> None:
-        """Stamp one received message with the autopilot's time, then decode it (the tap)."""
+        """Stamp one received message with the autopilot's time, then decode it (the tap).
+        A heartbeat before the first `time_boot_ms` is recorded but not decoded: it has no
+        time on the autopilot's clock, and stamped 0 it would make the core think the
+        autopilot silent since boot. Its first sight asks for the streams that bring a stamp."""
         self._msg_t = self._stamp(msg)
+        if is_autopilot_heartbeat(msg, self.settings.mavlink):
+            if not self.heard:
+                self.heard = True
+                self._ask_rates()
+            if not self.clock.known:
+                self._served(msg, self._msg_t)
+                return
         self.tap(msg)
 
     def buffer_put(self, m: Measurement) -> None:
@@ -195,6 +260,17 @@ class Manoeuvre:
                 0, 0, 0, 0, 0))
 
     # -- the run -------------------------------------------------------------------------
+    async def _wait(self, ready: Callable[[], bool], timeout_s: float) -> bool:
+        """Wait up to `timeout_s` wall seconds for `ready()`; False on timeout or on stop
+        (SIGINT/SIGTERM end every wait at once)."""
+        deadline = time.monotonic() + timeout_s
+        while not ready():
+            if self.stop.is_set() or time.monotonic() >= deadline:
+                return False
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.stop.wait(), POLL_S)
+        return not self.stop.is_set()
+
     async def _sleep(self, autopilot_s: float) -> None:
         """Sleep `autopilot_s` of vehicle time, waking early on stop."""
         with contextlib.suppress(TimeoutError):
@@ -219,8 +295,29 @@ class Manoeuvre:
                 print(f"manoeuvre: core: {ev.text}", file=sys.stderr, flush=True)
         return out.command, out.events, now
 
-    async def run(self, url: str, arm: bool, progress: bool = False) -> str:
-        """Fly the manoeuvre; returns the reason it ended ("completed" or the abort)."""
+    async def _hear(self, url: str, wait_s: float) -> None:
+        """Wait for the link, the autopilot's heartbeat and its first `time_boot_ms`; the log
+        file is created once the autopilot is heard. Raises ManoeuvreFailed if not."""
+        link = self.link
+        assert link is not None
+        heard = await self._wait(lambda: link.connected, wait_s) and \
+            await self._wait(lambda: self.heard, wait_s)
+        if self.stop.is_set():
+            raise ManoeuvreFailed("interrupted", 130)
+        if not heard:
+            raise ManoeuvreFailed(f"autopilot URL: no heartbeat from {url} within {wait_s:g} s")
+        self.tlog.open()
+        self._ask_rates()  # (the first heartbeat may have come before `self.link`)
+        if not await self._wait(lambda: self.decoder.last_heartbeat_t is not None, wait_s) \
+                and not self.stop.is_set():
+            raise ManoeuvreFailed(f"autopilot URL: {url} sends heartbeats but no message "
+                                  f"stamped with time_boot_ms within {wait_s:g} s (the "
+                                  "autopilot's clock: ATTITUDE, the depth message)")
+
+    async def run(self, url: str, arm: bool, progress: bool = False,
+                  wait_s: float = HEARTBEAT_WAIT_S) -> str:
+        """Fly the manoeuvre; returns the reason it ended ("completed" or the abort).
+        Raises ManoeuvreFailed when the autopilot is never heard (or on a stop before)."""
         mav = self.settings.mavlink
         link = await open_link(url, source_system=mav.sink_system_id,
                                source_component=self.sink.source_component,
@@ -229,23 +326,16 @@ class Manoeuvre:
         self.link = link
         bar = None
         try:
-            if not await link.wait_connected(HEARTBEAT_WAIT_S):
-                return f"no connection to {url}"
-            waited = 0.0
-            while self.decoder.last_heartbeat_t is None and waited < HEARTBEAT_WAIT_S:
-                await asyncio.sleep(0.1)
-                waited += 0.1
-            if self.decoder.last_heartbeat_t is None:
-                return "no autopilot heartbeat"
-            self._ask_rates()  # (the first heartbeat may have come before `self.link`)
+            await self._hear(url, wait_s)
+            if self.stop.is_set():
+                return "interrupted"
             if not self.decoder.armed and arm:
                 link.send(link.mav.command_long_encode(
                     mav.system_id, mav.autopilot_component_id,
                     mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
-                for _ in range(100):
-                    if self.decoder.armed:
-                        break
-                    await asyncio.sleep(0.05)
+                await self._wait(lambda: self.decoder.armed, 5.0)
+            if self.stop.is_set():
+                return "interrupted"
             if not self.decoder.armed:
                 return "autopilot not armed (arm it, or pass --arm)"
             refusal = await self._start()
@@ -259,7 +349,7 @@ class Manoeuvre:
         finally:
             for _ in range(RELEASES):
                 self.sink.send_release(link)
-            await asyncio.sleep(0.05)
+            await asyncio.sleep(POLL_S)
             if bar is not None:
                 bar.close()
             await link.close()
@@ -351,7 +441,8 @@ def surface_of(args: argparse.Namespace) -> float:
 
 
 def fly(args: argparse.Namespace, settings: Settings) -> str:
-    """Fly the manoeuvre the options describe; returns the tlog written."""
+    """Fly the manoeuvre the options describe; returns the tlog written. Raises
+    ManoeuvreFailed (nothing written) when the autopilot was never heard."""
     plan = plan_from(args)
     if len(args.log) > 1:
         raise ConfigError("--manoeuvre records one LOG; got several")
@@ -359,20 +450,38 @@ def fly(args: argparse.Namespace, settings: Settings) -> str:
                 time.strftime("ident-%Y%m%d-%H%M%S.tlog", time.gmtime()))
     if not math.isfinite(args.time_scale) or args.time_scale <= 0:
         raise ConfigError(f"--time-scale: got {args.time_scale!r}; expected > 0")
+    wait_s = float(args.wait)
+    if not math.isfinite(wait_s) or wait_s <= 0:
+        raise ConfigError(f"--wait: got {wait_s!r}; expected > 0")
+    try:
+        parse_url(args.manoeuvre)
+    except ValueError as exc:
+        raise ConfigError(f"--manoeuvre: {exc}") from None
     surface = surface_of(args)
 
     async def main() -> str:
-        """Open the log, fly, report."""
-        with path.open("wb") as fh:
-            m = Manoeuvre(settings, plan, fh, surface, args.time_scale, args.depth_rate)
-            loop = asyncio.get_running_loop()
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                with contextlib.suppress(NotImplementedError):
-                    loop.add_signal_handler(sig, m.stop.set)
-            why = await m.run(args.manoeuvre, args.arm, progress=sys.stderr.isatty())
-            print(f"manoeuvre: {why} after {m.commands} commands, "
-                  f"{m.guard_events} band turns; log {path}", flush=True)
-            return why
+        """Fly into a log created once the autopilot is heard; say how it ended."""
+        log = DeferredLog(path)
+        m = Manoeuvre(settings, plan, log, surface, args.time_scale, args.depth_rate)
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError):
+                loop.add_signal_handler(sig, m.stop.set)
+        why = "interrupted"
+        try:
+            why = await m.run(args.manoeuvre, args.arm, progress=sys.stderr.isatty(),
+                              wait_s=wait_s)
+        except ManoeuvreFailed as exc:
+            if exc.exit_code != 130:
+                raise  # the one line is the caller's: nothing was flown, nothing written
+        finally:
+            log.close()
+        where = f"log {path}" if log.opened else "no log written"
+        print(f"manoeuvre: {why} after {m.commands} commands, {m.guard_events} band turns; "
+              f"channel released; {where}", flush=True)
+        if not log.opened:
+            raise ManoeuvreFailed("interrupted", 130)
+        return why
 
     asyncio.run(main())
     return str(path)
