@@ -1,6 +1,6 @@
-"""Shared test helpers: one wait-for-a-predicate, one free-port helper and one way to end a
-started process, so no test sleeps a guessed time and then asserts, and no test carries its
-own copy of the bind-and-release trick or of terminate-wait-kill.
+"""Shared test helpers: one wait-for-a-predicate, one reader of the port a listener printed
+(`printed_port`: listeners bind port 0 and say what they got), one free-port helper for the
+few that must know a port before any listener exists, and one way to end a started process.
 
 Test modules import them directly (`from conftest import free_port, wait_for`): pytest puts
 tests/ on sys.path, and the module is the same one pytest loaded as the conftest.
@@ -8,6 +8,7 @@ tests/ on sys.path, and the module is the same one pytest loaded as the conftest
 
 from __future__ import annotations
 
+import re
 import socket
 import subprocess
 import time
@@ -45,6 +46,15 @@ def free_port(kind: Literal["tcp", "udp"] = "tcp") -> int:
     with socket.socket(socket.AF_INET, family) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def printed_port(text: Callable[[], str], prefix: str, timeout: float = 60.0,
+                 what: str = "the port it bound") -> int:
+    """The port a started listener says it bound (`PREFIX…:PORT` in `text()`, e.g. `ready on
+    tcpin:127.0.0.1:`, `listening on `): how a test learns a port 0's real number."""
+    pattern = re.compile(re.escape(prefix) + r"\S*?:(\d+)(?![\d.])")
+    m = wait_for(lambda: pattern.search(text()), timeout, what)
+    return int(m.group(1))
 
 
 def stop_process(proc: subprocess.Popen[bytes], timeout: float = 10.0) -> None:

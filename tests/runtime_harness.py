@@ -6,19 +6,20 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import json
 import os
-import re
 import signal
 import subprocess
 import sys
 import threading
 import time
 from collections import defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from conftest import free_port, wait_for
+from conftest import printed_port, wait_for
 
 from protocol.mavlink.dialect import (
     MAV_AUTOPILOT_INVALID,
@@ -70,12 +71,11 @@ def start_sitl(tmp: Path, *extra: str, name: str = "sitl", port: int = 0
     proc = Proc(["sitl", "--endpoint", f"tcpin:127.0.0.1:{port}", "--truth-file", str(truth),
                  *extra], tmp / f"{name}.log")
     try:
-        m = wait_for(lambda: re.search(r"ready on tcpin:127\.0\.0\.1:(\d+)", proc.text()),
-                     60, what="the SITL to listen")
+        bound = printed_port(proc.text, "ready on tcpin:", what="the SITL to listen")
     except AssertionError:
         proc.stop()
         raise
-    return proc, int(m.group(1)), truth
+    return proc, bound, truth
 
 
 def start_service(tmp: Path, ap_port: int, gcs_port: int, state: Path, *sets: str,
@@ -90,12 +90,13 @@ def start_service(tmp: Path, ap_port: int, gcs_port: int, state: Path, *sets: st
 
 
 class Gcs:
-    """A ground station on udpin:127.0.0.1:<port> (pymavlink), collecting what it hears."""
+    """A ground station on udpin:127.0.0.1:<port> (pymavlink), collecting what it hears; by
+    default on a port the OS picks (bound at 0, `port` read back from the socket)."""
 
     def __init__(self, port: int | None = None, url: str | None = None) -> None:
-        self.port = port or free_port("udp")
-        self.conn = mavutil.mavlink_connection(url or f"udpin:127.0.0.1:{self.port}",
+        self.conn = mavutil.mavlink_connection(url or f"udpin:127.0.0.1:{port or 0}",
                                                source_system=255, source_component=190)
+        self.port = port or int(self.conn.port.getsockname()[1])
         self.msgs: dict[str, list[tuple[float, Any]]] = defaultdict(list)
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -177,6 +178,53 @@ def stop_rig(sitl: Proc, service: Proc | None, gcs: Gcs,
         service.stop()
     sitl.stop()
     gcs.close()
+
+
+@dataclass
+class Watched:
+    """A watched rig: the SITL, `fathom run` publishing over Zenoh on `port` (the OS's pick),
+    the ground station, and a headless console recording everything to `rec`."""
+
+    sitl: Proc
+    ap_port: int
+    gcs: Gcs
+    service: Proc
+    port: int
+    rec: Path
+
+    def console_once(self) -> dict[str, Any]:
+        """`fathom console --once --json`'s view of the vehicles it heard (may be none)."""
+        once = subprocess.run(
+            [sys.executable, "-m", "service", "console", "--connect",
+             f"tcp/127.0.0.1:{self.port}", "--once", "--json", "--wait", "3"],
+            cwd=ROOT, capture_output=True, timeout=60)
+        assert once.returncode == 0 or b"no vehicle seen" in once.stderr, once.stderr
+        vehicles: dict[str, Any] = json.loads(once.stdout)["vehicles"]
+        return vehicles
+
+
+@contextlib.contextmanager
+def watched_service(tmp: Path, *sets: str) -> Iterator[Watched]:
+    """SITL + `fathom run` with Zenoh telemetry listening on port 0 (the port read from its
+    log) + a console watching it, engaged on the armed vehicle; all torn down afterwards."""
+    sitl, ap_port, _ = start_sitl(tmp)
+    gcs = Gcs()
+    service: Proc | None = None
+    watcher: subprocess.Popen[bytes] | None = None
+    rec = tmp / "watch.jsonl"
+    try:
+        service = start_service(tmp, ap_port, gcs.port, tmp / "state", "telemetry.enabled=true",
+                                'telemetry.listen=["tcp/127.0.0.1:0"]', *sets)
+        port = printed_port(service.text, "listen ['", what="the service's Zenoh port")
+        watcher = subprocess.Popen(
+            [sys.executable, "-m", "service", "console", "--connect", f"tcp/127.0.0.1:{port}",
+             "--headless", "--record", str(rec)], cwd=ROOT)
+        wait_for(lambda: gcs.heartbeat_191(), 60, what="the service's heartbeat")
+        assert sitl_command(ap_port, 400, 1) == 0  # arm the autopilot
+        gcs.engage(timeout=30)
+        yield Watched(sitl, ap_port, gcs, service, port, rec)
+    finally:
+        stop_rig(sitl, service, gcs, watcher)
 
 
 def truth(path: Path) -> list[dict[str, float]]:

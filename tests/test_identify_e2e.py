@@ -6,13 +6,14 @@ autopilot reports it (SERVO_OUTPUT_RAW)."""
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
-from conftest import free_port, stop_process
+from conftest import stop_process
 
 from config.load import DEFAULT_CONFIG, update_file
 from config.vehicle import HeaveModel
@@ -27,21 +28,23 @@ def test_manoeuvre_on_sitl_identifies_the_plant(tmp_path: Path) -> None:
     cfg.write_text(DEFAULT_CONFIG.read_text())
     # at 10× the wall jitter of a loaded CI machine is 10× longer in vehicle time
     update_file(cfg, {"safety.depth_timeout_s": 20.0, "safety.autopilot_timeout_s": 30.0})
-    port = free_port()
     sitl = subprocess.Popen(
         [sys.executable, "-m", "service", "sitl", "--config", str(cfg), "--endpoint",
-         f"tcpin:127.0.0.1:{port}", "--scenario", "step-noise", "--depth", "3", "--speed",
+         "tcpin:127.0.0.1:0", "--scenario", "step-noise", "--depth", "3", "--speed",
          str(SPEED), "--seed", "5", "--failsafe-timeout", "60"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     ident = None
     try:
         assert sitl.stdout is not None
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
+        ready = None
+        while ready is None and time.monotonic() < deadline:
             line = sitl.stdout.readline()
-            if "ready on" in line or not line:
+            ready = re.search(r"ready on tcpin:127\.0\.0\.1:(\d+)", line)
+            if not line:
                 break
-        assert sitl.poll() is None, "fathom sitl did not start"
+        assert sitl.poll() is None and ready is not None, "fathom sitl did not start"
+        port = int(ready.group(1))  # the port the OS picked for its port 0
         log, out = tmp_path / "trial.tlog", tmp_path / "fit.json"
         ident = subprocess.Popen(
             [sys.executable, "-m", "service", "identify", str(log), "--config", str(cfg),

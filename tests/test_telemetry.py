@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import RealTime, free_port, wait_for
+from conftest import RealTime, printed_port, wait_for
 
 from config.load import digest, load, with_overrides
 from config.schema import ConfigError
@@ -193,11 +193,13 @@ def _stop(p: subprocess.Popen[bytes]) -> None:
 @pytest.mark.e2e
 def test_console_receives_rate_events_status_and_follows_liveliness(
         tmp_path: Path, procs: list[subprocess.Popen[bytes]], realtime: RealTime) -> None:
-    port = free_port()
     rec = tmp_path / "rec.jsonl"
     stats1, stats2 = tmp_path / "v1.json", tmp_path / "v2.json"
-    v1 = subprocess.Popen(_vehicle(port, stats1), cwd=ROOT)
+    out1 = tmp_path / "v1.out"
+    with out1.open("wb") as fh:  # port 0: the vehicle prints the port it got
+        v1 = subprocess.Popen(_vehicle(0, stats1), cwd=ROOT, stdout=fh)
     procs.append(v1)
+    port = printed_port(out1.read_text, "listening on ", what="the vehicle's Zenoh port")
     time.sleep(2.0)  # the console joins late: history must give it the first events
     console = subprocess.Popen(
         [sys.executable, "-m", "service", "console", "--connect", f"tcp/127.0.0.1:{port}",
@@ -213,13 +215,13 @@ def test_console_receives_rate_events_status_and_follows_liveliness(
     snap = json.loads(once.stdout)["vehicles"]["medusa"]
     status = snap["status"]
     assert status["config_digest"] == digest(with_overrides(load(None), {
-        "telemetry.listen": [f"tcp/127.0.0.1:{port}"], "telemetry.rate_hz": 5.0}))
+        "telemetry.listen": ["tcp/127.0.0.1:0"], "telemetry.rate_hz": 5.0}))
     assert status["health"] == "ok" and status["counters"]["published"] > 0
     assert snap["state"] == "live" and snap["engaged"] is True
     _stop(v1)
     wait_for(lambda: any(r["kind"] == "alive" and r["data"] is False for r in _read_jsonl(rec)),
           60, "the liveliness token to go")
-    v2 = subprocess.Popen(_vehicle(port, stats2), cwd=ROOT)
+    v2 = subprocess.Popen(_vehicle(port, stats2), cwd=ROOT)  # restarted on the port it had
     procs.append(v2)
     wait_for(lambda: [r["data"] for r in _read_jsonl(rec) if r["kind"] == "alive"][-1] is True,
           60, "the liveliness token to come back")

@@ -11,29 +11,18 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import free_port
-from runtime_harness import (
-    ROOT,
-    Gcs,
-    sitl_command,
-    start_service,
-    start_sitl,
-    stop_rig,
-    wait_for,
-)
+from conftest import printed_port, wait_for
+from runtime_harness import watched_service
 from test_telemetry import _read_jsonl, _sample
 
 from config.load import with_overrides
 from config.settings import Settings
 from protocol.mavlink.dialect import (
-    MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_CHANGE_ALTITUDE,
     MAV_FRAME_LOCAL_NED,
 )
@@ -53,7 +42,7 @@ from service.core.ident.online import OnlineEstimate
 from service.runtime.telemetry_adapter import identification_from_estimate
 
 VEHICLE = "medusa"
-ARM_DISARM, CHANGE_ALTITUDE = MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_CHANGE_ALTITUDE
+CHANGE_ALTITUDE = MAV_CMD_DO_CHANGE_ALTITUDE
 
 
 def _estimate(t: float = 481.2, seq: int = 0, **kw: object) -> IdentificationMessage:
@@ -190,10 +179,10 @@ def _listen(port: int, enabled: bool) -> Settings:
 @pytest.mark.parametrize("enabled", [True, False])
 def test_estimates_reach_the_console_over_zenoh_only_when_enabled(
         tmp_path: Path, enabled: bool) -> None:
-    port = free_port()
-    settings = _listen(port, enabled)
+    settings = _listen(0, enabled)  # the OS picks the port; the publisher says which
     pub = TelemetryPublisher(settings, dict)
     pub.start()
+    port = printed_port(lambda: " ".join(pub.listening), "tcp/", what="the publisher's port")
     rec = tmp_path / "rec.jsonl"
     recording = Recording(str(rec))
     view = FleetView()
@@ -230,39 +219,19 @@ def test_estimates_reach_the_console_over_zenoh_only_when_enabled(
         pub.close(linger_s=0.0)
 
 
-def _console_once(port: int) -> dict[str, Any]:
-    """`fathom console --once --json`'s view of the vehicle (empty if not heard of)."""
-    once = subprocess.run(
-        [sys.executable, "-m", "service", "console", "--connect", f"tcp/127.0.0.1:{port}",
-         "--once", "--json", "--wait", "3"], cwd=ROOT, capture_output=True, timeout=60)
-    assert once.returncode == 0 or b"no vehicle seen" in once.stderr, once.stderr
-    found: dict[str, Any] = json.loads(once.stdout)["vehicles"].get(VEHICLE, {})
-    return found
-
-
 @pytest.mark.e2e
 @pytest.mark.parametrize("enabled", [True, False])
 def test_the_running_service_sends_estimates_only_with_the_identifier_on(
         tmp_path: Path, enabled: bool) -> None:
     """`fathom run` engaged and diving to 2 m: the estimates reach a recording console and the
     one-shot snapshot at `identification_hz`; with the identifier off, only records come."""
-    port = free_port()
-    sitl, ap_port, _ = start_sitl(tmp_path)
-    gcs = Gcs()
-    service = None
-    rec = tmp_path / "watch.jsonl"
-    watcher: subprocess.Popen[bytes] | None = None
-    try:
-        service = start_service(tmp_path, ap_port, gcs.port, tmp_path / "state",
-                                "telemetry.enabled=true", "telemetry.identification_hz=2.0",
-                                f"identification.enabled={str(enabled).lower()}",
-                                f'telemetry.listen=["tcp/127.0.0.1:{port}"]')
-        watcher = subprocess.Popen(
-            [sys.executable, "-m", "service", "console", "--connect", f"tcp/127.0.0.1:{port}",
-             "--headless", "--record", str(rec)], cwd=ROOT)
-        wait_for(lambda: gcs.heartbeat_191(), 60, what="the service's heartbeat")
-        assert sitl_command(ap_port, ARM_DISARM, 1) == 0
-        gcs.engage(timeout=30)
+    with watched_service(tmp_path, "telemetry.identification_hz=2.0",
+                         f"identification.enabled={str(enabled).lower()}") as rig:
+        gcs, rec = rig.gcs, rig.rec
+
+        def console_once() -> dict[str, Any]:
+            found: dict[str, Any] = rig.console_once().get(VEHICLE, {})
+            return found
 
         def recorded(kind: str) -> list[dict[str, object]]:
             return [r for r in _read_jsonl(rec) if r["kind"] == kind]
@@ -278,7 +247,7 @@ def test_the_running_service_sends_estimates_only_with_the_identifier_on(
             ts = [float(r["data"]["t"]) for r in recorded("identification")]  # type: ignore[index]
             steps = sorted(b - a for a, b in itertools.pairwise(ts))
             assert steps[len(steps) // 2] == pytest.approx(0.5, abs=0.05)  # 2 Hz
-            v = wait_for(lambda: (s := _console_once(port)).get("identification") and s, 60,
+            v = wait_for(lambda: (s := console_once()).get("identification") and s, 60,
                          step=1.0, what="the estimate in the console's snapshot")
             ident = v["identification"]
             assert ident["rows"] > 0 and ident["data_s"] > 0.0
@@ -292,13 +261,10 @@ def test_the_running_service_sends_estimates_only_with_the_identifier_on(
             wait_for(lambda: len([r for r in recorded("telemetry")
                                   if float(r["mono"]) > dive]) >= 100, 90,  # type: ignore[arg-type]
                      step=0.5, what="20 s of records after the dive began")
-            v = _console_once(port)
+            v = console_once()
             assert v["state"] == "live" and v["identification"] is None
             status = v["status"]
             assert "identification" not in status
             assert status["counters"]["identification_published"] == 0
             assert recorded("identification") == []
-        assert service.stop() == 0
-        service = None
-    finally:
-        stop_rig(sitl, service, gcs, watcher)
+        assert rig.service.stop() == 0

@@ -17,12 +17,11 @@ import shutil
 import subprocess
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from conftest import free_port
 from runtime_harness import ROOT, wait_for
 from test_telemetry import _sample
 
@@ -43,6 +42,7 @@ VEHICLE = "medusa"
 SHORE_USER = "fathom-shore"
 VEHICLE_USER = "medusa"
 HEARD_S = 60.0  # generous: the accepted end must hear the vehicle within this
+ANY_PORT = ["tls/127.0.0.1:0"]  # the listening end binds a port the OS picks and says which
 EXTRA_RECORDS = 15  # then 3 s more of records (5 Hz) during which the refused ends stay deaf
 
 CNF = """\
@@ -176,16 +176,30 @@ def _vehicles(*settings: Settings) -> Iterator[list[TelemetryPublisher]]:
             pub.close(linger_s=0.0)
 
 
+class Views(list[FleetView]):
+    """The consoles' views; `listening()`: the endpoints the first one bound (port 0 told)."""
+
+    listening: Callable[[], list[str]] = list
+
+
+def _bound(listening: Callable[[], list[str]]) -> list[str]:
+    """The TLS endpoint a listening end bound on `ANY_PORT`, once its session is up."""
+    eps = wait_for(lambda: [e for e in listening() if e.startswith("tls/")], HEARD_S,
+                   what="the listening end's bound port")
+    return eps[:1]
+
+
 @contextlib.contextmanager
 def _consoles(*settings: Settings, listen: list[str] | None = None,
-              connect: list[str] | None = None) -> Iterator[list[FleetView]]:
+              connect: list[str] | None = None) -> Iterator[Views]:
     """Real console subscribers, configured as `fathom console` is; their views."""
-    views = [FleetView() for _ in settings]
+    views = Views(FleetView() for _ in settings)
     subs = [ConsoleSubscriber(v, console_config(s.telemetry, None, listen, connect))
             for v, s in zip(views, settings, strict=True)]
     try:
         for sub in subs:
             sub.open()
+        views.listening = subs[0].listening
         yield views
     finally:
         for sub in subs:
@@ -218,24 +232,33 @@ def _hear_then_more(view: FleetView, vehicle: str = VEHICLE) -> None:
 @pytest.mark.parametrize("listener", ["vehicle", "shore"])
 def test_tls_and_password_carry_telemetry_and_events_either_way(pki: Pki, listener: str) -> None:
     """Both ends fully secured: the console hears records and the event, whichever listens."""
-    ep = [f"tls/127.0.0.1:{free_port()}"]
     vehicle_listens = listener == "vehicle"
-    vehicle = _secured(pki, pki.vehicle, VEHICLE_USER, pki.vehicle_password,
-                       **({"listen": ep} if vehicle_listens else {"connect": ep}))
     shore = _secured(pki, pki.shore, SHORE_USER, pki.shore_password)
-    endpoints = {"connect": ep} if vehicle_listens else {"listen": ep}
-    with _vehicles(vehicle) as (pub,), _consoles(shore, **endpoints) as (view,):
-        wait_for(lambda: _heard(view), HEARD_S, what="records and the event over TLS")
-        wait_for(lambda: pub.connected, HEARD_S, what="the publisher's session")
-        assert view.names() == [VEHICLE]
-        assert pub.stats.published > 0 and pub.stats.events_published == 1
+    if vehicle_listens:
+        with _vehicles(_secured(pki, pki.vehicle, VEHICLE_USER, pki.vehicle_password,
+                                listen=ANY_PORT)) as pubs, \
+                _consoles(shore, connect=_bound(lambda: pubs[0].listening)) as views:
+            _carried(pubs[0], views[0])
+    else:
+        with _consoles(shore, listen=ANY_PORT) as views:
+            ep = _bound(views.listening)
+            with _vehicles(_secured(pki, pki.vehicle, VEHICLE_USER, pki.vehicle_password,
+                                    connect=ep)) as pubs:
+                _carried(pubs[0], views[0])
+
+
+def _carried(pub: TelemetryPublisher, view: FleetView) -> None:
+    """Records and the event reached the console; nothing else did."""
+    wait_for(lambda: _heard(view), HEARD_S, what="records and the event over TLS")
+    wait_for(lambda: pub.connected, HEARD_S, what="the publisher's session")
+    assert view.names() == [VEHICLE]
+    assert pub.stats.published > 0 and pub.stats.events_published == 1
 
 
 def test_consoles_with_a_wrong_password_no_credentials_or_the_wrong_ca_hear_nothing(
         pki: Pki) -> None:
     """The vehicle listens; only the console with the CA and the right password hears it."""
-    ep = [f"tls/127.0.0.1:{free_port()}"]
-    vehicle = _settings(listen=ep, tls_root_ca=pki.ca, tls_cert=pki.vehicle.cert,
+    vehicle = _settings(listen=ANY_PORT, tls_root_ca=pki.ca, tls_cert=pki.vehicle.cert,
                         tls_key=pki.vehicle.key, auth_dictionary_file=pki.users)
     right = {"tls_root_ca": pki.ca, "user": SHORE_USER, "password_file": pki.shore_password}
     refused = {
@@ -245,8 +268,9 @@ def test_consoles_with_a_wrong_password_no_credentials_or_the_wrong_ca_hear_noth
         "no CA (system roots)": _settings(**(right | {"tls_root_ca": ""})),
         "another CA": _settings(**(right | {"tls_root_ca": pki.other_ca})),
     }
-    with _vehicles(vehicle), _consoles(_settings(**right), *refused.values(),
-                                       connect=ep) as (good, *bad):
+    with _vehicles(vehicle) as pubs, _consoles(
+            _settings(**right), *refused.values(),
+            connect=_bound(lambda: pubs[0].listening)) as (good, *bad):
         _hear_then_more(good)
         heard = {why: v.names() for why, v in zip(refused, bad, strict=True) if v.names()}
         assert heard == {}, f"refused consoles heard vehicles: {heard}"
@@ -255,26 +279,27 @@ def test_consoles_with_a_wrong_password_no_credentials_or_the_wrong_ca_hear_noth
 def test_a_listening_console_hears_only_vehicles_with_the_right_password_and_ca(
         pki: Pki) -> None:
     """The shore listens; only the vehicle with the CA and the right password is heard."""
-    ep = [f"tls/127.0.0.1:{free_port()}"]
     shore = _settings(tls_root_ca=pki.ca, tls_cert=pki.shore.cert, tls_key=pki.shore.key,
                       auth_dictionary_file=pki.users)
-    right = {"connect": ep, "tls_root_ca": pki.ca, "user": VEHICLE_USER,
-             "password_file": pki.vehicle_password}
-    refused = {
-        "medusa-wrongpw": right | {"password_file": pki.wrong_password},
-        "medusa-nocred": {"connect": ep, "tls_root_ca": pki.ca},
-        "medusa-otherca": right | {"tls_root_ca": pki.other_ca},
-    }
-    with _consoles(shore, listen=ep) as (view,), _vehicles(
-            _settings(**right), *(_settings(name, **keys) for name, keys in refused.items())):
-        _hear_then_more(view)
+    with _consoles(shore, listen=ANY_PORT) as views:
+        ep = _bound(views.listening)
+        right = {"connect": ep, "tls_root_ca": pki.ca, "user": VEHICLE_USER,
+                 "password_file": pki.vehicle_password}
+        refused = {
+            "medusa-wrongpw": right | {"password_file": pki.wrong_password},
+            "medusa-nocred": {"connect": ep, "tls_root_ca": pki.ca},
+            "medusa-otherca": right | {"tls_root_ca": pki.other_ca},
+        }
+        view = views[0]
+        with _vehicles(_settings(**right),
+                       *(_settings(name, **keys) for name, keys in refused.items())):
+            _hear_then_more(view)
         assert view.names() == [VEHICLE]
 
 
 def test_mutual_tls_refuses_a_console_without_a_certificate_from_the_ca(pki: Pki) -> None:
     """`tls_mtls` vehicle: only a console presenting (`tls_mtls`) a CA certificate hears it."""
-    ep = [f"tls/127.0.0.1:{free_port()}"]
-    vehicle = _settings(listen=ep, tls_root_ca=pki.ca, tls_cert=pki.vehicle.cert,
+    vehicle = _settings(listen=ANY_PORT, tls_root_ca=pki.ca, tls_cert=pki.vehicle.cert,
                         tls_key=pki.vehicle.key, tls_mtls=True, auth_dictionary_file=pki.users)
     creds = {"tls_root_ca": pki.ca, "user": SHORE_USER, "password_file": pki.shore_password}
     mine = {"tls_cert": pki.shore.cert, "tls_key": pki.shore.key}
@@ -285,8 +310,9 @@ def test_mutual_tls_refuses_a_console_without_a_certificate_from_the_ca(pki: Pki
         "certificate of another CA": _settings(**(creds | {
             "tls_cert": pki.stranger.cert, "tls_key": pki.stranger.key, "tls_mtls": True})),
     }
-    with _vehicles(vehicle), _consoles(_settings(**(creds | mine | {"tls_mtls": True})),
-                                       *refused.values(), connect=ep) as (good, *bad):
+    with _vehicles(vehicle) as pubs, _consoles(
+            _settings(**(creds | mine | {"tls_mtls": True})), *refused.values(),
+            connect=_bound(lambda: pubs[0].listening)) as (good, *bad):
         _hear_then_more(good)
         heard = {why: v.names() for why, v in zip(refused, bad, strict=True) if v.names()}
         assert heard == {}, f"refused consoles heard vehicles: {heard}"
@@ -295,8 +321,7 @@ def test_mutual_tls_refuses_a_console_without_a_certificate_from_the_ca(pki: Pki
 def test_fathom_console_with_a_tls_config_file_sees_the_vehicle(pki: Pki,
                                                                tmp_path: Path) -> None:
     """`fathom console --config shore.toml` (docs' CA, user, password) gets records and status."""
-    ep = f"tls/127.0.0.1:{free_port()}"
-    vehicle = _settings(listen=[ep], tls_root_ca=pki.ca, tls_cert=pki.vehicle.cert,
+    vehicle = _settings(listen=ANY_PORT, tls_root_ca=pki.ca, tls_cert=pki.vehicle.cert,
                         tls_key=pki.vehicle.key, auth_dictionary_file=pki.users)
     shore_toml = tmp_path / "shore.toml"
     shore_toml.write_text("[telemetry]\n" + "".join(
@@ -304,7 +329,7 @@ def test_fathom_console_with_a_tls_config_file_sees_the_vehicle(pki: Pki,
             ("tls_root_ca", pki.ca), ("user", SHORE_USER),
             ("password_file", pki.shore_password))))
 
-    def snapshot() -> dict[str, object] | None:
+    def snapshot(ep: str) -> dict[str, object] | None:
         once = subprocess.run(
             [sys.executable, "-m", "service", "console", "--config", str(shore_toml),
              "--connect", ep, "--once", "--json", "--wait", "3"],
@@ -313,8 +338,10 @@ def test_fathom_console_with_a_tls_config_file_sees_the_vehicle(pki: Pki,
         v: dict[str, object] | None = json.loads(once.stdout)["vehicles"].get(VEHICLE)
         return v if v and v.get("records") and v.get("status") and v.get("events") else None
 
-    with _vehicles(vehicle):
-        v = wait_for(snapshot, 2 * HEARD_S, step=1.0, what="the vehicle in the console's snapshot")
+    with _vehicles(vehicle) as pubs:
+        [ep] = _bound(lambda: pubs[0].listening)
+        v = wait_for(lambda: snapshot(ep), 2 * HEARD_S, step=1.0,
+                     what="the vehicle in the console's snapshot")
     assert v["state"] == "live" and v["engaged"] is True
     assert [e["code"] for e in v["events"]] == ["engaged"]
     assert v["status"]["health"] == "ok" and v["status"]["vehicle"] == VEHICLE
@@ -343,12 +370,11 @@ def test_the_documented_one_command_set_up_authenticates_and_clears_the_banner(
     d = _docs_setup(tmp_path, "127.0.0.1")
     vehicle_toml = d / "vehicle.toml"
     vehicle_toml.write_text(vehicle_toml.read_text().replace("/etc/fathom/zenoh", str(d)))
-    ep = f"tls/127.0.0.1:{free_port()}"
     vehicle = with_overrides(load(str(vehicle_toml)), {
         "vehicle.name": VEHICLE, "telemetry.enabled": True, "telemetry.scouting": False,
-        "telemetry.listen": [ep], "telemetry.connect": []})
+        "telemetry.listen": ANY_PORT, "telemetry.connect": []})
 
-    def screen(*config: str) -> str:
+    def screen(ep: str, *config: str) -> str:
         once = subprocess.run(
             [sys.executable, "-m", "service", "console", *config, "--connect", ep, "--once",
              "--wait", "3"], cwd=ROOT, capture_output=True, text=True, timeout=120,
@@ -356,10 +382,11 @@ def test_the_documented_one_command_set_up_authenticates_and_clears_the_banner(
         assert once.returncode == 0 or "no vehicle seen" in once.stderr, once.stderr
         return once.stdout
 
-    with _vehicles(vehicle):
-        text = wait_for(lambda: (s := screen("--config", str(d / "shore.toml")))
+    with _vehicles(vehicle) as pubs:
+        [ep] = _bound(lambda: pubs[0].listening)
+        text = wait_for(lambda: (s := screen(ep, "--config", str(d / "shore.toml")))
                         and "● live" in s and s, 2 * HEARD_S, step=1.0,
                         what="the vehicle live on the authenticated console's screen")
         assert VEHICLE in text and "unauthenticated" not in text
-        bare = screen()
+        bare = screen(ep)
     assert UNAUTHENTICATED in bare and "● live" not in bare
