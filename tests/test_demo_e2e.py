@@ -25,6 +25,7 @@ def test_demo_flies_the_profile_and_writes_summary_and_plot(tmp_path: Path) -> N
     assert proc.returncode == 0, proc.stdout + proc.stderr
     text = proc.stdout
     assert "engage: accepted" in text
+    _told_in_order(text.splitlines())
     for step in ("depth 2 m → accepted", "depth 4 m → accepted", "altitude 3 m → accepted"):
         assert step in text
     table = [line for line in text.splitlines() if line.startswith("| depth")
@@ -36,6 +37,23 @@ def test_demo_flies_the_profile_and_writes_summary_and_plot(tmp_path: Path) -> N
     log = (out / "service.log").read_text()
     assert "thrusters released" in log
     assert "ground station lost" not in log  # the demo's ground station keeps its heartbeat
+
+
+def _told_in_order(lines: list[str]) -> None:
+    """What the vehicle said comes as lines of its own before the step it explains: no
+    refusal after the engage it preceded, no engage on a disarmed autopilot without the
+    re-arm told in between (issue #15)."""
+    engage = lines.index("  engage: accepted")
+    zero = next(i for i, line in enumerate(lines) if "zero depth at the surface" in line)
+    assert zero < engage
+    assert any(line.startswith("  service: ") for line in lines[:engage])  # e.g. "ready"
+    assert not any("cannot engage" in line for line in lines[engage:])
+    disarmed = [i for i, line in enumerate(lines[:engage]) if line.startswith(
+        "  autopilot: disarmed")]
+    if disarmed:
+        assert any(line.startswith("  arm the autopilot") for line in
+                   lines[disarmed[-1]:engage]), lines[:engage + 1]
+    assert not any("| " in line for line in lines if line.startswith("t "))  # no stale text
 
 
 def test_demo_rejects_a_bad_duration() -> None:

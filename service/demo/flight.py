@@ -7,7 +7,9 @@ free UDP port. The profile (times scale with the duration): zero depth at the su
 (MAV_CMD_PREFLIGHT_CALIBRATION), mode depth-precise, engage, depth 2 m, 4 m, 3 m, then
 altitude 3 m above the terrain-steps floor until the end; then disengage and stop both.
 The live line comes from the service's NAMED_VALUE_FLOAT (FTH_*) and the SITL's truth
-(SIM_*); every 15 s (and at the end) the panel `fathom console` draws is printed.
+(SIM_*); every 15 s (and at the end) the panel `fathom console` draws is printed. What the
+vehicle says — the autopilot's and the service's status texts, the autopilot's arming — is
+told line by line as it arrives (`narrate.py`), between the demo's own steps, in order.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ from protocol.mavlink.dialect import (
 )
 from protocol.recorder import TICKS, session_files
 from service.console.view import PanelView
+from service.demo.narrate import Narrator, armed
 from service.gcs.client import MODES, RESULT_NAMES, NoAnswer, PymavlinkClient, VehicleAbsent
 
 AUTOPILOT_COMPONENT_ID = 1
@@ -148,14 +151,13 @@ def live_line(gcs: PymavlinkClient, sitl: PymavlinkClient, t: float, duration: f
     mode = MODES.get(int(hb.custom_mode), "?").removeprefix("depth-") if hb is not None \
         else "?"
     state = LIVE_STATES.get(int(hb.system_status), "?") if hb is not None else "?"
-    texts = gcs.snapshot.texts
 
     def f(name: str, fmt: str = "5.2f") -> str:
         return format(v[name], fmt) if name in v else "  -  "
 
     return (f"t {t:5.1f}/{duration:.0f} s  {mode:8s} {state:8s}  ref {f('FTH_R')}  "
             f"depth {f('FTH_Z')} (true {f('SIM_Z')})  alt {f('FTH_H')} (true {f('SIM_H')})  "
-            f"u {f('FTH_U', '6.1f')} %  | {texts[-1] if texts else ''}")
+            f"u {f('FTH_U', '6.1f')} %")
 
 
 def _ticks_files(out: Path) -> list[Path]:
@@ -173,6 +175,10 @@ async def fly(args: argparse.Namespace, out: Path) -> Flown:
     config = ["--config", args.config] if args.config else []
     sitl = svc = None
     tty = sys.stdout.isatty() and not args.quiet
+
+    def say(line: str) -> None:
+        """A line of its own (over the live line on a terminal)."""
+        print(("\r\x1b[K" if tty else "") + line, flush=True)
     async with contextlib.AsyncExitStack() as stack:
         try:
             sitl = await _start(["sitl", *config, "--scenario", "terrain-steps", "--depth", "0",
@@ -226,14 +232,23 @@ async def fly(args: argparse.Namespace, out: Path) -> Flown:
                 await asyncio.sleep(0.1)
             print(f"fathom demo: SITL on tcp:127.0.0.1:{port}, service up; "
                   f"flying {duration:g} s")
+            narrator = Narrator([("autopilot", autopilot.snapshot, True),
+                                 ("service", gcs.snapshot, False)], say)
+            narrator.tell()
             ok = await command(gcs, MAV_CMD_PREFLIGHT_CALIBRATION, 0, 0, 1, retry=True)
-            print(f"  zero depth at the surface: {RESULTS.get(ok, ok)}")
+            narrator.tell()
+            say(f"  zero depth at the surface: {RESULTS.get(ok, ok)}")
             await command(gcs, MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                           MODE_PRECISE)
             await autopilot.wait_vehicle()
-            await command(autopilot, MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            narrator.tell()
+            if not armed(autopilot.snapshot.heartbeat):  # (a SITL's failsafe disarmed it)
+                r = await command(autopilot, MAV_CMD_COMPONENT_ARM_DISARM, 1)
+                narrator.tell()
+                say(f"  arm the autopilot (as its pilot): {RESULTS.get(r, r)}")
             engaged = await command(gcs, MAV_CMD_COMPONENT_ARM_DISARM, 1, retry=True)
-            print(f"  engage: {RESULTS.get(engaged, engaged)}")
+            narrator.tell()
+            say(f"  engage: {RESULTS.get(engaged, engaged)}")
             if engaged != 0:
                 texts = gcs.snapshot.texts
                 raise RuntimeError(f"engage refused: {texts[-1] if texts else '?'}")
@@ -248,6 +263,7 @@ async def fly(args: argparse.Namespace, out: Path) -> Flown:
                                         (sitl, "fathom sitl", out / "sitl.log")):
                     if proc.returncode is not None:
                         raise died(proc, name, log)
+                narrator.tell()
                 if plan and t >= plan[0][0] * duration:
                     _, frame, value = plan.pop(0)
                     r = await command(gcs, MAV_CMD_DO_CHANGE_ALTITUDE, value,
@@ -255,8 +271,8 @@ async def fly(args: argparse.Namespace, out: Path) -> Flown:
                                       else MAV_FRAME_GLOBAL_TERRAIN_ALT,
                                       retry=frame == "altitude")
                     points.append((time.time() - wall_start, frame, value))
-                    msg = f"  t {t:5.1f} s: {frame} {value:g} m → {RESULTS.get(r, r)}"
-                    print(("\r\x1b[K" if tty else "") + msg)
+                    narrator.tell()
+                    say(f"  t {t:5.1f} s: {frame} {value:g} m → {RESULTS.get(r, r)}")
                 if not args.quiet and t >= next_line:
                     line = live_line(gcs, autopilot, t, duration)
                     if tty:
@@ -265,13 +281,13 @@ async def fly(args: argparse.Namespace, out: Path) -> Flown:
                         print(line, flush=True)
                     next_line = t + (0.5 if tty else 10.0)
                     if console is not None and t >= next_view:
-                        view = console.render(columns())
-                        print(("\r\x1b[K" if tty else "") + view, flush=True)
+                        say(console.render(columns()))
                         next_view = t + CONSOLE_PERIOD_S
                 await asyncio.sleep(0.1)
             if tty:
                 print()
             await command(gcs, MAV_CMD_COMPONENT_ARM_DISARM, 0)
+            narrator.tell()
             print("  disengaged")
             if console is not None:
                 await asyncio.sleep(1.0)
