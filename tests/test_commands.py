@@ -162,6 +162,18 @@ def test_a_polled_unknown_command_is_acked_each_time_but_said_once_a_minute() ->
     assert svc.counts["unsupported"] == 7
 
 
+def test_a_broadcast_command_is_left_to_the_component_that_serves_it() -> None:
+    # MAVProxy polls MAV_CMD_GET_HOME_POSITION (410) addressed to component 0 (everyone):
+    # the autopilot answers it; Fathom neither ACKs nor says anything (docs/ground-station.md)
+    c = Control()
+    svc = CommandService(c)
+    for _ in range(3):
+        assert _serve(svc, _long(410, comp=0)) is None
+    assert c.texts == [] and svc.counts["unsupported"] == 0
+    assert _serve(svc, _long(410)) == MAV_RESULT_UNSUPPORTED  # addressed to 191: answered
+    assert c.texts == ["command 410 unsupported"]
+
+
 def test_the_identification_manoeuvre_command() -> None:
     """MAV_CMD_USER_1: zeros take the documented defaults, each parameter outside its range
     is DENIED naming it, and the vehicle's own refusal passes through with its reason."""

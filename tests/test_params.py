@@ -111,6 +111,24 @@ def test_out_of_range_set_echoes_old_value_and_says_why(tmp_path: Path) -> None:
     assert not (tmp_path / "params.json").exists()
 
 
+def test_a_refused_set_retried_is_echoed_each_time_and_said_once(tmp_path: Path) -> None:
+    control, wire, now = FakeControl(), Wire(), [0.0]
+    svc = ParamService(wire.vehicle, wire.send, control, tmp_path / "params.json",
+                       clock=lambda: now[0])
+    for _ in range(3):  # MAVProxy: three tries, 1 s apart
+        _set(wire, svc, "FTH_MAX_DEPTH", 9000.0)
+        now[0] += 1.0
+    assert [e.param_value for e in wire.of_type("PARAM_VALUE")] == [20.0, 20.0, 20.0]
+    assert [t for t, _ in control.texts] == ["FTH_MAX_DEPTH=9000 refused: 0.1..6000"]
+    assert svc.refused == 3
+    _set(wire, svc, "FTH_MAX_DEPTH", 8000.0)  # another value: its own reason, said
+    now[0] += 5.0
+    _set(wire, svc, "FTH_MAX_DEPTH", 9000.0)  # the same again, later: said again
+    assert [t for t, _ in control.texts] == ["FTH_MAX_DEPTH=9000 refused: 0.1..6000",
+                                             "FTH_MAX_DEPTH=8000 refused: 0.1..6000",
+                                             "FTH_MAX_DEPTH=9000 refused: 0.1..6000"]
+
+
 def test_nan_and_unknown_names_are_refused(tmp_path: Path) -> None:
     svc, control, wire = _service(tmp_path)
     _set(wire, svc, "FTH_P_KD", math.nan)

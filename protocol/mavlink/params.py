@@ -8,7 +8,9 @@ file and directory fsync'd, then a last-good copy) is written off the event loop
 once it is on disk does the set go to the vehicle through `VehicleControl.apply_settings`
 and the PARAM_VALUE echo go out; a write that fails refuses the set (the old value echoed, a
 STATUSTEXT why) and leaves the file as it was. `apply_persisted` lays the file over the
-config at start. Sets are taken one at a time, in the order they came.
+config at start. Sets are taken one at a time, in the order they came. A refusal is said
+once for identical refused sets within `REFUSAL_REPEAT_S` (MAVProxy sends a set three times,
+1 s apart, when the echo is not the value it asked for): each still gets its PARAM_VALUE echo.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import logging
 import math
 import struct
 import threading
+import time
 import typing
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping
@@ -40,6 +43,7 @@ log = logging.getLogger("fathom.params")
 
 NAME_LEN = 16
 FILE_VERSION = 1
+REFUSAL_REPEAT_S = 5.0  # an identical refusal within this is echoed, not said again
 MODE_CHOICES = ("simple", "precise", "altitude")  # FTH_MODE 1, 2, 3 (Mode values)
 
 
@@ -336,8 +340,11 @@ class ParamService:
 
     def __init__(self, mav: Any, send: Callable[[Any], None], control: VehicleControl,
                  path: Path, persisted: Mapping[str, object] | None = None,
-                 system_id: int = 1, component_id: int = 191) -> None:
+                 system_id: int = 1, component_id: int = 191,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.mav, self.send, self.control, self.path = mav, send, control, path
+        self._clock = clock
+        self._said: dict[str, float] = {}  # refusal text → when it was last said
         self.system_id, self.component_id = system_id, component_id
         self.persisted: dict[str, object] = dict(persisted or {})
         self.persister = Persister(path)
@@ -398,8 +405,15 @@ class ParamService:
         self._send_value(PARAMS.index(p))
 
     def _refuse(self, text: str, index: int | None) -> None:
+        """Count, say why (once for an identical refusal within REFUSAL_REPEAT_S: a ground
+        station's retries of one set), and echo the value in force."""
         self.refused += 1
-        self.control.status_text(fit(text), Severity.WARNING)
+        now, text = self._clock(), fit(text)
+        said = self._said.get(text)
+        if said is None or now - said >= REFUSAL_REPEAT_S:
+            self._said = {t: at for t, at in self._said.items() if now - at < REFUSAL_REPEAT_S}
+            self._said[text] = now
+            self.control.status_text(text, Severity.WARNING)
         if index is not None:
             self._send_value(index)
 
