@@ -49,6 +49,7 @@ from config.settings import Settings
 from protocol.mavlink.defaults import STANDARD_SURFACE_HPA
 from protocol.mavlink.dialect import mavlink2
 from protocol.mavlink.frames import new_mavlink
+from protocol.mavlink.ftp import reply_payload
 from protocol.mavlink.link import open_link
 from protocol.mavlink.messages import depth_to_pressure
 from protocol.mavlink.sinks import RELEASE_EXT, rpm_from_manual_control, rpm_from_rc_override
@@ -231,6 +232,12 @@ class SitlAutopilot:
         elif kind in ("PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET") and \
                 self._for_us(msg):
             self._param(kind, msg)
+        elif kind == "FILE_TRANSFER_PROTOCOL" and msg.target_component == \
+                mavlink2.MAV_COMP_ID_AUTOPILOT1 and msg.target_system == self.opt.system_id:
+            # no files here (ArduSub has @PARAM/param.pck): the NAK sends a ground station
+            # to the parameter protocol at once, as Fathom's does
+            self._out.append(self.mav.file_transfer_protocol_encode(
+                0, msg.get_srcSystem(), msg.get_srcComponent(), list(reply_payload(msg.payload))))
 
     # --- parameters (ArduPilot's parameter protocol, three of ArduSub's) ------------------
     def _param(self, kind: str, msg: Any) -> None:

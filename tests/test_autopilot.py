@@ -167,6 +167,17 @@ def test_the_failsafe_watches_while_input_drives_unless_strict() -> None:
     assert not strict.armed and strict.failsafe
 
 
+def test_ftp_to_the_autopilot_is_nakked_at_once() -> None:
+    ap = make()
+    head = bytes([5, 0, 0, 4, 1, 0, 0, 0]) + bytes(4)  # seq 5, OpenFileRO, one byte of name
+    ap.handle(wire(GCS, GCS.file_transfer_protocol_encode(0, 1, 1, list((head + b"x").ljust(
+        251, b"\0")))))
+    [nak] = [wire(ap.mav, m) for m in ap.outgoing()]
+    raw = bytes(nak.payload)
+    assert (nak.target_system, nak.target_component) == (255, 190)
+    assert (raw[0], raw[3], raw[5]) == (6, 129, 4)  # seq + 1, NAK, for OpenFileRO
+
+
 def test_reboot_command_stops_everything_then_returns_with_default_rates() -> None:
     ap = make(armed=True)
     command(ap, 511, 137, 20_000)
