@@ -51,7 +51,8 @@ class GcsServices:
         s = control.settings()
         ids = {"system_id": s.mavlink.system_id, "component_id": s.mavlink.component_id}
         self.guard = guard
-        self.params = ParamService(mav, send, control, default_param_file(s), persisted, **ids)
+        self.params = ParamService(mav, send, control, default_param_file(s), persisted,
+                                   s.mavlink.system_id, s.mavlink.component_id)
         self.mission = MissionServer(mav, send, control, profile, **ids,
                                      store=Persister(default_profile_file(s)))
         self.mission.restore()  # the profile uploaded before a restart, READY
