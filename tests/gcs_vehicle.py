@@ -1,7 +1,9 @@
 """A stand-in Fathom component for `fathom gcs` tests: the real GCS microservices on a real
 link, behind a minimal VehicleControl (no control core, no autopilot).
 
-Run as `python tests/gcs_vehicle.py --gcs-url udpout:127.0.0.1:P --state DIR [--key FILE]`.
+Run as `python tests/gcs_vehicle.py --gcs-url udpin:127.0.0.1:0 --state DIR [--key FILE]`:
+a listening link prints `listening on udpin:127.0.0.1:PORT` (port 0 resolved, as `fathom
+sitl` says its own), and `fathom gcs --url udpout:127.0.0.1:PORT` talks to it.
 """
 
 from __future__ import annotations
@@ -104,6 +106,9 @@ async def main() -> None:
                            allow_unsigned=guard.allow_unsigned if guard else None)
     if guard is not None:
         guard.attach_link(link)
+    if link.local_address is not None and link.endpoint.kind in ("udpin", "tcpin"):
+        host, port = link.local_address
+        print(f"listening on {link.endpoint.kind}:{host}:{port}", flush=True)
     control.link = link
     services = GcsServices(link.mav, link.send, control, runner, persisted, guard)
     last_hb = 0.0
