@@ -16,7 +16,7 @@ from pathlib import Path
 
 from config.load import load
 from config.schema import ConfigError
-from service.offline import closed_loop, hazards, metrics, montecarlo, plots
+from service.offline import closed_loop, metrics
 from service.offline.arguments import FACTORS
 from service.paths import first_problem
 from sim import scenarios
@@ -105,6 +105,7 @@ def _montecarlo(args: argparse.Namespace, sc: scenarios.Scenario) -> int:
         raise ConfigError(f"--spread: got {args.spread}; expected a number in [0, 1)")
     if args.compare:
         raise ConfigError("--compare: not with --montecarlo; run one study per --controller")
+    from service.offline import montecarlo, plots  # only a study needs the pool and the map
     settings = load(args.config)
     controller = _controllers(args, sc)[0]
     mc = montecarlo.run(sc, controller, settings, args.montecarlo, seed=args.seed,
@@ -140,6 +141,7 @@ def _hazards(args: argparse.Namespace) -> int:
         raise ConfigError(f"--hazards: got {args.hazards}; expected N ≥ 1")
     if args.scenario or args.scenario_file:
         raise ConfigError("--hazards: draws its own worlds; give no SCENARIO")
+    from service.offline import hazards  # only the campaign needs it
     duration = args.duration if args.duration is not None else hazards.EPISODE_S
     if duration < 20.0:
         raise ConfigError(f"--duration: got {duration:g}; a hazard episode needs ≥ 20 s")
@@ -212,6 +214,7 @@ def _run(args: argparse.Namespace) -> int:
         doc = docs[0] if len(docs) == 1 else {"scenario": sc.name, "compare": docs}
         _write_json(args.json, doc)
     if args.plot:
+        from service.offline import plots  # matplotlib only when a plot is asked for
         plots.plot_runs(traces, args.plot)
     if any(d["metrics"]["diverged"] for d in docs):  # type: ignore[index]
         sys.stderr.write("warning: a run diverged\n")
