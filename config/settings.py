@@ -362,11 +362,15 @@ class FormationSettings:
                                                 "positive down, altitude positive up)", "m")
     prediction: bool = flag(True, "predict the leader's state at our time from its published "
                                   "plan (false: follow its last estimate, delayed)")
-    max_age_s: float = num(3.0, 0.1, 60.0, "a leader state older than this (delay + our "
+    max_age_s: float = num(5.0, 0.1, 60.0, "a leader state older than this (delay + our "
                                            "time since it came) is stale: hold", "s")
     max_skew_s: float = num(0.5, 0.0, 60.0, "a leader state stamped further ahead of our "
                                             "clock than this is clock skew: hold", "s")
     publish_hz: float = num(1.0, 0.1, 50.0, "rate of this vehicle's formation state", "Hz")
+    catch_up_smoothing_s: float = num(0.3, 0.0, 30.0, "time constant of the smoother on "
+                                      "the catch-up of the error from the leader's predicted "
+                                      "trajectory (the reference's own smoother is "
+                                      "[reference].smoothing_s)", "s")
 
     @property
     def regulated(self) -> Frame:

@@ -73,7 +73,7 @@ def fly(duration: float, *, rate_hz: float = 1.0, loss: float = 0.2, delay: floa
         in_flight = [(t, m) for t, m in in_flight if t > now + 1e-9]
         if arrived:
             fs.take(replace(arrived[-1], received=now), f.leader_name)
-        _, bits = formation.steer(f, LIMITS, fs, own, now, DT, "b", clamp,
+        _, bits = formation.steer(f, fs, own, now, DT, "b", clamp,
                                   lambda c, x, s: events.append(x))
         out["t"].append(now)
         out["err"].append(own.r - (lead.r + f.offset_m))
@@ -149,8 +149,8 @@ def test_no_leader_waiting_stale_and_a_changed_leader() -> None:
     assert formation.problem(FORM, fs, 0.0, "b") == "waiting for a"
     lead = ReferenceGenerator(LEAD_LIMITS)
     fs.take(message(lead, 0.0, 1, 0.0, 0.2), "a")
-    assert formation.problem(FORM, fs, 2.7, "b") is None
-    assert formation.problem(FORM, fs, 2.9, "b") == "a stale 3.1 s"
+    assert formation.problem(FORM, fs, 4.7, "b") is None
+    assert formation.problem(FORM, fs, 4.9, "b") == "a stale 5.1 s"
     fs.take(None, "c")  # FTH_FORM_LEAD now names c: a's state is forgotten
     assert formation.problem(replace(FORM, leader=3), fs, 3.0, "b") == "waiting for c"
 

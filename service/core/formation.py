@@ -21,8 +21,9 @@ from dataclasses import dataclass, replace
 
 from config.settings import FormationSettings, ReferenceSettings
 from config.types import Frame, Reason, Severity
-from service.core.reference import ReferenceGenerator
+from service.core.reference import Limits, ReferenceGenerator
 
+REPEAT_FRACTION = 0.25  # a new plan goes out at once and again this share of a period later
 CHAIN_MAX = 16  # leaders named upstream at most (a longer chain is refused as a cycle)
 _SLACK_FLOOR = 0.01  # the catch-up keeps at least this fraction of the follower's limits
 Emit = Callable[[str, str, int], None]  # (code, text, severity)
@@ -78,7 +79,7 @@ class LeaderState:
 
 @dataclass(frozen=True)
 class Published:
-    """What this vehicle tells the fleet of itself (the runtime stamps and sends it)."""
+    """What this vehicle tells the fleet of itself (the caller stamps and sends it)."""
 
     frame: Frame
     plan: Plan
@@ -87,7 +88,14 @@ class Published:
     engaged: bool
     failsafe: int
     holding: bool
+    leader: str  # whom it follows ("" none)
     chain: tuple[str, ...]
+    error: float | None  # its offset error (estimate − desired) while it follows
+
+    def heard(self, vehicle: str, seq: int, received: float, delay_s: float) -> LeaderState:
+        """This state as a follower gets it: from `vehicle`, arrived at `received`."""
+        return LeaderState(vehicle, seq, received, delay_s, self.frame, self.plan, self.z,
+                           self.floor, self.engaged, self.failsafe, self.holding, self.chain)
 
 
 @dataclass
@@ -192,14 +200,20 @@ def plan_of(gen: ReferenceGenerator, target: float, dt: float) -> Plan:
 
 def roll_to(gen: ReferenceGenerator, t0: float, t: float, target: float,
             dt: float) -> tuple[float, tuple[float, float, float]]:
-    """Step `gen` from time t0 on the plan's grid up to t; the time it stands at and its
-    (y, ẏ, ÿ) at t (the last fraction of a period extrapolated at constant r̈)."""
+    """Step `gen` from time t0 on the plan's period up to t (the last fraction as a shorter
+    step, so it stands at t); the time it stands at and its (y, ẏ, ÿ) there. A t before
+    t0 is extrapolated back at constant r̈ and leaves `gen` where it was."""
+    if t < t0:
+        h = t - t0
+        return t0, (gen.r + gen.r_dot * h + 0.5 * gen.r_ddot * h * h,
+                    gen.r_dot + gen.r_ddot * h, gen.r_ddot)
     while t0 + dt <= t + 1e-9:
         gen.step(dt, target)
         t0 += dt
-    h = max(t - t0, 0.0)
-    return t0, (gen.r + gen.r_dot * h + 0.5 * gen.r_ddot * h * h,
-                gen.r_dot + gen.r_ddot * h, gen.r_ddot)
+    if t - t0 > 1e-9:
+        gen.step(t - t0, target)
+        t0 = t
+    return t0, (gen.r, gen.r_dot, gen.r_ddot)
 
 
 def _desired(f: FormationSettings, fs: FormationState, now: float,
@@ -222,7 +236,7 @@ def _desired(f: FormationSettings, fs: FormationState, now: float,
 
 def _hold(ref: ReferenceGenerator, clamp: Clamp) -> tuple[float, int]:
     """Where braking at the limit from the reference's speed stops, inside the envelope."""
-    a = ref.settings.max_accel_mps2
+    a = own_limits(ref).brake(ref.r_dot)
     return clamp(ref.r + ref.r_dot * abs(ref.r_dot) / (2.0 * a))
 
 
@@ -231,9 +245,13 @@ def _from_output(ref: ReferenceGenerator) -> None:
     ref.p, ref.p_dot, ref.p_ddot = ref.r, ref.r_dot, ref.r_ddot
 
 
-def steer(f: FormationSettings, limits: ReferenceSettings, fs: FormationState,
-          ref: ReferenceGenerator, now: float, dt: float, own: str, clamp: Clamp,
-          emit: Emit) -> tuple[float, int]:
+def own_limits(ref: ReferenceGenerator) -> Limits:
+    """The limits our reference runs within (the vehicle's own when configured so)."""
+    return ref.limits if ref.limits is not None else Limits.of(ref.settings)
+
+
+def steer(f: FormationSettings, fs: FormationState, ref: ReferenceGenerator, now: float,
+          dt: float, own: str, clamp: Clamp, emit: Emit) -> tuple[float, int]:
     """One tick of formation on the reference `ref`: follow the desired trajectory, or brake
     to a hold and say why; the target shown and its Reason bits."""
     why = problem(f, fs, now, own)
@@ -257,37 +275,51 @@ def steer(f: FormationSettings, limits: ReferenceSettings, fs: FormationState,
         ref.step(dt, target)
         return target, bits
     target, bits = clamp(d[0])
-    v, a = limits.max_speed_mps, limits.max_accel_mps2
-    if bits or abs(d[1]) >= v or abs(d[2]) >= a:  # beyond the envelope or our own limits
+    lim = own_limits(ref)
+    speed, accel = _band(lim)
+    if bits or not (-speed[1] < d[1] < speed[0] and -accel[1] < d[2] < accel[0]):
+        # beyond the envelope or our own limits: chase it with the plain generator
         if fs.catchup is not None:
             _from_output(ref)
         fs.catchup = None
         ref.step(dt, target)
         return target, bits
-    _catch_up(limits, fs, ref, prev, d, dt)
+    _catch_up(f, lim, fs, ref, prev, d, dt)
     return d[0], 0
 
 
-def _catch_up(limits: ReferenceSettings, fs: FormationState, ref: ReferenceGenerator,
+def _band(lim: Limits) -> tuple[tuple[float, float], tuple[float, float]]:
+    """((speed up r, speed down r), (r̈ up, r̈ down)) our reference may have: r̈ > 0 is
+    speeding toward r's positive side or braking a motion toward its negative side."""
+    return ((lim.speed_pos, lim.speed_neg),
+            (min(lim.accel_pos, lim.brake_neg), min(lim.accel_neg, lim.brake_pos)))
+
+
+def catch_up_limits(lim: Limits, d: tuple[float, float, float]) -> Limits:
+    """What the desired motion (ḋ, d̈) leaves of our limits to the error e = r − d, each
+    way: r = d + e stays inside them (a floor keeps a little authority at the edge)."""
+    (vp, vn), (ap, an) = _band(lim)
+    fv, fa = _SLACK_FLOOR * min(vp, vn), _SLACK_FLOOR * min(ap, an)
+    up, down = max(ap - d[2], fa), max(an + d[2], fa)
+    return Limits(max(vp - d[1], fv), max(vn + d[1], fv), up, down, down, up)
+
+
+def _catch_up(f: FormationSettings, lim: Limits, fs: FormationState, ref: ReferenceGenerator,
               prev: tuple[float, float, float], d: tuple[float, float, float],
               dt: float) -> None:
     """Own reference = desired + an error driven to zero within what the desired motion
     leaves of our limits; the error starts from the reference (bumpless)."""
     e = fs.catchup
     if e is None:
-        e = fs.catchup = ReferenceGenerator(limits)
+        e = fs.catchup = ReferenceGenerator(replace(ref.settings,
+                                                    smoothing_s=f.catch_up_smoothing_s))
     # the error the reference stands at under the newest prediction: a corrected prediction
     # or a new offset moves the whole error state (output and profile), so it is planned
     jr, jv, ja = (ref.r - prev[0] - e.r, ref.r_dot - prev[1] - e.r_dot,
                   ref.r_ddot - prev[2] - e.r_ddot)
     e.r, e.r_dot, e.r_ddot = e.r + jr, e.r_dot + jv, e.r_ddot + ja
     e.p, e.p_dot, e.p_ddot = e.p + jr, e.p_dot + jv, e.p_ddot + ja
-    e.settings = replace(
-        limits,
-        max_speed_mps=max(limits.max_speed_mps - abs(d[1]),
-                          _SLACK_FLOOR * limits.max_speed_mps),
-        max_accel_mps2=max(limits.max_accel_mps2 - abs(d[2]),
-                           _SLACK_FLOOR * limits.max_accel_mps2))
+    e.limits = catch_up_limits(lim, d)
     e.step(dt, 0.0)
     ref.r, ref.r_dot, ref.r_ddot = d[0] + e.r, d[1] + e.r_dot, d[2] + e.r_ddot
     _from_output(ref)
@@ -300,3 +332,30 @@ def published(f: FormationSettings, fs: FormationState, ref: ReferenceGenerator,
     if in_formation and fs.following and fs.roll is not None and fs.leader is not None:
         return plan_of(fs.roll, desired_plan(f, fs.leader).target, dt)
     return plan_of(ref, ref.r if target is None or not math.isfinite(target) else target, dt)
+
+
+@dataclass
+class Schedule:
+    """When a vehicle publishes its formation state: every period, and at once when its
+    plan's target changes (a new setpoint, or a follower's new desired trajectory) with one
+    repeat a quarter period later, so the fleet learns of a new plan one radio delay later,
+    not up to a period after it, even when the first copy is lost."""
+
+    period: float
+    on_change: bool = True
+    due: float = -math.inf
+    target: float | None = None
+
+    def now_due(self, now: float, plan: Plan) -> bool:
+        """Whether to publish `plan` at `now` (and, if so, it counts as published)."""
+        changed = self.on_change and self.target is not None and (
+            abs(plan.target - self.target) > 1e-6)
+        self.target = plan.target
+        if changed:
+            self.due = now + REPEAT_FRACTION * self.period
+            return True
+        if now < self.due - 1e-9:
+            return False
+        self.due = self.due + self.period if now - self.due < self.period else now + self.period
+        return True
+

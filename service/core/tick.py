@@ -150,7 +150,7 @@ def _reference(settings: Settings, state: CoreState, now: float, dt: float, env:
     if state.mode is Mode.FORMATION:
         if env.target is None:  # the envelope always wins; else follow the leader
             shown, clamp_bits = formation.steer(
-                settings.formation, settings.reference, state.formation, ref, now, dt,
+                settings.formation, state.formation, ref, now, dt,
                 settings.vehicle.name, lambda v: clamp_target(settings.safety, state.frame, v),
                 lambda code, text, sev: state.emit(now, code, text, sev))
             fb = modes.feedback(state, est, now)
@@ -229,6 +229,27 @@ class ControlCore:
         return modes.end_manoeuvre(self.settings, self.state, now, why)
 
     # -- what callers read -------------------------------------------------------------------
+    def published(self, est: Estimate | None) -> formation.Published:
+        """This vehicle's formation state after a tick whose estimate was `est`: its plan
+        (the desired trajectory while it follows), flags, leaders and offset error."""
+        st, f = self.state, self.settings.formation
+        fs = st.formation
+        in_formation = st.mode is Mode.FORMATION
+        target = fs.hold if in_formation and fs.hold is not None else st.target()
+        plan = formation.published(f, fs, st.reference, in_formation, target,
+                                   1.0 / self.settings.mavlink.tick_hz)
+        error = None
+        if in_formation and fs.following and fs.last_d is not None and est is not None:
+            y = est.z if st.frame == "depth" else est.altitude
+            error = None if y is None else y - fs.last_d[0]
+        return formation.Published(
+            st.frame, plan, est.z if est is not None else math.nan,
+            est.floor if est is not None else None, st.engaged, st.latched,
+            in_formation and st.engaged and not fs.following,
+            (f.leader_name or "") if in_formation else "",
+            formation.chain_of(self.settings.vehicle.name, fs.leader) if in_formation else (),
+            error)
+
     @property
     def manoeuvre_active(self) -> bool:
         """Whether the identification manoeuvre drives the thrusters."""

@@ -10,17 +10,13 @@ knows both.
 from __future__ import annotations
 
 import asyncio
-import math
 import time
 import uuid
 
-from config.settings import Settings
-from config.types import Mode
 from protocol.formation_link import FormationLink, Heard
 from protocol.telemetry_schema import FormationMessage
-from service.core import formation
-from service.core.formation import LeaderState, Plan
-from service.core.tick import ControlCore, TickOutput
+from service.core.formation import LeaderState, Plan, Published, Schedule
+from service.core.tick import TickOutput
 from service.runtime.host import Host, PluginBase
 
 
@@ -35,31 +31,15 @@ def leader_state(name: str, heard: Heard) -> LeaderState:
         chain=m.chain)
 
 
-def own_message(settings: Settings, core: ControlCore, out: TickOutput, seq: int, wall: float,
-                run: str) -> FormationMessage:
-    """What this vehicle tells the fleet after a tick: its plan (the desired trajectory while
-    it follows), its estimate and floor, its flags, its leaders and its offset error."""
-    st = core.state
-    fs = st.formation
-    in_formation = st.mode is Mode.FORMATION
-    target = fs.hold if in_formation and fs.hold is not None else st.target()
-    plan = formation.published(settings.formation, fs, st.reference, in_formation, target,
-                               1.0 / settings.mavlink.tick_hz)
-    est = out.record.estimate
-    error = None
-    if in_formation and fs.following and fs.last_d is not None and est is not None:
-        y = est.z if st.frame == "depth" else est.altitude
-        error = None if y is None else y - fs.last_d[0]
+def own_message(p: Published, seq: int, wall: float, run: str) -> FormationMessage:
+    """What this vehicle tells the fleet after a tick, on the wire."""
+    plan = p.plan
     return FormationMessage(
-        seq=seq, wall=wall, frame_altitude=st.frame == "altitude",
+        seq=seq, wall=wall, frame_altitude=p.frame == "altitude",
         plan=(plan.r, plan.r_dot, plan.r_ddot, plan.p, plan.p_dot, plan.p_ddot, plan.target,
               plan.max_speed_mps, plan.max_accel_mps2, plan.smoothing_s, plan.dt),
-        z=est.z if est is not None else math.nan,
-        floor=est.floor if est is not None else None, engaged=st.engaged,
-        failsafe=st.latched, holding=in_formation and st.engaged and not fs.following,
-        leader=(settings.formation.leader_name or "") if in_formation else "",
-        chain=formation.chain_of(settings.vehicle.name, fs.leader) if in_formation else (),
-        error=error, run=run)
+        z=p.z, floor=p.floor, engaged=p.engaged, failsafe=p.failsafe, holding=p.holding,
+        leader=p.leader, chain=p.chain, error=p.error, run=run)
 
 
 class Formation(PluginBase):
@@ -69,7 +49,7 @@ class Formation(PluginBase):
 
     def __init__(self) -> None:
         self.link: FormationLink | None = None
-        self._due = -math.inf
+        self.schedule: Schedule | None = None
         self._seq = 0
         self._run = uuid.uuid4().hex[:8]
 
@@ -79,6 +59,7 @@ class Formation(PluginBase):
             return
         link = self.link = FormationLink(host.settings)
         link.start()
+        schedule = self.schedule = Schedule(1.0 / host.settings.formation.publish_hz)
 
         def leader(now: float) -> LeaderState | None:
             name = host.settings.formation.leader_name
@@ -86,12 +67,12 @@ class Formation(PluginBase):
             return None if heard is None or name is None else leader_state(name, heard)
 
         def publish(now: float, out: TickOutput) -> None:
-            if now < self._due:
+            state = host.core.published(out.record.estimate)
+            schedule.period = 1.0 / host.settings.formation.publish_hz
+            if not schedule.now_due(now, state.plan):
                 return
-            period = 1.0 / host.settings.formation.publish_hz
-            self._due = self._due + period if now - self._due < period else now + period
             wall = time.time() - (host.now() - now)  # when the tick stood, on the wall clock
-            link.offer(own_message(host.settings, host.core, out, self._seq, wall, self._run))
+            link.offer(own_message(state, self._seq, wall, self._run))
             self._seq += 1
 
         host.step.leader = leader
