@@ -31,6 +31,7 @@ from service.core.profile import ProfileRunner
 from service.core.tick import ControlCore
 from service.runtime import calibration, links, status
 from service.runtime.dispatch import Dispatch
+from service.runtime.formation import Formation
 from service.runtime.ground_station import GroundStation, Profile
 from service.runtime.host import MessageHandler, Plugin, TaskFactory, TickHook
 from service.runtime.identification import Identification
@@ -54,7 +55,7 @@ def default_plugins() -> list[Plugin]:
     """The shipped features, in the order their tick hooks run."""
     ident = Identification()
     return [GroundStation(), Profile(), Telemetry(), ident, IdentificationTelemetry(ident),
-            Watchdog()]
+            Formation(), Watchdog()]
 
 
 class Runtime:
