@@ -6,6 +6,7 @@ full loop with the service is in test_gcs_e2e.py."""
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -14,6 +15,8 @@ from pathlib import Path
 
 import pytest
 from conftest import free_port, stop_process
+
+from protocol.mavlink.params import PARAMS
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.e2e
@@ -98,14 +101,14 @@ def test_mavproxy_lists_before_setting_and_uploads_a_profile_with_a_home_item(
         mp.expect("Detected vehicle 1:191")
         mp.sendline("param fetch")
         mp.expect(r"Received (\d+) parameters")
-        assert int(mp.match.group(1)) == 35
+        assert int(mp.match.group(1)) == len(PARAMS)  # every parameter of the table
         mp.sendline("param set FTH_P_KP 0.42")
         mp.expect("FTH_P_KP = 0.42")
         mp.sendline("param set FTH_MAX_DEPTH 9000")
         mp.expect("FTH_MAX_DEPTH=9000 refused: 0.1..6000")
         mp.sendline("wp load profile.waypoints")
         mp.expect("MISSION_ACK: TYPE_MISSION: ACCEPTED")
-        mp.expect("profile of 3 items loaded")
+        mp.expect(re.escape("profile of 3 items loaded (home at seq 0 ignored)"))
         mp.sendline("long MISSION_START 0 0")
         mp.expect("MISSION_START: ACCEPTED")
     finally:
