@@ -67,6 +67,8 @@ class Rig:
 
 def _rig(tmp: Path, *sets: str) -> Rig:
     sitl, ap_port, _ = start_sitl(tmp, "--arm", "--failsafe-timeout", "0")
+    # free_port, not port 0: every `fathom gcs` run (and the service after a restart) must
+    # meet on one ground-station port, known before any of those listeners exists
     gcs_port = free_port("udp")
     state = tmp / "state"
     return Rig(tmp, sitl, ap_port, gcs_port, state,

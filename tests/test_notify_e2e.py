@@ -21,7 +21,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
-from conftest import free_port, stop_process
+from conftest import stop_process
 
 ROOT = Path(__file__).resolve().parent.parent
 DEADLINE_S = 60.0
@@ -106,7 +106,7 @@ def test_ready_watchdog_stall_reload_and_stop_over_the_notify_socket(
     state, logs = tmp_path / "state", tmp_path / "logs"
     config = tmp_path / "fathom.toml"
     base = (f'[mavlink]\nautopilot_url = "tcp:127.0.0.1:{sitl_port}"\n'
-            f'gcs_url = "udpin:127.0.0.1:{free_port("udp")}"\n'
+            'gcs_url = "udpin:127.0.0.1:0"\n'  # nobody talks to it: any port
             '[telemetry]\nenabled = false\n'
             '[service]\nstate_dir = ""\n')
     safety = "[safety]\nmax_depth_m = {}\n"

@@ -61,7 +61,9 @@ def test_run_says_the_autopilot_is_not_connected_then_connected(tmp_path: Path) 
     """`fathom run` against a closed loopback port says `autopilot tcp:…: not connected,
     retrying` (not silence after the rate request); once a SITL listens on that port it
     says `autopilot tcp:…: connected`."""
-    port = free_port("tcp")  # nothing listens there
+    # free_port, not port 0: the service dials a port nothing listens on yet (the SITL comes
+    # there later), and sends to a ground-station port nobody listens on
+    port = free_port("tcp")
     url = f"tcp:127.0.0.1:{port}"
     service = start_service(tmp_path, port, free_port("udp"), tmp_path / "state")
     sitl = None

@@ -142,7 +142,7 @@ def test_autopilot_reboot_rates_requested_again(tmp_path: Path) -> None:
     try:
         # The service first (its tcp: link retries), then the SITL with the reboot fault at
         # 8 s of its own time — by then the service is connected and has asked for rates.
-        port = free_port()
+        port = free_port()  # the service dials it before the SITL listens there: no port 0
         svc = start_service(tmp_path, port, gcs.port, state)
         procs.append(svc)
         wait_for(gcs.heartbeat_191, 60, what="the service up")
