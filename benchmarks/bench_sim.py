@@ -1,7 +1,10 @@
 """Simulator speed: one 120 s closed-loop scenario vs real time, and a 1000-run Monte-Carlo.
 
 Both run the real control core (one tick per 0.1 s) against the RK4 plant at ≥ 100 Hz with
-5 Hz sensors. `python3 benchmarks/bench_sim.py [--runs N]` (N defaults to 1000).
+5 Hz sensors. Every figure is also given as a ratio against the python-control peer
+(`peer_control.py`, the continuous nlsys with RK45) timed in the same run: the peer's CPU time
+for the same simulated time over Fathom's (> 1: Fathom is faster).
+`python3 benchmarks/bench_sim.py [--runs N]` (N defaults to 1000).
 """
 
 from __future__ import annotations
@@ -15,6 +18,9 @@ from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import peer_control
 
 from config.settings import Settings
 from service.offline import closed_loop, montecarlo
@@ -57,21 +63,28 @@ def main(runs: int = 1000) -> str:
     """The Markdown section of docs/benchmarks.md."""
     cores = os.cpu_count() or 1
     load = os.getloadavg()[0]
+    case = peer_control.case()
+    peer = peer_control.peer_cpu_s(case)
     rows = ["## Simulator", "",
-            f"Load average when measured: {load:.1f} on {cores} cores "
-            "(other engineers' tests share the machine). CPU time is what a run costs on an "
-            "idle core; wall time also counts the time other processes held the core.", "",
-            "| what | wall time | CPU time | × real time (wall / CPU) |", "|---|---|---|---|"]
+            f"Load average when measured: {load:.1f} on {cores} cores. CPU time is what a run "
+            "costs on an idle core; wall time also counts the time other processes held the "
+            f"core. The peer (python-control nlsys, RK45) took {peer * 1e3:.0f} ms CPU per "
+            f"{peer_control.DURATION_S:.0f} s in this run.", "",
+            "| what | wall time | CPU time | × real time (wall / CPU) | peer ÷ Fathom (CPU) |",
+            "|---|---|---|---|---|"]
     for name in SCENARIOS:
         sc = scenarios.get(name)
         wall, cpu = speed(name)
         rows.append(f"| 120 s `{name}` ({sc.controller}), median of 7 | {wall * 1e3:.0f} ms "
-                    f"| {cpu * 1e3:.0f} ms | {120.0 / wall:.0f}× / {120.0 / cpu:.0f}× |")
+                    f"| {cpu * 1e3:.0f} ms | {120.0 / wall:.0f}× / {120.0 / cpu:.0f}× "
+                    f"| {peer / cpu:.2f} |")
     wall, cpu, stable = monte_carlo(runs)
+    peer_wall = runs * peer / cores  # the peer's CPU for the same runs, spread on the cores
     rows.append(f"| `--montecarlo {runs}` of 120 s `quick-steps-noise` (precise), {cores} "
                 f"processes, stable {100 * stable:.1f} % | {wall:.1f} s | {cpu:.1f} s "
                 f"(= {cpu / cores:.1f} s on {cores} idle cores) | "
-                f"{runs * 120.0 / wall:.0f}× / {runs * 120.0 / cpu:.0f}× per core |")
+                f"{runs * 120.0 / wall:.0f}× / {runs * 120.0 / cpu:.0f}× per core "
+                f"| {peer_wall / wall:.2f} (wall: {peer_wall:.1f} s of peer CPU per core) |")
     return "\n".join(rows) + "\n"
 
 

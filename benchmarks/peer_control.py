@@ -176,29 +176,61 @@ class Figures:
     rms_diff_m: float
 
 
-def compare(name: str = SCENARIO, duration_s: float = DURATION_S,
-            repeats: int = 5) -> list[Figures]:
-    """Run `name` through Fathom's simulator and every peer `repeats` times, alternating;
-    Fathom first, then each peer with its distance from Fathom's trajectory."""
+@dataclass(frozen=True)
+class Case:
+    """One scenario set up for the peers: Fathom's trace from its engage on."""
+
+    settings: Settings
+    scenario: Scenario
+    t: Array  # the ticks from Fathom's engage on
+    z0: float
+    w0: float
+    depth: Array  # Fathom's true depth at those ticks
+
+
+def case(name: str = SCENARIO, duration_s: float = DURATION_S) -> Case:
+    """Run `name` once through Fathom's simulator and take the peers' start from it."""
     settings = Settings()
     sc = replace(scenarios.get(name), duration_s=duration_s)
     trace = closed_loop.run(sc, "precise", settings, seed=1)
     k0 = int(np.flatnonzero(trace["engaged"] > 0.5)[0])
-    t = np.ascontiguousarray(trace["t"][k0:])
-    z0, w0 = float(trace["depth"][k0]), float(trace["velocity"][k0])
-    ours = trace["depth"][k0:]
+    return Case(settings, sc, np.ascontiguousarray(trace["t"][k0:]),
+                float(trace["depth"][k0]), float(trace["velocity"][k0]),
+                np.ascontiguousarray(trace["depth"][k0:]))
+
+
+def run_peer(c: Case, peer: str = "continuous") -> Array:
+    """One run of `peer` on the case; its depth at the ticks."""
+    return PEERS[peer](c.settings, c.scenario, c.t, c.z0, c.w0)
+
+
+def peer_cpu_s(c: Case, peer: str = "continuous", repeats: int = 5) -> float:
+    """Median CPU time of one run of `peer` (the unit the speed figures are divided by)."""
+    times = []
+    for _ in range(repeats):
+        start = time.process_time()
+        run_peer(c, peer)
+        times.append(time.process_time() - start)
+    return statistics.median(times)
+
+
+def compare(name: str = SCENARIO, duration_s: float = DURATION_S,
+            repeats: int = 5) -> list[Figures]:
+    """Run `name` through Fathom's simulator and every peer `repeats` times, alternating;
+    Fathom first, then each peer with its distance from Fathom's trajectory."""
+    c = case(name, duration_s)
     walls: dict[str, list[float]] = {k: [] for k in ("Fathom", *PEERS)}
     cpus: dict[str, list[float]] = {k: [] for k in walls}
     diffs: dict[str, Array] = {"Fathom": np.zeros(1)}
     for i in range(repeats):
         for who in walls:
-            w, c = time.perf_counter(), time.process_time()
+            w, cpu = time.perf_counter(), time.process_time()
             if who == "Fathom":
-                closed_loop.run(sc, "precise", settings, seed=1 + i)
+                closed_loop.run(c.scenario, "precise", c.settings, seed=1 + i)
             else:
-                diffs[who] = ours - PEERS[who](settings, sc, t, z0, w0)
+                diffs[who] = c.depth - run_peer(c, who)
             walls[who].append(time.perf_counter() - w)
-            cpus[who].append(time.process_time() - c)
+            cpus[who].append(time.process_time() - cpu)
     return [Figures(k, statistics.median(walls[k]), statistics.median(cpus[k]),
                     float(np.max(np.abs(diffs[k]))), float(math.sqrt(np.mean(diffs[k] ** 2))))
             for k in walls]
