@@ -634,6 +634,7 @@ def build(args: argparse.Namespace) -> SitlAutopilot:
         raise ConfigError(f"--sysid: got {sysid}; expected 1..255")
     options = SitlOptions(system_id=sysid, gcs_sysid=args.gcs_sysid, armed=args.arm,
                           z0=args.depth, seed=args.seed, failsafe_s=args.failsafe_timeout,
+                          failsafe_strict=args.failsafe_strict,
                           input_hold_s=args.input_hold, joystick_gain=args.joystick_gain,
                           surface_hpa=args.surface_hpa, truth_hz=args.truth_hz)
     return SitlAutopilot(settings, scenario, FaultSet(faults), options)

@@ -40,7 +40,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="system id whose RC override / MANUAL_CONTROL is accepted "
                         "(SYSID_MYGCS / MAV_GCS_SYSID)")
     parser.add_argument("--failsafe-timeout", type=float, default=3.0, metavar="S",
-                        help="disarm after S s without pilot input (0: never)")
+                        help="disarm after S s without pilot input (0: never); watched while "
+                        "input drives the thrusters (a release ends the watch)")
+    parser.add_argument("--failsafe-strict", action="store_true",
+                        help="ArduSub's rule: counted from the arming and any input, a release "
+                        "too (an armed vehicle nothing drives disarms after the timeout)")
     parser.add_argument("--input-hold", type=float, default=0.5, metavar="S",
                         help="hold the last pilot input S s, then neutral")
     parser.add_argument("--joystick-gain", type=float, default=1.0,

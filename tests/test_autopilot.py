@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import math
 from collections import Counter
 from typing import Any
@@ -13,8 +14,9 @@ from protocol.mavlink import messages as mm
 from protocol.mavlink.frames import new_mavlink
 from protocol.mavlink.sinks import ManualControlSink, RcOverrideSink
 from sim import scenarios
-from sim.autopilot import SitlAutopilot, SitlOptions, _default_world
+from sim.autopilot import SitlAutopilot, SitlOptions, _default_world, build
 from sim.faults import FaultSet, parse_spec
+from sim.sitl_arguments import add_arguments
 
 SETTINGS = Settings()
 GCS = new_mavlink(255, 190)
@@ -160,7 +162,9 @@ def test_the_failsafe_watches_while_input_drives_unless_strict() -> None:
     run_for(idle, 0.5, rc_u=30.0)  # engaged: the input drives, the failsafe watches
     run_for(idle, 3.2)  # the driver died
     assert not idle.armed and idle.failsafe
-    strict = make(armed=True, failsafe_strict=True)  # ArduSub's rule: from the arming
+    args = argparse.ArgumentParser()
+    add_arguments(args)
+    strict = build(args.parse_args(["--arm", "--failsafe-strict"]))  # ArduSub's rule
     run_for(strict, 2.9)
     assert strict.armed
     run_for(strict, 0.2)
