@@ -221,3 +221,12 @@ class FaultedDisturbance:
         """External vertical force now (N, positive down)."""
         f = self._base.force_at(t) if self._base is not None else 0.0  # type: ignore[attr-defined]
         return float(f) + self._faults.extra_force(t)
+
+    def steady(self, t0: float, t1: float) -> bool:
+        """Whether the force keeps its value at t0 through (t0, t1] (`Plant.step`'s fast
+        path): the scenario's force is steady and no buoyancy fault starts or ends inside."""
+        base = self._base
+        if base is not None and not base.steady(t0, t1):  # type: ignore[attr-defined]
+            return False
+        return not any(t0 < edge <= t1 for f in self._faults.faults if f.kind == "buoyancy"
+                       for edge in (f.start_s, f.end_s))
