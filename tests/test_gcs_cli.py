@@ -14,7 +14,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import free_port, stop_process
+from conftest import printed_port, stop_process
 
 from protocol.mavlink.params import PARAMS
 
@@ -23,25 +23,23 @@ pytestmark = pytest.mark.e2e
 
 
 def gcs(port: int, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
-    """Run `fathom gcs --url udpin:127.0.0.1:PORT ARGS…`."""
+    """Run `fathom gcs --url udpout:127.0.0.1:PORT ARGS…` against the listening stand-in."""
     return subprocess.run([sys.executable, "-m", "service", "gcs", "--url",
-                           f"udpin:127.0.0.1:{port}", "--timeout", "15", *args],
+                           f"udpout:127.0.0.1:{port}", "--timeout", "15", *args],
                           cwd=ROOT, capture_output=True, text=True, timeout=timeout)
-
-
-def _start(port: int, state: Path) -> subprocess.Popen[bytes]:
-    cmd = [sys.executable, str(ROOT / "tests" / "gcs_vehicle.py"), "--gcs-url",
-           f"udpout:127.0.0.1:{port}", "--state", str(state)]
-    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, env={**os.environ, "MAVLINK20": "1"})
 
 
 @pytest.fixture
 def vehicle(tmp_path: Path) -> Iterator[int]:
-    port = free_port("udp")
-    proc = _start(port, tmp_path)
+    """The stand-in component listening on a port the OS picks; that port."""
+    out = tmp_path / "vehicle.out"
+    cmd = [sys.executable, str(ROOT / "tests" / "gcs_vehicle.py"), "--gcs-url",
+           "udpin:127.0.0.1:0", "--state", str(tmp_path)]
+    with out.open("wb") as fh:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=fh, stderr=subprocess.STDOUT,
+                                env={**os.environ, "MAVLINK20": "1"})
     try:
-        yield port
+        yield printed_port(out.read_text, "listening on udpin:", what="the stand-in's port")
     finally:
         stop_process(proc)
 
@@ -74,13 +72,12 @@ def test_profile_upload_show_and_a_refused_upload_keeps_the_profile(vehicle: int
 
 
 def test_an_absent_vehicle_is_a_one_line_error_with_exit_1() -> None:
-    port = free_port("udp")
     r = subprocess.run([sys.executable, "-m", "service", "gcs", "--url",
-                        f"udpin:127.0.0.1:{port}", "--timeout", "1", "status"],
+                        "udpin:127.0.0.1:0", "--timeout", "1", "status"],  # no vehicle sends
                        cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 1
-    assert r.stderr.strip() == (f"fathom gcs: vehicle not there: no heartbeat from 1/191 on "
-                                f"udpin:127.0.0.1:{port} within 1 s")
+    assert r.stderr.strip() == ("fathom gcs: vehicle not there: no heartbeat from 1/191 on "
+                                "udpin:127.0.0.1:0 within 1 s")
 
 
 @pytest.mark.skipif(shutil.which("mavproxy.py") is None,
@@ -94,7 +91,7 @@ def test_mavproxy_lists_before_setting_and_uploads_a_profile_with_a_home_item(
         "1\t0\t1\t19\t3\t0\t0\t0\t0\t0\t2.0\t1\n2\t0\t3\t19\t3\t0\t0\t0\t0\t0\t-3.0\t1\n"
         "3\t0\t10\t19\t2\t0\t0\t0\t0\t0\t4.0\t1\n")
     mp = pexpect.spawn(
-        f"mavproxy.py --master=udpin:127.0.0.1:{vehicle} --target-system=1 "
+        f"mavproxy.py --master=udpout:127.0.0.1:{vehicle} --target-system=1 "
         "--target-component=191 --no-state --default-modules=param,wp,cmdlong",
         cwd=str(tmp_path), encoding="utf-8", timeout=30)
     try:
