@@ -97,6 +97,20 @@ def test_pause_holds_the_reference_and_resume_keeps_served_hold_time() -> None:
     assert runner.state is RunState.DONE
 
 
+def test_a_pause_at_the_surface_holds_depth_0_not_a_hair_above_it() -> None:
+    # paused right after MISSION_START at the surface: the reference starts from an estimate
+    # a few mm above 0, and holding that was refused ('depth -0.00 m outside [0, 20] m')
+    runner = ProfileRunner()
+    runner.load([("depth", 2.0, 0.0)])
+    runner.start()
+    est = Estimate(z=-0.004, w=0.0, delta=0.0, z_std=0.01, healthy=True)
+    record = TelemetryRecord(0.0, 2, True, -0.004, None, est,
+                             ReferenceState("depth", 2.0, -0.004, 0.0, 0.0), 0.0, 0.0, 0)
+    runner.step(0.0, record)
+    runner.pause()
+    assert runner.step(0.1, record) == Setpoint("depth", 0.0)
+
+
 def test_start_pause_resume_and_set_current_refuse_what_makes_no_sense() -> None:
     runner = ProfileRunner()
     assert runner.start() == "no profile loaded"

@@ -157,8 +157,9 @@ class ProfileRunner:
         self._last_now = now
         if self.state is RunState.PAUSED:
             if self._pause_hold is None and record is not None and record.reference:
-                ref = record.reference
-                self._pause_hold = Setpoint(ref.frame, ref.r)
+                ref = record.reference  # at the surface the reference may sit a hair above
+                r = max(ref.r, 0.0) if ref.frame == "depth" else ref.r  # it: hold 0, not -0.00
+                self._pause_hold = Setpoint(ref.frame, r)
                 return self._pause_hold
             return None
         if self.state is not RunState.RUNNING:
