@@ -64,7 +64,7 @@ class Rig:
         self.row = row
         self.tmp = tmp / row.name
         self.tmp.mkdir(parents=True)
-        self.port = free_port()
+        self.port = free_port()  # the service dials it first, the SITL listens later
         self.gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255,
                                               source_component=190)
         self.gcs_port = int(self.gcs.port.getsockname()[1])
