@@ -117,6 +117,9 @@ def test_the_ground_station_doc_in_mavproxy(rig: tuple[str, str], tmp_path: Path
         mp.expect("Got COMMAND_ACK: MISSION_START: ACCEPTED")
         mp.sendline("long DO_PAUSE_CONTINUE 0")
         mp.expect("profile paused")
+        mp.expect("Got COMMAND_ACK: DO_PAUSE_CONTINUE: ACCEPTED")
+        mp.sendline("long DO_PAUSE_CONTINUE 1")
+        mp.expect("profile continued")
         mp.sendline("long DO_CHANGE_ALTITUDE 3 1")
         mp.expect("Got COMMAND_ACK: DO_CHANGE_ALTITUDE: ACCEPTED")
         mp.sendline("long DO_CHANGE_ALTITUDE 300 1")
@@ -134,4 +137,5 @@ def test_the_ground_station_doc_in_mavproxy(rig: tuple[str, str], tmp_path: Path
     assert "Requested parameter list (ftp)" in out
     assert _said(out, "FTH_MAX_DEPTH=9000 refused: 0.1..6000") == 1  # three tries, said once
     assert _said(out, "command 410 unsupported") == 0  # its broadcast poll is not ours
+    assert _said(out, "outside [0, 20] m") == 1  # only the 300 m asked for: the pause is fine
     assert "Lost manual control" not in out and "Disarming motors" not in out
