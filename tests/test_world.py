@@ -3,8 +3,11 @@
 import math
 
 import numpy as np
+import pytest
 
 from config.vehicle import HeaveModel, ThrusterCurve, heave_rk4_step
+from service.offline import hazards
+from sim.faults import FaultedDisturbance, FaultSet, parse_spec
 from sim.world import (
     Altimeter,
     AttitudeMotion,
@@ -188,18 +191,27 @@ def _substeps(plant: Plant, dt: float, rpm: float,
     return z, w
 
 
-def test_a_held_command_in_one_call_is_the_substep_loop_exactly() -> None:
+@pytest.mark.parametrize("force", [
+    None, Disturbance(step_n=5.0, step_t=0.0),
+    Disturbance(pulse_n=-20.0, pulse_t=0.13, pulse_s=0.05),
+    FaultedDisturbance(Disturbance(step_n=5.0, step_t=0.0),
+                       FaultSet([parse_spec("buoyancy:-8@0.23+0.05")])),
+    hazards._Buoyancy((hazards.Fault("buoyancy", 0.13, 0.15, -8.0),)),
+], ids=["none", "steady", "pulse", "sitl-fault", "hazard-push"])
+def test_a_held_command_in_one_call_is_the_substep_loop_exactly(force: Disturbance | None,
+                                                                ) -> None:
     """The plant's one-call path for a held thrust and a steady force gives bit for bit the
-    state of one RK4 call per substep, and a force that changes inside the step is still
-    sampled per substep."""
-    for force in (None, Disturbance(step_n=5.0, step_t=0.0),
-                  Disturbance(pulse_n=-20.0, pulse_t=0.13, pulse_s=0.05)):
-        plant = Plant(MODEL, CURVE, z0=5.0, disturbance=force)
-        plant.step(0.1, 30.0)  # the command starts acting
-        for rpm in (30.0, 30.0, -45.0):
-            want = _substeps(plant, 0.1, rpm, force)
-            plant.step(0.1, rpm)
-            assert (plant.z, plant.w) == want
+    state of one RK4 call per substep, and a force that changes inside the step — every
+    kind of disturbance the plant is given says when (`steady`) — is still sampled per
+    substep."""
+    if force is not None:
+        assert force.steady(0.0, 0.1)
+    plant = Plant(MODEL, CURVE, z0=5.0, disturbance=force)
+    plant.step(0.1, 30.0)  # the command starts acting
+    for rpm in (30.0, 30.0, -45.0):
+        want = _substeps(plant, 0.1, rpm, force)
+        plant.step(0.1, rpm)
+        assert (plant.z, plant.w) == want
 
 
 def test_a_disturbance_is_steady_between_its_edges_only() -> None:

@@ -288,6 +288,11 @@ class _Buoyancy(Disturbance):
         """Sum of the pushes acting at t."""
         return sum(f.value for f in self._pushes if f.active(t))
 
+    def steady(self, t0: float, t1: float) -> bool:
+        """Whether no push starts or ends inside (t0, t1] (the plant's held-command path)."""
+        return not any(t0 < edge <= t1 for f in self._pushes
+                       for edge in (f.start_s, f.start_s + f.duration_s))
+
 
 def _release_deadlines(ep: Episode, s: Settings) -> list[tuple[float, float, float, str]]:
     """(from, by, until, why): while the fault lasts past `by`, the core must not drive."""
