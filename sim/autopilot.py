@@ -141,7 +141,7 @@ class SitlAutopilot:
                            lag_s=scenario.plant.lag_s, delay_s=scenario.plant.delay_s,
                            dead_zone_pct=scenario.plant.dead_zone_pct, floor=scenario.floor,
                            disturbance=None, attitude=scenario.attitude)
-        self.plant.disturbance = FaultedDisturbance(scenario.disturbance,  # type: ignore[assignment]
+        self.plant.disturbance = FaultedDisturbance(scenario.disturbance,
                                                     faults)
         self.depth_sensor = replace(scenario.depth_sensor)
         self.altimeter = replace(scenario.altimeter)

@@ -31,6 +31,7 @@ from pathlib import Path
 from config.schema import ConfigError
 from sim import scenarios
 from sim.scenarios import Scenario
+from sim.world import Force
 
 SENSORS = ("depth", "altimeter", "attitude")
 SENSOR_FAULTS = ("dropout", "freeze", "spike", "bias", "nan")
@@ -213,20 +214,20 @@ class FaultSet:
 class FaultedDisturbance:
     """The scenario's disturbance force plus the buoyancy faults (what `Plant` asks)."""
 
-    def __init__(self, base: object | None, faults: FaultSet) -> None:
+    def __init__(self, base: Force | None, faults: FaultSet) -> None:
         self._base = base
         self._faults = faults
 
     def force_at(self, t: float) -> float:
         """External vertical force now (N, positive down)."""
-        f = self._base.force_at(t) if self._base is not None else 0.0  # type: ignore[attr-defined]
+        f = self._base.force_at(t) if self._base is not None else 0.0
         return float(f) + self._faults.extra_force(t)
 
     def steady(self, t0: float, t1: float) -> bool:
         """Whether the force keeps its value at t0 through (t0, t1] (`Plant.step`'s fast
         path): the scenario's force is steady and no buoyancy fault starts or ends inside."""
         base = self._base
-        if base is not None and not base.steady(t0, t1):  # type: ignore[attr-defined]
+        if base is not None and not base.steady(t0, t1):
             return False
         return not any(t0 < edge <= t1 for f in self._faults.faults if f.kind == "buoyancy"
                        for edge in (f.start_s, f.end_s))

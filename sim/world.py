@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Generic, Literal, TypeVar
+from typing import Generic, Literal, Protocol, TypeVar
 
 import numpy as np
 
@@ -81,6 +81,17 @@ class SeaFloor:
 
 
 # -- disturbances ------------------------------------------------------------------------
+class Force(Protocol):
+    """What the plant asks of an external force: its value, and whether it changes inside a
+    step (a steady one lets a held command integrate the step in one call)."""
+
+    def force_at(self, t: float) -> float:
+        """The force acting at time t (N, positive down)."""
+
+    def steady(self, t0: float, t1: float) -> bool:
+        """Whether the force keeps its value at t0 through (t0, t1]."""
+
+
 @dataclass(frozen=True)
 class Disturbance:
     """External vertical force (N, positive down): a step that starts and stays, a
@@ -142,7 +153,7 @@ class Plant:
     def __init__(self, model: HeaveModel, curve: ThrusterCurve, *, z0: float = 0.0,
                  w0: float = 0.0, lag_s: float = 0.0, delay_s: float = 0.0,
                  dead_zone_pct: float = 0.0, floor: SeaFloor | None = None,
-                 disturbance: Disturbance | None = None,
+                 disturbance: Force | None = None,
                  attitude: AttitudeMotion | None = None) -> None:
         """A plant at rest at z0 (clipped to the surface) with its thruster path empty."""
         self.model = model
