@@ -20,8 +20,10 @@ from sim.scenarios import QUICK
 
 SETTLE_S = 15.0  # the errors count from here (the fleet engages at 5 s and joins)
 LOSSY = Radio(rate_hz=1.0, loss=0.2, delay_s=0.2)
-CASES = (("1 Hz, 20 % loss, 200 ms", LOSSY, True),
-         ("1 Hz, 20 % loss, 200 ms", LOSSY, False),
+CASES = (("1 Hz + each new plan twice, 20 % loss, 200 ms", LOSSY, True),
+         ("1 Hz + each new plan twice, 20 % loss, 200 ms", LOSSY, False),
+         ("1 Hz only, 20 % loss, 200 ms", Radio(1.0, 0.2, 0.2, on_change=False), True),
+         ("1 Hz only, 20 % loss, 200 ms", Radio(1.0, 0.2, 0.2, on_change=False), False),
          ("1 Hz, no loss, no delay", Radio(1.0, 0.0, 0.0), True),
          ("20 Hz, no loss, no delay", Radio(20.0, 0.0, 0.0), True))
 
