@@ -1,13 +1,15 @@
 """A TCP proxy between a service and a SITL, for tests that need the autopilot link itself to
 misbehave: inject bytes between whole frames (fuzz, floods), cut the link and restore it.
 
-`TcpProxy(sitl_port, port)` listens on `port` and connects each client to the SITL on
-`sitl_port`. SITL → service is forwarded frame by frame (so injected bytes never split a
-frame); service → SITL unchanged, and the frames going up are decoded and kept (`sent_up`)
-so a test can see what actually reached the autopilot. `cut()` closes both connections and
-stops listening (the service's reconnects are refused), `restore()` listens again on the same
-port. Threads only: the tests using it are synchronous. `proxied_rig` is a `fault_rig.Rig`
-with its autopilot link through one.
+`TcpProxy(sitl_port, port)` listens on `port` (default 0: a port the OS picks, read back into
+`port`) and connects each client to the SITL on `sitl_port` (settable later: the proxy's port
+goes into the service's config before the rig, and so the SITL's port, exists). SITL →
+service is forwarded frame by frame (so injected bytes never split a frame); service → SITL
+unchanged, and the frames going up are decoded and kept (`sent_up`) so a test can see what
+actually reached the autopilot. `cut()` closes both connections and stops listening (the
+service's reconnects are refused), `restore()` listens again on the same port (the one it
+got: a restart on a known port, as a real autopilot's). Threads only: the tests using it
+are synchronous. `proxied_rig` is a `fault_rig.Rig` with its autopilot link through one.
 """
 
 from __future__ import annotations
@@ -20,7 +22,6 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from conftest import free_port
 from fault_rig import Rig, Row, running
 
 from protocol.mavlink.dialect import MAV_FRAME_LOCAL_NED
@@ -30,7 +31,7 @@ from protocol.mavlink.frames import new_mavlink
 class TcpProxy:
     """TCP proxy to the SITL: frame-aligned injection downwards, cut and restore."""
 
-    def __init__(self, sitl_port: int, port: int) -> None:
+    def __init__(self, sitl_port: int = 0, port: int = 0) -> None:
         self.sitl_port = sitl_port
         self.port = port
         self.lock = threading.Lock()
@@ -81,6 +82,7 @@ class TcpProxy:
     # -- pumps -----------------------------------------------------------------------------
     def _listen(self) -> socket.socket:
         listener = socket.create_server(("127.0.0.1", self.port))
+        self.port = int(listener.getsockname()[1])  # port 0: the one the OS picked
         self._listening.set()
         threading.Thread(target=self._serve, args=(listener,), daemon=True).start()
         return listener
@@ -162,13 +164,13 @@ def proxied_rig(tmp: Path, name: str, settle_s: float, sitl: list[str] | None = 
                 service: dict[str, object] | None = None) -> Iterator[tuple[Rig, TcpProxy]]:
     """A `fault_rig.Rig` (SITL + service holding 4 m, engaged) whose autopilot link runs
     through a `TcpProxy`; yields once the SITL has run `settle_s` s."""
-    proxy_port = free_port()
+    proxy = TcpProxy()
     row = Row(name, sitl=list(sitl or []),
-              service={"mavlink.autopilot_url": f"tcp:127.0.0.1:{proxy_port}",
+              service={"mavlink.autopilot_url": f"tcp:127.0.0.1:{proxy.port}",
                        **(service or {})},
               target=(MAV_FRAME_LOCAL_NED, 4.0))
     rig = Rig(row, tmp)
-    proxy = TcpProxy(rig.port, proxy_port)
+    proxy.sitl_port = rig.port
     try:
         with running({name: rig}, settle_s):
             yield rig, proxy

@@ -26,7 +26,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import RealTime, free_port, wait_for
+from conftest import RealTime, wait_for
 from fault_rig import Rig, Row, running
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -174,13 +174,13 @@ def fuzz_stream(rnd: random.Random, n: int, valid: object, others: object,
 def fuzzed(tmp_path: Path) -> Iterator[tuple[Rig, FuzzProxy, Path]]:
     """A service holding 4 m on a SITL, its autopilot link through the fuzzing proxy."""
     recordings = tmp_path / "recordings"
-    proxy_port = free_port()
-    row = Row("fuzz", service={"mavlink.autopilot_url": f"tcp:127.0.0.1:{proxy_port}",
+    proxy = FuzzProxy()  # on a port the OS picks; the SITL's port once the rig has one
+    row = Row("fuzz", service={"mavlink.autopilot_url": f"tcp:127.0.0.1:{proxy.port}",
                                "recorder.enabled": True,
                                "recorder.directory": str(recordings)},
               target=(MAV_FRAME_LOCAL_NED, TARGET_M))
     rig = Rig(row, tmp_path)
-    proxy = FuzzProxy(rig.port, proxy_port)
+    proxy.sitl_port = rig.port
     try:
         with running({row.name: rig}, SETTLE_S):
             yield rig, proxy, recordings
