@@ -33,13 +33,26 @@ def simulate(observer: Observer, seconds: float, *, true_delta: float = MODEL.de
     return z, w
 
 
-def test_discretisation_is_the_thesis_form() -> None:
+@pytest.mark.parametrize("layout", ["depth", "altitude", "fused"])
+def test_discretisation_is_the_exact_zero_order_hold(layout: str) -> None:
+    """A = e^(Ac Ts) and B = ∫ e^(Ac s) ds Bc (scipy's expm of the Van Loan block), whose
+    first-order form is thesis eq. 6 (A = I + Ac Ts, B = Bc Ts)."""
+    from scipy.linalg import expm
+
+    ac, bc = continuous_model(MODEL, layout)  # type: ignore[arg-type]
+    for dt in (0.02, 0.1, 0.2, 1.5):
+        a, b = discretise(ac, bc, dt)
+        n = ac.shape[0]
+        block = np.zeros((n + 1, n + 1))
+        block[:n, :n], block[:n, n:] = ac * dt, bc * dt
+        e = expm(block)
+        assert np.allclose(a, e[:n, :n], rtol=0.0, atol=1e-13)
+        assert np.allclose(b, e[:n, n:], rtol=0.0, atol=1e-13)
+        assert np.allclose(a, np.eye(n) + ac * dt, atol=dt * dt)  # the thesis's, to first order
+        assert np.allclose(b, bc * dt, atol=dt * dt)
+    # a thrust held over 0.2 s moves the depth by ½ γT Ts² already within the period
     a, b = discretise(*continuous_model(MODEL, "depth"), 0.2)
-    assert np.allclose(a, [[1, 0.2, 0], [0, 1 + MODEL.alpha * 0.2, 0.2], [0, 0, 1]])
-    assert np.allclose(b, [[0], [MODEL.gamma * 0.2], [0]])
-    a, b = discretise(*continuous_model(MODEL, "altitude"), 0.2)
-    assert np.allclose(a, [[1, 0.2, 0], [0, 1 + MODEL.alpha * 0.2, -0.2], [0, 0, 1]])
-    assert np.allclose(b, [[0], [-MODEL.gamma * 0.2], [0]])
+    assert math.isclose(b[0, 0], MODEL.gamma * 0.2**2 / 2, rel_tol=0.02)
 
 
 @pytest.mark.parametrize("fusion", [True, False])

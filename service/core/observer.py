@@ -52,11 +52,36 @@ def continuous_model(model: HeaveModel, layout: Layout) -> tuple[Matrix, Matrix]
     return ac, bc
 
 
+def _expm(m: Matrix) -> Matrix:
+    """Matrix exponential by scaling and squaring of a Taylor series (numpy only; exact to
+    rounding for the small, nearly nilpotent heave matrices)."""
+    norm = float(np.abs(m).sum(axis=1).max())
+    squarings = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
+    a = m / (2.0 ** squarings)
+    term = np.eye(m.shape[0])
+    out = term.copy()
+    for k in range(1, 18):
+        term = term @ a / k
+        out = out + term
+    for _ in range(squarings):
+        out = out @ out
+    return out
+
+
 def discretise(ac: Matrix, bc: Matrix, dt: float) -> tuple[Matrix, Matrix]:
-    """Forward-Euler discretisation, the form of thesis eq. 6: A = I + Ac Ts, B = Bc Ts."""
-    a = ac * dt
-    a.flat[:: a.shape[0] + 1] += 1.0
-    return a, bc * dt
+    """Zero-order-hold discretisation over dt: A = e^(Ac Ts), B = ∫₀^Ts e^(Ac s) ds Bc (Van
+    Loan). Thesis eq. 6 is its first-order form, A = I + Ac Ts, B = Bc Ts; the exact one keeps
+    the ½ a Ts² a thrust gives over a period, which the first-order form drops — 7 mm per
+    0.1 s at 1.5 m/s², a bias the filter then pushed into δ̂ during every step."""
+    n, m = ac.shape[0], bc.shape[1]
+    aug = np.zeros((n + m, n + m))
+    aug[:n, :n], aug[:n, n:] = ac * dt, bc * dt
+    e = _expm(aug)
+    return np.ascontiguousarray(e[:n, :n]), np.ascontiguousarray(e[:n, n:])
+
+
+DT_QUANTUM_S = 1e-6  # periods equal to this are one discretisation (fixed-rate ticks)
+DT_CACHE = 64  # discretisations kept per filter (ticks, samples between ticks)
 
 
 def process_noise(settings: ObserverSettings, layout: Layout, dt: float) -> Matrix:
@@ -151,12 +176,16 @@ class HeaveObserver:
     def __init__(self, model: HeaveModel, settings: ObserverSettings, layout: Layout,
                  drag_input: bool | None = None) -> None:
         self.model = model
-        self.settings = settings
+        self._settings = settings
         self.layout: Layout = layout
         self.drag_input = settings.drag_input if drag_input is None else drag_input
         n = 5 if layout == "fused" else 3
         self.kf = GaussianState(n)
         self._ac, self._bc = continuous_model(model, layout)
+        # the drag input is an acceleration on the velocity row: its own ZOH column
+        self._acc = np.zeros((n, 1))
+        self._acc[1, 0] = 1.0
+        self._periods: dict[int, tuple[Matrix, Matrix, Matrix, Matrix]] = {}
         self._p_max = np.array([1e4, 4.0, 4.0, 1e6, 1.0][:n])
         self.t: float | None = None  # filter time
         self.initialised = False
@@ -169,19 +198,46 @@ class HeaveObserver:
         self.secondary = GateStats()  # altimeter of the fused layout
         self.last_nis = 0.0
 
+    @property
+    def settings(self) -> ObserverSettings:
+        """The observer's settings; new ones drop the discretisations made with the old Q."""
+        return self._settings
+
+    @settings.setter
+    def settings(self, settings: ObserverSettings) -> None:
+        if settings != self._settings:
+            self._periods.clear()
+        self._settings = settings
+
     # -- time update -------------------------------------------------------------------
     def predict(self, dt: float, thrust: float) -> None:
         """Advance the filter by dt seconds under thrust T (predict-only when no sample)."""
         if dt <= 0.0 or not self.initialised:
             return
-        f, b = discretise(self._ac, self._bc, dt)
+        f, b, b_acc, q = self._period(dt)
         v = float(self.kf.x[1, 0])
-        self.kf.predict(f, b, thrust, process_noise(self.settings, self.layout, dt))
-        if self.drag_input:  # x_{k+1} += L(x_k), L = β v|v| Ts on the velocity row (SPEC §5)
-            self.kf.x[1, 0] += self.model.beta * v * abs(v) * dt
+        self.kf.predict(f, b, thrust, q)
+        if self.drag_input:  # x_{k+1} += L(x_k): the drag β v|v| held over the period (SPEC §5)
+            self.kf.x += b_acc * (self.model.beta * v * abs(v))
         self._bound_covariance()
         self.primary.since_accept_s += dt
         self.secondary.since_accept_s += dt
+
+    def _period(self, dt: float) -> tuple[Matrix, Matrix, Matrix, Matrix]:
+        """(F, B, B of an acceleration, Q) for a period dt, computed once per period: the
+        tick's fixed period and the sample offsets recur, so the tick only looks them up."""
+        key = round(dt / DT_QUANTUM_S)
+        found = self._periods.get(key)
+        if found is not None:
+            return found
+        if len(self._periods) >= DT_CACHE:
+            self._periods.clear()
+        dtq = key * DT_QUANTUM_S
+        f, b = discretise(self._ac, self._bc, dtq)
+        _f, b_acc = discretise(self._ac, self._acc, dtq)
+        found = (f, b, b_acc, process_noise(self.settings, self.layout, dtq))
+        self._periods[key] = found
+        return found
 
     def advance_to(self, t: float, thrust: float) -> None:
         """Predict up to time t (no-op for t in the past)."""

@@ -9,6 +9,12 @@ smoother of time constant τ. Its kernel is non-negative with unit gain, so it k
 bound of the profile: `|ṙ| ≤ v_max`, `|r̈| ≤ a_max`, no overshoot, at every step, for any
 sequence of targets and sample periods — and r̈ becomes continuous (jerk ≤ 2·a_max/τ).
 
+Each step first flies the period just ended at the acceleration decided at its start, then
+decides the acceleration of the coming period: r̈ is what the thrusters will hold from now
+(zero-order hold), and a new target starts the profile at this tick, not a period before it.
+Read the other way round the feed-forward lagged its reference by a tick — 0.15 m/s of speed
+error at the start of every step at 1.5 m/s², worth 2–5 % of overshoot on a 1 m step.
+
 The limits (`Limits`) may be the vehicle's own (`[reference]` speed_fraction, accel_fraction,
 config/capability.py): then they differ up and down, and speeding up the acceleration is the
 fraction of what full thrust gives less the drag at the profile's speed, so the feed-forward
@@ -116,6 +122,7 @@ class ReferenceGenerator:
     p_dot: float = 0.0
     p_ddot: float = 0.0
     limits: Limits | None = None  # None: max_speed_mps and max_accel_mps2 of the settings
+    _aim: float = 0.0  # the target p̈ was decided for (where the profile lands)
 
     def _limits(self) -> Limits:
         if self.limits is not None:
@@ -130,6 +137,7 @@ class ReferenceGenerator:
         v = max(-lim.speed_neg, min(lim.speed_pos, r_dot))
         self.r, self.r_dot, self.r_ddot = r, v, 0.0
         self.p, self.p_dot, self.p_ddot = r, v, 0.0
+        self._aim = r
 
     def step(self, dt: float, target: float) -> None:
         """Advance by dt toward `target`. A target's claimed speed (SET_POSITION_TARGET vz) is
@@ -137,7 +145,12 @@ class ReferenceGenerator:
         the target, so a lead could only carry it past (issue #12)."""
         if dt <= 0.0 or not math.isfinite(target):
             return
-        self._plan(dt, target)
+        self._fly(dt)
+        self._aim = target
+        if abs(target - self.p) < _SNAP and abs(self.p_dot) < _SNAP:
+            self.p, self.p_dot, self.p_ddot = target, 0.0, 0.0  # on the target, at rest
+        else:
+            self.p_ddot = self._accel(dt, target)
         tau = self.settings.smoothing_s
         c = 1.0 if tau <= 0.0 else 1.0 - math.exp(-dt / tau)
         self.r += c * (self.p - self.r)
@@ -146,14 +159,11 @@ class ReferenceGenerator:
         if self.p == target and abs(self.r - target) < _SETTLED and abs(self.r_dot) < _SETTLED:
             self.r, self.r_dot, self.r_ddot = target, 0.0, 0.0
 
-    def _plan(self, dt: float, target: float) -> None:
-        """One step of the time-optimal profile (p, ṗ, p̈) toward the target."""
+    def _accel(self, dt: float, target: float) -> float:
+        """The profile's acceleration over the next dt from (p, ṗ) toward the target."""
         lim = self._limits()
         error = target - self.p
         distance = abs(error)
-        if distance < _SNAP and abs(self.p_dot) < _SNAP:
-            self.p, self.p_dot, self.p_ddot = target, 0.0, 0.0
-            return
         toward = math.copysign(1.0, error)
         approach = braking_speed(distance, toward * self.p_dot, lim.brake(toward), dt)
         v_des = toward * min(approach, lim.speed(toward))
@@ -166,10 +176,19 @@ class ReferenceGenerator:
             a_max = lim.brake(self.p_dot)
             if abs(want) * dt > abs(self.p_dot):
                 a_max = min(a_max, lim.speeding(want, lim.speeding(want, 0.0) * dt))
-        accel = max(-a_max, min(a_max, want))
-        v_next = max(-lim.speed_neg, min(lim.speed_pos, self.p_dot + accel * dt))
-        r_next = self.p + (self.p_dot + v_next) * dt / 2.0  # exact for constant r̈ per step
-        self.p_dot, self.p_ddot = v_next, accel
-        if (target - r_next) * error < 0.0:
-            r_next = target  # rounding only: riding the braking curve lands on the target
-        self.p = r_next
+        return max(-a_max, min(a_max, want))
+
+    def _fly(self, dt: float) -> None:
+        """The period just ended, flown at the acceleration decided at its start (what the
+        thrusters held): a new target starts the profile now, not a period ago."""
+        if self.p_ddot == 0.0 and self.p_dot == 0.0:
+            return
+        lim = self._limits()
+        aim = self._aim
+        v_next = max(-lim.speed_neg, min(lim.speed_pos, self.p_dot + self.p_ddot * dt))
+        r_next = self.p + (self.p_dot + v_next) * dt / 2.0  # exact for constant p̈ per period
+        if (aim - r_next) * (aim - self.p) < 0.0:
+            r_next = aim  # rounding only: riding the braking curve lands on the target
+        self.p, self.p_dot = r_next, v_next
+        if abs(aim - self.p) < _SNAP and abs(self.p_dot) < _SNAP:
+            self.p, self.p_dot = aim, 0.0
