@@ -462,6 +462,17 @@ def _names(d: dict[str, object], name: str, most: int) -> tuple[str, ...]:
     return tuple(clean_text(x, NAME_MAX) for x in v)
 
 
+def formation_dict(m: FormationMessage) -> dict[str, object]:
+    """A JSON-ready view with readable keys (console snapshots and recordings)."""
+    return {"seq": m.seq, "run": m.run, "wall": m.wall,
+            "frame": "altitude" if m.frame_altitude else "depth",
+            "plan": dict(zip(PLAN_FIELDS, (_sig(x) for x in m.plan), strict=True)),
+            "z": _sig(m.z), "floor": None if m.floor is None else _sig(m.floor),
+            "engaged": m.engaged, "failsafe": m.failsafe, "holding": m.holding,
+            "leader": m.leader, "chain": list(m.chain),
+            "error": None if m.error is None else _sig(m.error)}
+
+
 def decode_formation(payload: bytes) -> FormationMessage:
     """A formation message from its JSON; refuses unknown versions, missing fields, wrong
     shapes and types, non-finite or out-of-range numbers and oversized payloads."""

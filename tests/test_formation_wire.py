@@ -4,6 +4,7 @@ translation into the core's LeaderState (service/runtime/formation.py)."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 
@@ -49,3 +50,18 @@ def test_leader_state_measures_the_delay_on_the_wall_clocks() -> None:
     assert lead.delay_s == pytest.approx(0.25)
     assert lead.received == 500.0 and lead.frame == "depth"
     assert lead.plan.target == 3.0 and lead.floor == 12.0 and lead.chain == ("a", "x")
+
+
+def test_the_console_shows_the_leader_and_the_offset_error() -> None:
+    from service.console.model import FleetView
+    from service.console.render import formation_line, plain
+
+    view = FleetView()
+    view.on_formation("a2", MSG, now=10.0)
+    view.on_formation("a2", replace(MSG, seq=MSG.seq - 1, error=9.0), now=10.5)  # older: kept out
+    form = view.snapshot(11.0)["vehicles"]["a2"]["formation"]  # type: ignore[index]
+    assert form["leader"] == "a" and form["error"] == 0.03 and form["age_s"] == 1.0
+    text = plain([formation_line(form, 100)])
+    assert "leader a (a>x)" in text and "offset error +0.030 m" in text
+    held = plain([formation_line(form | {"holding": True}, 100)])
+    assert "HOLDING: leader lost" in held

@@ -23,9 +23,11 @@ from dataclasses import dataclass, field
 from config.types import Mode, Reason
 from protocol.telemetry_schema import (
     EventMessage,
+    FormationMessage,
     IdentificationMessage,
     TelemetrySample,
     event_dict,
+    formation_dict,
     identification_dict,
     key,
     record_dict,
@@ -169,6 +171,8 @@ class VehicleState:
     identification: IdentificationMessage | None = None
     identification_rx: float | None = None
     identification_count: int = 0
+    formation: FormationMessage | None = None  # its newest formation state
+    formation_rx: float | None = None
 
 
 class FleetView:
@@ -349,6 +353,17 @@ class FleetView:
             v.identification, v.identification_rx = m, now
             v.identification_count += 1
 
+    def on_formation(self, name: str, m: FormationMessage, now: float) -> None:
+        """Its formation state arrived (latest value: an older one of the run is ignored)."""
+        with self._lock:
+            v = self._get(name, "formation", now)
+            if v is None:
+                return
+            old = v.formation
+            if old is not None and old.run == m.run and m.seq <= old.seq:
+                return
+            v.formation, v.formation_rx = m, now
+
     def on_status(self, name: str, status: dict[str, object],
                   now: float | None = None) -> None:
         """A reply of the vehicle's status queryable."""
@@ -412,6 +427,8 @@ class FleetView:
             "refused": refused,
             "status": v.status,
             "identification": self._identification_snapshot(v, now),
+            "formation": None if v.formation is None or v.formation_rx is None else (
+                formation_dict(v.formation) | {"age_s": round(now - v.formation_rx, 3)}),
         }
         if last is not None:
             out["mode"] = mode_name(last.mode)

@@ -84,6 +84,20 @@ def identification_line(ident: dict[str, object], width: int) -> Line:
     return _clip(line, width)
 
 
+def formation_line(form: dict[str, object], width: int) -> Line:
+    """In formation: the leader (and the chain above it), the offset error, or the hold."""
+    chain = form.get("chain")
+    above = ">".join(clean(c, 20) for c in chain) if isinstance(chain, list) else ""
+    line: Line = [("text", f"  formation: leader {clean(form.get('leader'), 20)}"),
+                  ("dim", f" ({above})" if isinstance(chain, list) and len(chain) > 1 else "")]
+    if form.get("holding"):
+        line.append(("warn", "  HOLDING: leader lost"))
+    else:
+        line.append(("text", f"  offset error {_fmt(form.get('error'), ' m', 3, signed=True)}"))
+    line.append(("dim", f"  {_fmt(form.get('age_s'), ' s', 1)} ago"))
+    return _clip(line, width)
+
+
 def braille_plot(points: Sequence[tuple[float, float | None, float | None]], width: int,
                  height: int, window_s: float,
                  invert: bool) -> tuple[list[str], list[list[bool]], float, float]:
@@ -210,6 +224,9 @@ def vehicle_lines(name: str, v: dict[str, object],
     ident = v.get("identification")
     if isinstance(ident, dict):
         lines.append(identification_line(ident, width))
+    form = v.get("formation")
+    if isinstance(form, dict) and form.get("leader"):
+        lines.append(formation_line(form, width))
     runs = v.get("event_runs")
     if isinstance(runs, int) and runs > 1:
         lines.append([("warn", f"  events from {runs} publisher runs (restarts, or another "

@@ -32,9 +32,11 @@ from protocol.telemetry_schema import (
     EventMessage,
     SchemaError,
     decode_event,
+    decode_formation,
     decode_identification,
     decode_record,
     event_dict,
+    formation_dict,
     identification_dict,
     key,
     loads_strict,
@@ -119,6 +121,7 @@ class ConsoleSubscriber:
             s.declare_subscriber(key(self._vehicle, "telemetry"), self._on_telemetry),
             s.declare_subscriber(key(self._vehicle, "identification"),
                                  self._on_identification),
+            s.declare_subscriber(key(self._vehicle, "formation"), self._on_formation),
             zext.declare_advanced_subscriber(
                 s, key(self._vehicle, "events"), self._on_event,
                 history=zext.HistoryConfig(detect_late_publishers=True),
@@ -219,6 +222,14 @@ class ConsoleSubscriber:
     def _identification(self, sample: zenoh.Sample) -> None:
         self._take(sample, decode_identification, self.view.on_identification,
                    "identification", identification_dict)
+
+    def _on_formation(self, sample: zenoh.Sample) -> None:
+        """A formation state (its leader, its offset error): into the view and the recording."""
+        self._guarded(sample, self._formation)
+
+    def _formation(self, sample: zenoh.Sample) -> None:
+        self._take(sample, decode_formation, self.view.on_formation, "formation",
+                   formation_dict)
 
     def _take(self, sample: zenoh.Sample, decode: Callable[[bytes], T],
               show: Callable[[str, T, float], object], kind: str,
