@@ -1,5 +1,6 @@
 """LQR design (`fathom gains`): thesis poles, margins, designed gains, writing a config."""
 
+import itertools
 import subprocess
 import sys
 from pathlib import Path
@@ -63,3 +64,36 @@ def test_cli_prints_and_writes_designed_gains(tmp_path: Path) -> None:
     d = design(Settings(), "precise")
     assert written.controllers.precise.kp == d.designed["kp"]
     assert written.safety.max_depth_m == 5.0
+
+
+def test_predicted_hold_noise_agrees_with_the_closed_loop() -> None:
+    """hold_noise's linear prediction against the real core and world: 5 Hz depth with 2 cm
+    noise, a 400 s hold (the depth error is slow: shorter holds scatter its σ by 20 %) —
+    depth σ within 25 %, command σ within 40 % (the thruster curve is linearised at the
+    hold)."""
+    from service.offline import closed_loop
+    from service.offline.hold_noise import hold_noise
+    from sim.scenarios import Scenario
+    from sim.world import DepthSensor
+
+    settings = with_overrides(Settings(), {"mavlink.sensor_rate_hz": 5.0,
+                                           "observer.depth_noise_m": 0.02})
+    sc = Scenario("hold", duration_s=420.0, z0=2.0, points=((0.0, 2.0),),
+                  depth_sensor=DepthSensor(rate_hz=5.0, noise_m=0.02))
+    for controller in ("precise", "simple"):
+        run = closed_loop.run(sc, controller, settings)
+        held = run["t"] >= 20.0
+        depth_std = float(np.std(run["value"][held]))
+        command_std = float(np.std(run["rpm_pct"][held]))
+        p = hold_noise(settings, controller)
+        assert abs(p.depth_std_m - depth_std) <= 0.25 * depth_std
+        assert abs(p.command_std_pct - command_std) <= 0.4 * command_std
+
+
+def test_the_quiet_hold_trade_is_printed() -> None:
+    """Less process noise in the observer: quieter thrusters, a larger error under a force."""
+    d = design(Settings(), "precise")
+    assert d.hold is not None and len(d.quieter) == 2
+    quiet = [d.hold, *(h for _f, h in d.quieter)]
+    assert all(a.command_std_n > b.command_std_n for a, b in itertools.pairwise(quiet))
+    assert quiet[-1].force_peak_m > quiet[0].force_peak_m

@@ -130,8 +130,9 @@ def depth_frozen(settings: Settings, state: CoreState, now: float, dt: float) ->
     heave model moved the vehicle `frozen_travel_m`: a stuck sensor must not blind the
     controller for ten seconds of full thrust. The model (SPEC §2 with the observer's δ̂)
     starts at the estimated speed and is driven by the applied thrust; a vehicle pinned
-    at the surface by its buoyancy is left to the `depth_frozen_s` rule — but only while the
-    model moves it up: driven down, a reading stuck at the surface is no excuse."""
+    at the surface by its buoyancy (readings within `frozen_travel_m` above to
+    AT_SURFACE_M below the surface) is left to the `depth_frozen_s` rule; a reading stuck
+    further above the surface is an offset sensor, not a floating vehicle."""
     w = state.monitors.depth
     thrust = state.applied_thrust
     t_full = settings.vehicle.thrusters.t_max
@@ -143,8 +144,9 @@ def depth_frozen(settings: Settings, state: CoreState, now: float, dt: float) ->
         v += (m.alpha * v + m.beta * v * abs(v) + m.gamma * thrust + w.delta0) * dt
         w.model_travel += (w.model_w + v) * dt / 2.0
         w.model_w = v
-    pinned = (w.last_value is not None and w.last_value <= AT_SURFACE_M
-              and w.model_travel < 0.0)  # rising into the surface it cannot pass
+    # floating at the surface: readings near 0 m; one far above it is an offset, no surface
+    pinned = (w.last_value is not None
+              and -settings.safety.frozen_travel_m <= w.last_value <= AT_SURFACE_M)
     return (state.engaged and w.changed_t is not None and (
         (abs(w.model_travel) > settings.safety.frozen_travel_m and not pinned)
         or (w.thrust_acted and now - w.changed_t > settings.safety.depth_frozen_s)))

@@ -214,16 +214,19 @@ class HeaveObserver:
         """Advance the filter by dt seconds under thrust T (predict-only when no sample)."""
         if dt <= 0.0 or not self.initialised:
             return
-        f, b, b_acc, q = self._period(dt)
-        v = float(self.kf.x[1, 0])
+        f, b, b_acc, q = self.period(dt)
+        v_start = float(self.kf.x[1, 0])
         self.kf.predict(f, b, thrust, q)
         if self.drag_input:  # x_{k+1} += L(x_k): the drag β v|v| held over the period (SPEC §5)
+            # at the period's mean speed: the first-order speed after it is known from F, B
+            v_end = float(self.kf.x[1, 0])
+            v = 0.5 * (v_start + v_end + self.model.beta * v_start * abs(v_start) * dt)
             self.kf.x += b_acc * (self.model.beta * v * abs(v))
         self._bound_covariance()
         self.primary.since_accept_s += dt
         self.secondary.since_accept_s += dt
 
-    def _period(self, dt: float) -> tuple[Matrix, Matrix, Matrix, Matrix]:
+    def period(self, dt: float) -> tuple[Matrix, Matrix, Matrix, Matrix]:
         """(F, B, B of an acceleration, Q) for a period dt, computed once per period: the
         tick's fixed period and the sample offsets recur, so the tick only looks them up."""
         key = round(dt / DT_QUANTUM_S)

@@ -21,9 +21,11 @@ import control
 import numpy as np
 import numpy.typing as npt
 
-from config.load import load
+from config.capability import capability, rest_to_rest_s
+from config.load import load, with_overrides
 from config.settings import CONTROLLERS, LqrWeights, PreciseGains, Settings
 from config.vehicle import HeaveModel
+from service.offline.hold_noise import HoldNoise, hold_noise
 from service.offline.toml_edit import update_file
 from service.paths import first_problem
 
@@ -49,6 +51,8 @@ class Design:
     designed_poles: list[complex]
     configured_poles: list[complex]
     configured_margins: Margins | None  # simple controller only
+    hold: HoldNoise | None = None  # predicted noise of a depth hold (service/offline/hold_noise.py)
+    quieter: tuple[tuple[float, HoldNoise], ...] = ()  # the same with the observer's Q scaled
 
 
 def plant_matrices(controller: str, model: HeaveModel) -> tuple[Matrix, Matrix]:
@@ -108,13 +112,32 @@ def design(settings: Settings, controller: str) -> Design:
         designed_poles=sorted((complex(p) for p in poles), key=lambda p: (p.real, p.imag)),
         configured_poles=sorted((complex(p) for p in cfg_poles),
                                 key=lambda p: (p.real, p.imag)),
-        configured_margins=loop_margins(a, b, k_cfg) if controller == "simple" else None)
+        configured_margins=loop_margins(a, b, k_cfg) if controller == "simple" else None,
+        hold=hold_noise(settings, controller),
+        quieter=tuple((f, hold_noise(_scaled_q(settings, f), controller))
+                      for f in QUIETER if settings.observer.process_accel * f >= 1e-6))
+
+
+QUIETER = (0.1, 0.01)  # the trade `fathom gains` shows: the observer's Q × these
+
+
+def _scaled_q(settings: Settings, factor: float) -> Settings:
+    """`settings` with the observer's process noise (process_accel, process_delta) scaled."""
+    o = settings.observer
+    return with_overrides(settings, {"observer.process_accel": o.process_accel * factor,
+                                     "observer.process_delta": max(o.process_delta * factor,
+                                                                   1e-9)})
 
 
 def _pole(p: complex) -> str:
     if abs(p.imag) < 1e-9:
         return f"{p.real:.4f}"
     return f"{p.real:.4f} {'+' if p.imag > 0 else '-'} {abs(p.imag):.4f}j"
+
+
+def _noise_line(h: HoldNoise) -> str:
+    return (f"command σ {h.command_std_n:.2f} N ({h.command_std_pct:.1f} % rpm), depth σ "
+            f"{100 * h.depth_std_m:.2f} cm, a 5 N step force peaks {100 * h.force_peak_m:.0f} cm")
 
 
 def render(d: Design) -> str:
@@ -130,7 +153,51 @@ def render(d: Design) -> str:
         gms = ", ".join(f"{g:.3f} ({20 * math.log10(g):+.1f} dB)" for g in m.gain_margins)
         lines.append(f"margins, configured: gain {gms or 'infinite'}; "
                      f"phase {m.phase_margin_deg:.1f}° at {m.crossover_rad_s:.3f} rad/s")
+    if d.hold is not None:
+        h = d.hold
+        lines.append(f"hold, {100 * h.depth_noise_m:g} cm depth noise at {h.sample_hz:g} Hz: "
+                     + _noise_line(h))
+        lines += [f"  process_accel, process_delta × {f:g}: " + _noise_line(qh)
+                  for f, qh in d.quieter]
     return "\n".join(lines)
+
+
+REST_TO_REST_M = (1.0, 2.0, 4.0)  # the bang-bang distances `fathom gains` shows
+
+
+def capability_report(settings: Settings) -> dict[str, float]:
+    """The configured vehicle's heave capability (config/capability.py) and the reference's
+    limits at rest as configured: what the `[reference]` fractions are fractions of."""
+    m, th, ref = settings.vehicle.model, settings.vehicle.thrusters, settings.reference
+    cap = capability(m, th)
+    out = {"speed_down_mps": cap.speed_down, "speed_up_mps": cap.speed_up,
+           "accel_down_mps2": cap.accel_down, "accel_up_mps2": cap.accel_up}
+    for d in REST_TO_REST_M:
+        out[f"rest_to_rest_{d:g}m_down_s"] = rest_to_rest_s(m, th, d)
+        out[f"rest_to_rest_{d:g}m_up_s"] = rest_to_rest_s(m, th, d, down=False)
+    fv, fa = ref.speed_fraction, ref.accel_fraction
+    out["reference_speed_down_mps"] = fv * cap.speed_down if fv > 0 else ref.max_speed_mps
+    out["reference_speed_up_mps"] = fv * cap.speed_up if fv > 0 else ref.max_speed_mps
+    out["reference_accel_down_mps2"] = fa * cap.accel_down if fa > 0 else ref.max_accel_mps2
+    out["reference_accel_up_mps2"] = fa * cap.accel_up if fa > 0 else ref.max_accel_mps2
+    return out
+
+
+def render_capability(c: dict[str, float]) -> str:
+    """The capability as `fathom gains` prints it."""
+    def times(way: str) -> str:
+        return ", ".join(f"{d:g} m {c[f'rest_to_rest_{d:g}m_{way}_s']:.2f} s"
+                         for d in REST_TO_REST_M)
+    return "\n".join([
+        "vehicle capability (configured model and thrusters)",
+        f"terminal speed     down {c['speed_down_mps']:.3f} m/s, up {c['speed_up_mps']:.3f} m/s",
+        f"accel at rest      down {c['accel_down_mps2']:.2f} m/s², "
+        f"up {c['accel_up_mps2']:.2f} m/s²",
+        f"bang-bang down     {times('down')}",
+        f"bang-bang up       {times('up')}",
+        f"reference limits   speed down {c['reference_speed_down_mps']:.3f} / up "
+        f"{c['reference_speed_up_mps']:.3f} m/s, accel at rest down "
+        f"{c['reference_accel_down_mps2']:.3f} / up {c['reference_accel_up_mps2']:.3f} m/s²"])
 
 
 def _jsonable(d: Design) -> dict[str, object]:
@@ -149,7 +216,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     names = CONTROLLERS if args.controller == "all" else (args.controller,)
     designs = [design(settings, n) for n in names]
-    sys.stdout.write("\n\n".join(render(d) for d in designs) + "\n")
+    sys.stdout.write("\n\n".join([render_capability(capability_report(settings)),
+                                   *(render(d) for d in designs)]) + "\n")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump([_jsonable(d) for d in designs], fh, indent=2)
