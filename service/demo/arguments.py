@@ -22,3 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-telemetry", action="store_true",
                         help="no Zenoh telemetry, so no console view (MAVLink live line only)")
     parser.add_argument("--quiet", action="store_true", help="no live line")
+    parser.add_argument("--fleet", type=int, nargs="?", const=3, metavar="N",
+                        help="fly N vehicles (default 3) in formation through a Zenoh router "
+                        "instead: auv1 leads, each next one follows one metre deeper "
+                        "(docs/formation.md)")

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from config.load import load
 from config.schema import ConfigError
+from service.demo.fleet import run_fleet
 from service.demo.flight import fly
 from service.demo.summary import add_truth, rows_of, summarize
 from service.offline.plots import plot_flight
@@ -32,6 +33,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
+    if args.fleet is not None:
+        return run_fleet(args, out)
     for old in (out / "recordings").glob("*"):
         old.unlink()
     (out / "state" / "surface.json").unlink(missing_ok=True)

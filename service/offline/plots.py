@@ -256,3 +256,29 @@ def plot_flight(rows: Sequence[Mapping[str, float]], marks: Sequence[tuple[float
         ax1.annotate(f" {label}", (t0, 0.93), xycoords=("data", "axes fraction"), fontsize=8)
     fig.suptitle(title)
     return _save(fig, path, dpi=110)
+
+
+def plot_fleet(t: Sequence[float], depths: Mapping[str, Sequence[float]],
+               errors: Mapping[str, Sequence[float]], marks: Sequence[tuple[float, str]],
+               path: str | Path, title: str) -> Path:
+    """A fleet in formation (`fathom demo --fleet`): every vehicle's true depth, and each
+    follower's offset error from its leader, on one time axis; `marks` are (time, label)."""
+    fig, (ax1, ax2) = _pyplot().subplots(2, 1, sharex=True, figsize=(11, 7),
+                                         gridspec_kw={"height_ratios": [3, 2]})
+    for name, z in depths.items():
+        ax1.plot(t, z, label=f"{name} true depth")
+    ax1.invert_yaxis()
+    ax1.set_ylabel("depth (m, down)")
+    ax1.legend(loc="center left", fontsize=8)
+    for name, e in errors.items():
+        ax2.plot(t, [100.0 * x for x in e], label=name)
+    ax2.axhline(0.0, color="0.6", lw=0.8)
+    ax2.set_ylabel("offset error (cm)")
+    ax2.set_xlabel("time since engage (s)")
+    ax2.legend(loc="upper right", fontsize=8)
+    for t0, label in marks:
+        for ax in (ax1, ax2):
+            ax.axvline(t0, color="0.85", lw=0.8, zorder=0)
+        ax1.annotate(f" {label}", (t0, 0.93), xycoords=("data", "axes fraction"), fontsize=8)
+    fig.suptitle(title)
+    return _save(fig, path, dpi=110)
