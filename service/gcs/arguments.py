@@ -8,7 +8,7 @@ import argparse
 from protocol.mavlink.defaults import MANOEUVRE_DEFAULTS
 
 DEFAULT_URL = "udpin:127.0.0.1:14550"  # where the service's default gcs_url (udpout) sends
-MODE_NUMBERS = {"off": 0, "simple": 1, "precise": 2, "altitude": 3}
+MODE_NUMBERS = {"off": 0, "simple": 1, "precise": 2, "altitude": 3, "formation": 4}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
