@@ -146,9 +146,12 @@ def test_back_calculation_bleeds_only_the_integrals_own_push() -> None:
 @pytest.mark.parametrize(("start", "target"), [(1.0, 2.0), (2.0, 1.0), (1.0, 5.0), (5.0, 1.0)])
 def test_after_a_saturated_step_the_vehicle_settles_when_the_reference_arrives(
         start: float, target: float) -> None:
-    """No smoother and limits near capability (0.74 m/s, 1.55 m/s²: the feed-forward
-    saturates the thrusters): judged from the world's truth, the vehicle reaches the 5 %
-    band within a second of the reference's arrival — it does not stop short and creep."""
+    """No smoother and the acceleration at 90 % of the capability at rest (1.55 m/s²: as
+    the speed grows the feed-forward saturates the thrusters): judged from the world's truth,
+    the vehicle reaches the 5 % band within a second of the reference's arrival — it does
+    not stop short and creep. The cruise (0.6 m/s) is one the vehicle can hold, so what is
+    left after the arrival is the integral's doing: an infeasible cruise leaves a lag that
+    the thesis's slow feedback closes at its own pace (poles −0.19 ± 0.17j), windup or not."""
     from dataclasses import replace
 
     import numpy as np
@@ -158,7 +161,7 @@ def test_after_a_saturated_step_the_vehicle_settles_when_the_reference_arrives(
     from sim.scenarios import Scenario
 
     base = Settings()
-    settings = replace(base, reference=replace(base.reference, max_speed_mps=0.74,
+    settings = replace(base, reference=replace(base.reference, max_speed_mps=0.6,
                                                max_accel_mps2=1.55, smoothing_s=0.0))
     run = closed_loop.run(Scenario("windup", duration_s=30.0, z0=start,
                                    points=((0.0, start), (5.0, target))), "precise", settings)

@@ -148,9 +148,13 @@ class _PreciseBase(Controller):
 
     sign: float  # s: −1 depth, +1 altitude
 
-    def __init__(self, model: HeaveModel, gains: PreciseGains, transfer_s: float = 2.0) -> None:
+    def __init__(self, model: HeaveModel, gains: PreciseGains, transfer_s: float = 2.0,
+                 period_s: float = 0.0,
+                 thrust_range: tuple[float, float] = (-math.inf, math.inf)) -> None:
         super().__init__(model, transfer_s)
         self.gains = gains
+        self.period_s = period_s  # the tick period the thrust is held for (zero-order hold)
+        self.thrust_range = thrust_range  # what the thrusters give: the speed it will reach
 
     def _leak(self) -> float:
         """With δ̂ cancelling constant forces the integral only trims; let it decay so the
@@ -161,8 +165,19 @@ class _PreciseBase(Controller):
     def _acceleration(self, fb: Feedback, integral: float) -> float:
         g, m = self.gains, self.model
         d = fb.delta_hat if g.use_delta_estimate else 0.0
-        return (fb.r_ddot + g.kp * (fb.r - fb.y) + g.kd * (fb.r_dot - fb.y_dot) + integral
-                - m.alpha * fb.y_dot - m.beta * fb.y_dot * abs(fb.y_dot) + self.sign * d)
+        v = fb.r_ddot + g.kp * (fb.r - fb.y) + g.kd * (fb.r_dot - fb.y_dot) + integral
+        if self.period_s <= 0.0:
+            w = fb.y_dot
+        else:  # the drag cancelled is that of the middle of the period the thrust is held
+            # for, where the vehicle will be — not of its start: under-compensating while
+            # speeding up, over while braking (1 % of overshoot on a 1 m step). It reaches
+            # ÿ = v, or what the thrusters give when v asks for more.
+            y = fb.y_dot
+            a0 = v - m.alpha * y - m.beta * y * abs(y) + self.sign * d
+            lo, hi = self.thrust_range
+            t = min(max(-self.sign * a0 / m.gamma, lo), hi)
+            w = y + 0.5 * self.period_s * (v + (-self.sign * m.gamma * t - a0))
+        return v - m.alpha * w - m.beta * w * abs(w) + self.sign * d
 
     def law(self, fb: Feedback, integral: float) -> float:
         return -self.sign * self._acceleration(fb, integral) / self.model.gamma
@@ -198,14 +213,16 @@ class PreciseAltitudeController(_PreciseBase):
 
 
 def make_controller(name: str, model: HeaveModel, gains: SimpleGains | PreciseGains,
-                    transfer_s: float = 2.0) -> Controller:
-    """The controller called `name` (simple, precise, altitude) with its gains."""
+                    transfer_s: float = 2.0, period_s: float = 0.0,
+                    thrust_range: tuple[float, float] = (-math.inf, math.inf)) -> Controller:
+    """The controller called `name` (simple, precise, altitude) with its gains; `period_s`
+    is the tick period its thrust is held for, `thrust_range` what the thrusters give."""
     if name == "simple" and isinstance(gains, SimpleGains):
         return SimpleDepthController(model, gains, transfer_s)
     if name == "precise" and isinstance(gains, PreciseGains):
-        return PreciseDepthController(model, gains, transfer_s)
+        return PreciseDepthController(model, gains, transfer_s, period_s, thrust_range)
     if name == "altitude" and isinstance(gains, PreciseGains):
-        return PreciseAltitudeController(model, gains, transfer_s)
+        return PreciseAltitudeController(model, gains, transfer_s, period_s, thrust_range)
     raise ValueError(f"controller {name!r} with {type(gains).__name__}: no such controller")
 
 

@@ -166,8 +166,10 @@ def make_law(settings: Settings, mode: Mode) -> Controller | None:
     name = mode.controller
     if mode is Mode.FORMATION:
         name = formation_controller(settings.formation.regulated)
+    thr = settings.vehicle.thrusters
     return make_controller(name, settings.vehicle.model, settings.gains(name),
-                           settings.controllers.bumpless_s)
+                           settings.controllers.bumpless_s, 1.0 / settings.mavlink.tick_hz,
+                           (thr.t_min, thr.t_max))
 
 
 def _share_frozen(value: object, memo: dict[int, Any]) -> None:
