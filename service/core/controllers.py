@@ -252,8 +252,8 @@ class ManoeuvreController(Controller):
         """The envelope takes the thrusters or the target, or the excitation is over."""
         if env.thrust is not None:
             return "aborted: envelope breach", 4
-        if env.target is not None:  # e.g. bottom clearance: the envelope takes over
-            return "aborted: envelope holds clearance", 4
+        if env.target is not None or env.at_floor_stop:  # bottom clearance, or the floor
+            return "aborted: envelope holds clearance", 4  # guard holding a descent above it
         if self.excitation.done(t - self.t0):
             return "complete", 5
         return None

@@ -26,6 +26,13 @@ the vehicle or the operator's screen chatter:
   vehicle's downward acceleration at rest, then braking at exactly the deceleration that stops
   on it (a push, an overshooting law, or a reference still carrying a climb must not broach
   the vehicle: no broach unless commanded).
+- floor guard: descending toward the believed floor, the thrust is bounded above by what
+  stops the descent at the stop altitude — FLOOR_MARGIN_SHARE of altitude_hysteresis above
+  min_altitude, or the target's altitude if lower — FLOOR_LEAD_S of travel sooner (the loop's
+  lag): the surface guard's braking curve, mirrored, engaged once stopping needs
+  SURFACE_BRAKE_SHARE of the upward capability, and at the stop altitude no descent at all;
+  so an open-loop thrust (the identification manoeuvre), a push or an overshoot cannot carry
+  the vehicle below min altitude.
 - ground station lost (GCS_LOST supplied by the runtime): continue, hold where the vehicle is,
   or surface (depth target 0 m), per `gcs_lost_action`; hold and surface stay until the link
   is back and the operator acknowledges.
@@ -45,6 +52,10 @@ OVERSPEED_REARM = 0.8  # an overspeed notice re-arms below this share of the lim
 SURFACE_GUARD_M = 0.5  # an ascent toward a deeper target is stopped this deep (at most)
 SURFACE_BRAKE_SHARE = 0.5  # the guard brakes once stopping needs this share of the capability
 SURFACE_NEAR_M = 0.02  # closer to the stop depth than this, the braking is that of 2 cm
+FLOOR_LEAD_S = 0.5  # the floor guard brakes as if this much later: thrust lag, command delay,
+# depth latency and the observer's lag, carried at the descent speed (a 0.8 m/s descent: 0.4 m)
+FLOOR_MARGIN_SHARE = 0.5  # ... and stops this share of altitude_hysteresis above min_altitude
+# (the estimate's error: the shipped 0.5 m hysteresis stops a fast descent at 1.25 m for 1 m)
 
 
 @dataclass(frozen=True)
@@ -66,6 +77,7 @@ class Directive:
     thrust_lo: float = -math.inf  # bounds on the controller's thrust (N)
     thrust_hi: float = math.inf
     restart_reference: float | None = None  # a breach: the reference jumps here, at rest
+    at_floor_stop: bool = False  # the floor guard holds a descent at its stop altitude
     notices: tuple[Notice, ...] = ()
 
 
@@ -127,6 +139,7 @@ class Envelope:
     _gcs: _Gcs = field(default_factory=_Gcs)
     _overspeed: bool = False
     _surface_braking: bool = False  # the surface guard is on its braking curve
+    _floor_braking: bool = False  # the floor guard is on its braking curve
     _notices: list[Notice] = field(default_factory=list)
 
     # -- operator ------------------------------------------------------------------------
@@ -134,7 +147,7 @@ class Envelope:
         """Forget every latch (a fresh engage re-evaluates the envelope from scratch)."""
         lost = self._gcs.lost
         self._surf, self._clear, self._gcs = _Surfacing(), _Clearance(), _Gcs(lost=lost)
-        self._overspeed = self._surface_braking = False
+        self._overspeed = self._surface_braking = self._floor_braking = False
 
     def acknowledge(self, view: View) -> tuple[str | None, bool]:
         """The operator's acknowledgement: (refusal, resume_here). A refusal names the cause
@@ -187,6 +200,7 @@ class Envelope:
         if c_target is not None:
             target = c_target
         lo, hi = self._speed_bounds(est)
+        at_floor_stop = False
         if self._clear.breach:  # climb now: the reference's gentle limits are no escape
             climb = speed_thrust(self.model, est, -self.settings.max_vertical_speed_mps)
             hi = max(lo, min(hi, climb))
@@ -194,10 +208,13 @@ class Envelope:
             guard = self._surface_guard(view, est, target)
             if guard is not None:
                 lo = min(hi, max(lo, guard))
+            cap, at_floor_stop = self._floor_guard(view, est, target)  # stop above the floor
+            if cap is not None:
+                hi = max(lo, min(hi, cap))
         return self._directive(Directive(
             reasons=self.latched() | (Reason.OVERSPEED if self._overspeed else 0),
             target=target, thrust=thrust, thrust_lo=lo, thrust_hi=hi,
-            restart_reference=restart))
+            restart_reference=restart, at_floor_stop=at_floor_stop))
 
     def _directive(self, d: Directive) -> Directive:
         notices, self._notices = tuple(self._notices), []
@@ -289,6 +306,39 @@ class Envelope:
         self._surface_braking = True  # on the curve until the ascent has stopped
         return (need - self.model.alpha * w - self.model.beta * w * abs(w)
                 - est.delta) / self.model.gamma
+
+    def _floor_guard(self, view: View, est: Estimate,
+                     target: tuple[Frame, float] | None) -> tuple[float | None, bool]:
+        """The most downward thrust that stops a descent at the stop altitude over the
+        believed floor — FLOOR_MARGIN_SHARE of the hysteresis above min_altitude, or the
+        target's own altitude if that is lower (never below min_altitude) — FLOOR_LEAD_S of
+        travel early; None while no braking is needed (no trusted floor, not descending, or
+        stopping there needs less than SURFACE_BRAKE_SHARE of what full upward thrust gives
+        at rest), and whether the vehicle is at the stop altitude, where no descent is let
+        through at all (an open-loop push, the manoeuvre, cannot creep on down). The surface
+        guard's braking curve, mirrored."""
+        self._floor_braking &= est.w > 0.0
+        floor = floor_depth(est)
+        if floor is None or est.w <= 0.0:
+            return None, False
+        s, w = self.settings, est.w
+        stop_h = s.min_altitude_m + FLOOR_MARGIN_SHARE * s.altitude_hysteresis_m
+        frame, wanted = target if target is not None else (view.frame, view.target)
+        if wanted is not None:
+            wanted_h = wanted if frame == "altitude" else floor - wanted
+            stop_h = max(s.min_altitude_m, min(stop_h, wanted_h))
+        gap = floor - stop_h - est.z - w * FLOOR_LEAD_S
+        need = w * w / (2.0 * max(gap, SURFACE_NEAR_M))
+        at_stop = gap <= SURFACE_NEAR_M
+        if at_stop:  # at the stop altitude: no descent at all
+            need = max(need, w / SPEED_TAU_S)
+        elif not self._floor_braking:
+            capability = -(self.model.gamma * self.thrusters.t_min + est.delta)
+            if need < SURFACE_BRAKE_SHARE * capability:
+                return None, False
+        self._floor_braking = True  # on the curve until the descent has stopped
+        return (-need - self.model.alpha * w - self.model.beta * w * abs(w)
+                - est.delta) / self.model.gamma, at_stop
 
     def _speed_bounds(self, est: Estimate) -> tuple[float, float]:
         """Max-vertical-speed rule: thrust bounds that brake |ŵ| back to the limit."""

@@ -56,6 +56,7 @@ ENGAGE_WAIT_S = 20.0  # vehicle seconds for the core to hear depth and accept th
 RECOVERY_LIMIT_S = 60.0  # after an envelope abort, the core's recovery is flown this long
 SILENCE_S = 1.0  # wall seconds without an autopilot stamp: the core's clock runs on
 RELEASES = 3  # release messages sent when the core stops commanding
+SETTLED_MPS = 0.05  # after an abort the core flies on while the vehicle sinks faster than this
 
 
 @dataclass
@@ -404,7 +405,8 @@ class Manoeuvre:
 
     async def _recover(self, why: str, command: Command) -> str:
         """The core's envelope took over: keep ticking while it surfaces (deeper than
-        max depth − surface margin) or climbs off the floor (min-altitude breach)."""
+        max depth − surface margin), climbs off the floor (min-altitude breach) or is still
+        sinking (the floor guard brakes it; released now it would coast on down)."""
         s = self.settings.safety
         period = 1.0 / self.settings.mavlink.tick_hz
         start = self.core.state.monitors.last_t or 0.0
@@ -412,7 +414,8 @@ class Manoeuvre:
         while not self.stop.is_set() and command.active:
             est = self.core.state.observer.estimate()
             deep = est is not None and est.z > s.max_depth_m - s.surface_margin_m
-            if not deep and not reasons & Reason.MIN_ALTITUDE_BREACH:
+            sinking = est is not None and est.w > SETTLED_MPS  # (the floor guard stops it)
+            if not deep and not sinking and not reasons & Reason.MIN_ALTITUDE_BREACH:
                 break
             await self._sleep(period)
             command, _, now = self._tick()
