@@ -62,7 +62,7 @@ def test_the_manoeuvre_keeps_the_floor_clearance(tmp_path: Path) -> None:
     ident = None
     try:
         assert sitl.stdout is not None
-        ready = wait_for(lambda: _ready_line(sitl), 120, "fathom sitl's 'ready on' line")
+        ready = str(wait_for(lambda: _ready_line(sitl), 120, "fathom sitl's 'ready on' line"))
         port = re.search(r"ready on \S+:(\d+)", ready).group(1)  # type: ignore[union-attr]
         ident = subprocess.Popen(
             [sys.executable, "-m", "service", "identify", str(tmp_path / "trial.tlog"),
