@@ -5,7 +5,8 @@ to peer) and the router in this process. a1 leads in depth mode; a2 follows a1 o
 deeper and a3 follows a2 one metre deeper again (a chain). The leader flies depth steps and
 the followers keep their offsets; the leader's service is killed and its follower holds and
 says so (a3 keeps its offset from a2, which holds still); the leader's service comes back,
-engages and steps again, and they rejoin.
+engages and steps again, and they rejoin; a ground station's formation command (MAV_CMD_USER_2)
+moves a2's offset and a3 keeps its own.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from protocol.zenoh_session import listening, session_config
 
 FLEET = ("a1", "a2", "a3")
 OFFSET = 1.0
-CMD_SET_MODE, CMD_ARM, CMD_DEPTH = 176, 400, 186
+CMD_SET_MODE, CMD_ARM, CMD_DEPTH, CMD_FORMATION = 176, 400, 186, 31011
 
 
 @dataclass
@@ -168,3 +169,9 @@ def test_a_fleet_of_three_keeps_formation_holds_when_the_leader_goes_and_rejoins
         wait_for(lambda: max(abs(e) for e in errors(fleet)) < 0.1, 120, step=0.5,
                  what=f"the offsets after the rejoin: {depths(fleet)}")
         assert abs(depths(fleet)[0] - 2.5) < 0.1
+
+        # the ground station changes a2's offset (MAV_CMD_USER_2: keep the leader, 1.5 m)
+        assert a2.gcs.command(CMD_FORMATION, 0, 1.5) == 0
+        wait_for(lambda: abs(depths(fleet)[1] - depths(fleet)[0] - 1.5) < 0.1
+                 and abs(errors(fleet)[1]) < 0.1, 90, step=0.5,
+                 what=f"a2 1.5 m below a1, a3 still 1 m below a2: {depths(fleet)}")

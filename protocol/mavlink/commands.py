@@ -5,7 +5,9 @@ vertical controller), `MAV_CMD_DO_SET_MODE` (param2 = custom mode 0 off, 1 depth
 2 depth-precise, 3 altitude, 4 formation), `MAV_CMD_DO_CHANGE_ALTITUDE` (param1 value, param2 frame:
 GLOBAL_RELATIVE_ALT = −depth, GLOBAL_TERRAIN_ALT = altitude above the floor, LOCAL_NED =
 depth; in COMMAND_INT the message's own frame field counts when param2 is 0),
-`MAV_CMD_USER_1` (the identification manoeuvre: `manoeuvre_request`). Anyone may add
+`MAV_CMD_USER_1` (the identification manoeuvre: `manoeuvre_request`), `MAV_CMD_USER_2` (join
+formation: param1 the leader's position in `[formation].fleet`, 0 keeps it; param2 the
+offset m, NaN keeps it; docs/formation.md). Anyone may add
 a command with `register(command_id, handler)` — the mission service registers
 `MAV_CMD_MISSION_START` and `MAV_CMD_DO_PAUSE_CONTINUE` this way, the runtime the surface
 calibration. A handler gets a `CommandRequest` and returns None (ACCEPTED) or a `Refusal`
@@ -30,6 +32,7 @@ from protocol.mavlink.dialect import (
     MAV_CMD_DO_CHANGE_ALTITUDE,
     MAV_CMD_DO_SET_MODE,
     MAV_CMD_USER_1,
+    MAV_CMD_USER_2,
     MAV_FRAME_GLOBAL,
     MAV_FRAME_GLOBAL_RELATIVE_ALT,
     MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
@@ -51,6 +54,7 @@ RESULTS = {"denied": MAV_RESULT_DENIED, "temporarily_rejected": MAV_RESULT_TEMPO
            "failed": MAV_RESULT_FAILED, "unsupported": MAV_RESULT_UNSUPPORTED}
 
 
+LEADER_MAX, OFFSET_MAX_M = 64, 1000.0  # [formation].leader and offset_m's ranges
 MODES = (0, 1, 2, 3, 4)  # Fathom custom modes (INTERFACES §2; 4 formation, docs/formation.md)
 
 
@@ -105,6 +109,7 @@ class CommandService:
             MAV_CMD_DO_SET_MODE: self._set_mode,
             MAV_CMD_DO_CHANGE_ALTITUDE: self._change_altitude,
             MAV_CMD_USER_1: self._manoeuvre,
+            MAV_CMD_USER_2: self._formation,
         }
         self.counts: dict[str, int] = {"accepted": 0, "refused": 0, "unsupported": 0,
                                        "failed": 0}
@@ -192,6 +197,15 @@ class CommandService:
             return target
         frame, value = target
         return self.control.set_target("altitude" if frame == "altitude" else "depth", value)
+
+    def _formation(self, req: CommandRequest) -> Refusal | None:
+        lead, offset = req.params[0], req.params[1]
+        if not (math.isfinite(lead) and lead == int(lead) and 0 <= lead <= LEADER_MAX):
+            return Refusal("denied", f"formation: leader {lead:g} not 0 (keep) or 1..64")
+        if not (math.isnan(offset) or abs(offset) <= OFFSET_MAX_M):
+            return Refusal("denied", f"formation: offset {offset:g} beyond ±1000 m")
+        return self.control.join_formation(int(lead) or None,
+                                           None if math.isnan(offset) else offset)
 
     def _manoeuvre(self, req: CommandRequest) -> Refusal | None:
         action = req.params[0]

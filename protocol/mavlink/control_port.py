@@ -66,6 +66,10 @@ class VehicleControl(Protocol):
     def stop_manoeuvre(self) -> Refusal | None:
         """End it and hold the current depth."""
 
+    def join_formation(self, leader: int | None, offset_m: float | None) -> Refusal | None:
+        """Formation mode behind the fleet's `leader` (its position in `[formation].fleet`;
+        None keeps it) at `offset_m` (None keeps it), in force at once (not persisted)."""
+
     def settings(self) -> Settings:
         """The settings in force."""
 

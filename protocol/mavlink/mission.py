@@ -4,7 +4,9 @@ Only mission type 0 addressed to our component is served (uploads to the autopil
 same link are not ours and are ignored). Items are `MAV_CMD_NAV_LOITER_TIME` or
 `MAV_CMD_NAV_WAYPOINT`, z in the item's frame (GLOBAL_RELATIVE_ALT = −depth, GLOBAL_TERRAIN_ALT
 = altitude above the floor, LOCAL_NED = depth), param1 = hold time s. A seq-0 item in a
-GLOBAL frame is the ArduPilot home item and is ignored. An upload is staged and only replaces
+GLOBAL frame is the ArduPilot home item and is ignored. `MAV_CMD_USER_2` is the formation item
+(docs/formation.md): param1 hold s, param2 the leader's position in `[formation].fleet` (0:
+keep the leader), z the offset (m), any frame. An upload is staged and only replaces
 the profile when every item arrived and passed the checks; a timeout, a wrong sequence number
 or a bad item leaves the previous profile intact. The profile runs in the service's tick
 through `ProfileControl`; MAV_CMD_MISSION_START and MAV_CMD_DO_PAUSE_CONTINUE arrive through
@@ -39,6 +41,7 @@ from protocol.mavlink.dialect import (
     MAV_CMD_MISSION_START,
     MAV_CMD_NAV_LOITER_TIME,
     MAV_CMD_NAV_WAYPOINT,
+    MAV_CMD_USER_2,
     MAV_FRAME_GLOBAL,
     MAV_FRAME_GLOBAL_INT,
     MAV_FRAME_GLOBAL_RELATIVE_ALT,
@@ -50,6 +53,7 @@ from protocol.mavlink.dialect import (
     MAV_MISSION_DENIED,
     MAV_MISSION_ERROR,
     MAV_MISSION_INVALID_PARAM1,
+    MAV_MISSION_INVALID_PARAM2,
     MAV_MISSION_INVALID_PARAM7,
     MAV_MISSION_INVALID_SEQUENCE,
     MAV_MISSION_OPERATION_CANCELLED,
@@ -62,7 +66,9 @@ from protocol.mavlink.params import Persister, read_persisted
 log = logging.getLogger("fathom.mission")
 
 HOME_FRAMES = (MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT)
-ITEM_COMMANDS = (MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LOITER_TIME)
+ITEM_COMMANDS = (MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LOITER_TIME, MAV_CMD_USER_2)
+FORMATION_ITEM = MAV_CMD_USER_2  # param1 hold s, param2 leader position (0 keep), z offset m
+LEADER_MAX = 64  # [formation].leader's range
 
 
 ITEM_TIMEOUT_S = 1.5  # wait this long for a requested item before asking again
@@ -90,12 +96,17 @@ class WireItem:
     z: float
     autocontinue: int = 1
     home: bool = False
+    param2: float = 0.0  # the formation item's leader (older stored profiles lack it)
+
+
+# (frame, value, hold s) of a target item; ("formation", offset, hold s, leader) of a formation
+RawItem = tuple[str, float, float] | tuple[str, float, float, int]
 
 
 class ProfileControl(Protocol):
     """The service's profile runner, as the mission server drives it."""
 
-    def load(self, items: Sequence[tuple[str, float, float]]) -> None:
+    def load(self, items: Sequence[RawItem]) -> None:
         """Replace the profile with (frame, value, hold_s) items."""
 
     def start(self, first: int = 0) -> str | None:
@@ -135,6 +146,15 @@ def item_problem(item: WireItem, target_refusal: TargetCheck) -> tuple[int, str]
     vehicle's own check), so a value no command may set cannot enter through a profile."""
     if item.command not in ITEM_COMMANDS:
         return MAV_MISSION_UNSUPPORTED, f"item {item.seq}: command {item.command} unsupported"
+    if not math.isfinite(item.param1) or item.param1 < 0.0:
+        return MAV_MISSION_INVALID_PARAM1, f"item {item.seq}: hold {item.param1} invalid"
+    if item.command == FORMATION_ITEM:
+        lead = item.param2
+        if not (math.isfinite(lead) and lead == round(lead) and 0 <= lead <= LEADER_MAX):
+            return MAV_MISSION_INVALID_PARAM2, f"item {item.seq}: leader {lead:g} invalid"
+        if not (math.isfinite(item.z) and abs(item.z) <= 1000.0):
+            return MAV_MISSION_INVALID_PARAM7, f"item {item.seq}: offset {item.z:g} invalid"
+        return None
     target = item_target(item.frame, item.z)
     if target is None:
         return MAV_MISSION_UNSUPPORTED_FRAME, f"item {item.seq}: frame {item.frame} unsupported"
@@ -142,16 +162,17 @@ def item_problem(item: WireItem, target_refusal: TargetCheck) -> tuple[int, str]
     refusal = target_refusal(frame, value)
     if refusal is not None:
         return MAV_MISSION_INVALID_PARAM7, f"item {item.seq}: {refusal.text}"
-    if not math.isfinite(item.param1) or item.param1 < 0.0:
-        return MAV_MISSION_INVALID_PARAM1, f"item {item.seq}: hold {item.param1} invalid"
     return None
 
 
-def profile_items(items: Sequence[WireItem]) -> list[tuple[str, float, float]]:
+def profile_items(items: Sequence[WireItem]) -> list[RawItem]:
     """The runner's (frame, value, hold_s) list of checked wire items (home skipped)."""
-    out: list[tuple[str, float, float]] = []
+    out: list[RawItem] = []
     for it in items:
         if it.home:
+            continue
+        if it.command == FORMATION_ITEM:  # ("formation", offset, hold, leader)
+            out.append(("formation", float(it.z), float(it.param1), int(it.param2)))
             continue
         target = item_target(it.frame, it.z)
         assert target is not None
@@ -285,7 +306,8 @@ class MissionServer:
             x, y = int(msg.x * 1e7), int(msg.y * 1e7)
         item = WireItem(msg.seq, msg.frame, msg.command, float(msg.param1), int(x), int(y),
                         float(msg.z), msg.autocontinue,
-                        home=msg.seq == 0 and msg.frame in HOME_FRAMES)
+                        home=msg.seq == 0 and msg.frame in HOME_FRAMES,
+                        param2=float(msg.param2))
         if not item.home:
             problem = item_problem(item, self.control.target_refusal)
             if problem is not None:
@@ -382,11 +404,11 @@ class MissionServer:
         if msg.get_type() == "MISSION_REQUEST":
             self.send(self.mav.mission_item_encode(
                 src, comp, it.seq, it.frame, it.command, current, it.autocontinue,
-                it.param1, 0, 0, 0, it.x / 1e7, it.y / 1e7, it.z, 0))
+                it.param1, it.param2, 0, 0, it.x / 1e7, it.y / 1e7, it.z, 0))
         else:
             self.send(self.mav.mission_item_int_encode(
                 src, comp, it.seq, it.frame, it.command, current, it.autocontinue,
-                it.param1, 0, 0, 0, it.x, it.y, it.z, 0))
+                it.param1, it.param2, 0, 0, it.x, it.y, it.z, 0))
 
     def _gcs_ack(self, msg: Any, now: float) -> None:
         """The end of a download (nothing to do) or a GCS cancelling our upload."""

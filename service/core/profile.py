@@ -3,7 +3,9 @@
 The current item's value goes to the core as an ordinary target, so it travels through the
 reference generator and the speed and acceleration limits hold. An item is reached when the
 core targets the value and both the reference and the estimate are within the tolerance of
-it; it is then held for its hold time and the next item starts. Pure: the caller passes the
+it; it is then held for its hold time and the next item starts. A formation item (issue #17)
+asks to follow a leader at an offset instead: it is reached once formation mode follows
+(not holding for a lost leader), then held the same way. Pure: the caller passes the
 time and the tick's record; the ground-station adapter (mission protocol) reads `progress()`.
 """
 
@@ -15,7 +17,7 @@ from dataclasses import dataclass, field
 from enum import Enum
 from typing import Literal
 
-from config.types import Frame, Setpoint, TelemetryRecord
+from config.types import Frame, Mode, Reason, Setpoint, TelemetryRecord
 
 ON_TARGET = 1e-6  # m: the core's target is this item's value
 OFF_TARGET_TICKS = 3  # ticks with another target (or frame) in force before pausing
@@ -32,12 +34,27 @@ class RunState(Enum):
 
 
 @dataclass(frozen=True)
+class FormationJoin:
+    """A formation item's request: formation mode behind `leader` (its position in
+    `[formation].fleet`; None keeps the one configured) at `offset_m`."""
+
+    leader: int | None
+    offset_m: float
+
+
+@dataclass(frozen=True)
 class ProfileItem:
-    """One step of a profile: go to `value` in `frame`, then hold it for `hold_s`."""
+    """One step of a profile: go to `value` in `frame`, then hold it for `hold_s` (or, with
+    `join`, follow the leader it names, then stay in formation for `hold_s`)."""
 
     frame: Frame
     value: float
     hold_s: float
+    join: FormationJoin | None = None
+
+    def request(self) -> Setpoint | FormationJoin:
+        """What the core is asked for when the item starts."""
+        return self.join if self.join is not None else Setpoint(self.frame, self.value)
 
 
 @dataclass(frozen=True)
@@ -52,13 +69,24 @@ class Progress:
     note: str = ""  # why the runner paused itself, until the next start or resume
 
 
-def _as_item(raw: ProfileItem | tuple[str, float, float]) -> ProfileItem:
-    """An item from a ProfileItem or a plain (frame, value, hold_s) tuple, checked."""
+RawItem = tuple[str, float, float] | tuple[str, float, float, int]
+
+
+def _as_item(raw: ProfileItem | RawItem) -> ProfileItem:
+    """An item from a ProfileItem, a plain (frame, value, hold_s) tuple or a
+    ("formation", offset, hold_s, leader) tuple (leader 0: keep it), checked."""
     frame: str
     if isinstance(raw, ProfileItem):
+        if raw.join is not None:
+            return raw
         frame, value, hold = raw.frame, raw.value, raw.hold_s
     else:
         frame, value, hold = raw[0], float(raw[1]), float(raw[2])
+    if frame == "formation" and not isinstance(raw, ProfileItem) and len(raw) == 4:
+        if not math.isfinite(value) or not math.isfinite(hold) or hold < 0.0:
+            raise ValueError(f"formation item: got offset {value!r}, hold {hold!r}")
+        leader = int(raw[3])
+        return ProfileItem("depth", value, hold, FormationJoin(leader or None, value))
     if frame not in ("depth", "altitude"):
         raise ValueError(f"profile item frame: got {frame!r}; expected depth or altitude")
     if not math.isfinite(value) or not math.isfinite(hold) or hold < 0.0:
@@ -84,7 +112,7 @@ class ProfileRunner:
     _off_target: int = 0
     note: str = ""
 
-    def load(self, items: Sequence[ProfileItem | tuple[str, float, float]]) -> None:
+    def load(self, items: Sequence[ProfileItem | RawItem]) -> None:
         """Replace the profile (stops any run); an empty list clears it."""
         self.items = tuple(_as_item(i) for i in items)
         self.state = RunState.READY if self.items else RunState.EMPTY
@@ -152,7 +180,8 @@ class ProfileRunner:
         return Progress(self.state, self.current, len(self.items), tuple(self.reached),
                         holding, self.note)
 
-    def step(self, now: float, record: TelemetryRecord | None) -> Setpoint | None:
+    def step(self, now: float,
+             record: TelemetryRecord | None) -> Setpoint | FormationJoin | None:
         """Advance the run with this tick's record; the setpoint to apply now, or None."""
         self._last_now = now
         if self.state is RunState.PAUSED:
@@ -167,7 +196,7 @@ class ProfileRunner:
         item = self.items[self.current]
         if not self._issued:
             self._issued = True
-            return Setpoint(item.frame, item.value)
+            return item.request()
         if self._overridden(item, record):
             self.pause()
             self.note = "target changed"
@@ -187,14 +216,20 @@ class ProfileRunner:
             return None
         item = self.items[self.current]
         self._issued = True
-        return Setpoint(item.frame, item.value)
+        return item.request()
 
     def _overridden(self, item: ProfileItem, record: TelemetryRecord | None) -> bool:
         """Another command (or a refusal, a clamp, an altitude fallback) put a different
         target in force for a few ticks: the profile cannot reach its item."""
         ref = record.reference if record is not None else None
-        if ref is None:
+        if ref is None or record is None:
             return False
+        if item.join is not None:  # a formation item: another mode put in force
+            if record.mode == Mode.FORMATION:
+                self._off_target = 0
+                return False
+            self._off_target += 1
+            return self._off_target >= OFF_TARGET_TICKS
         if ref.frame == item.frame and abs(ref.target - item.value) <= ON_TARGET:
             self._off_target = 0
             return False
@@ -205,6 +240,9 @@ class ProfileRunner:
         """The core targets the item's value, and both the reference and the estimate are
         within the tolerance of it."""
         ref, est = record.reference, record.estimate
+        if item.join is not None:  # following its leader (not holding for a lost one)
+            return record.engaged and record.mode == Mode.FORMATION and not (
+                record.reasons & Reason.LEADER_LOST)
         if ref is None or est is None or ref.frame != item.frame:
             return False
         if abs(ref.target - item.value) > ON_TARGET or abs(ref.r - item.value) > self.tolerance_m:

@@ -9,6 +9,7 @@ from protocol.mavlink.commands import CommandRequest
 from protocol.mavlink.control_port import Refusal
 from protocol.mavlink.gcs_services import GcsServices
 from protocol.mavlink.identity import fit
+from service.core.profile import FormationJoin
 from service.core.tick import TickOutput
 from service.runtime.host import Host, PluginBase
 
@@ -51,7 +52,11 @@ class Profile(PluginBase):
 
         def step(now: float, out: TickOutput) -> None:
             sp = host.profile.step(now, out.record)
-            if sp is not None:
+            if isinstance(sp, FormationJoin):
+                refusal = host.port.join_formation(sp.leader, sp.offset_m)
+                if refusal is not None:
+                    host.say(fit(f"profile: {refusal.text}"), Severity.WARNING, "profile")
+            elif sp is not None:
                 refusal = host.port.set_target(sp.frame, sp.value, sp.velocity)
                 if refusal is not None:
                     host.say(fit(f"profile: {refusal.text}"), Severity.WARNING,

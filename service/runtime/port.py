@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from typing import Literal
 
+from config.load import with_overrides
+from config.schema import ConfigError
 from config.settings import Settings
 from config.types import Mode, Reason, Setpoint
 from protocol.mavlink.control_port import ManoeuvreRequest, Refusal
@@ -106,6 +108,22 @@ class CorePort:
         if not self.core.stop_manoeuvre(self.host.now()):
             return Refusal("temporarily_rejected", "no manoeuvre is flying")
         return None
+
+    def join_formation(self, leader: int | None, offset_m: float | None) -> Refusal | None:
+        """Formation mode behind `leader` at `offset_m` (None keeps either), at once and
+        bumplessly; a leader past the fleet or this vehicle itself is DENIED."""
+        change: dict[str, object] = {}
+        if leader is not None:
+            change["formation.leader"] = leader
+        if offset_m is not None:
+            change["formation.offset_m"] = offset_m
+        try:
+            settings = with_overrides(self.core.settings, change)
+        except ConfigError as exc:
+            return Refusal("denied", fit(f"formation: {exc}"))
+        if settings != self.core.settings:
+            self.apply_settings(settings)
+        return self.set_mode(int(Mode.FORMATION))
 
     def settings(self) -> Settings:
         """The settings in force."""
