@@ -80,6 +80,7 @@ def discretise(ac: Matrix, bc: Matrix, dt: float) -> tuple[Matrix, Matrix]:
     return np.ascontiguousarray(e[:n, :n]), np.ascontiguousarray(e[:n, n:])
 
 
+_H_ALTITUDE = np.array([[-1.0, 0.0, 0.0, 1.0, 0.0]])  # fused layout: the sounder reads f − z
 DT_QUANTUM_S = 1e-6  # periods equal to this are one discretisation (fixed-rate ticks)
 DT_CACHE = 64  # discretisations kept per filter (ticks, samples between ticks)
 
@@ -111,16 +112,19 @@ class GaussianState:
 
     def predict(self, f: Matrix, b: Matrix, u: float, q: Matrix) -> None:
         """x ← F x + B u, P ← F P Fᵀ + Q (filterpy's `KalmanFilter.predict`, same algebra)."""
-        self.x = np.dot(f, self.x) + np.dot(b, np.array([[u]]))
-        self.P = np.dot(np.dot(f, self.P), f.T) + q
+        self.x = f @ self.x + b * u
+        self.P = f @ self.P @ f.T + q
 
-    def update_scalar(self, innovation: float, s: float, h: Matrix) -> None:
-        """Kalman update for one scalar measurement y = H x + v, innovation and S given."""
-        pht = self.P @ h.T
+    def update_scalar(self, innovation: float, s: float, h: Matrix,
+                      pht: Matrix | None = None) -> None:
+        """Kalman update for one scalar measurement y = H x + v, innovation and S given (and
+        P Hᵀ, when the caller already formed it for S): K = P Hᵀ / S, P⁺ = P − K S Kᵀ, which
+        is P − (P Hᵀ)(P Hᵀ)ᵀ / S — symmetric as P is, no re-symmetrising needed."""
+        if pht is None:
+            pht = self.P @ h.T
         k = pht / s
         self.x = self.x + k * innovation
-        p = self.P - k @ pht.T
-        self.P = (p + p.T) * 0.5
+        self.P = self.P - k @ pht.T
         self.y, self.S, self.K = innovation, s, k
 
     @property
@@ -186,6 +190,8 @@ class HeaveObserver:
         self._acc = np.zeros((n, 1))
         self._acc[1, 0] = 1.0
         self._periods: dict[int, tuple[Matrix, Matrix, Matrix, Matrix]] = {}
+        self._h_primary = np.zeros((1, n))  # y = position
+        self._h_primary[0, 0] = 1.0
         self._p_max = np.array([1e4, 4.0, 4.0, 1e6, 1.0][:n])
         self.t: float | None = None  # filter time
         self.initialised = False
@@ -215,13 +221,14 @@ class HeaveObserver:
         if dt <= 0.0 or not self.initialised:
             return
         f, b, b_acc, q = self.period(dt)
-        v_start = float(self.kf.x[1, 0])
-        self.kf.predict(f, b, thrust, q)
+        kf = self.kf
+        v_start = kf.x[1, 0]
+        kf.predict(f, b, thrust, q)
         if self.drag_input:  # x_{k+1} += L(x_k): the drag β v|v| held over the period (SPEC §5)
             # at the period's mean speed: the first-order speed after it is known from F, B
-            v_end = float(self.kf.x[1, 0])
-            v = 0.5 * (v_start + v_end + self.model.beta * v_start * abs(v_start) * dt)
-            self.kf.x += b_acc * (self.model.beta * v * abs(v))
+            beta = self.model.beta
+            v = 0.5 * (v_start + kf.x[1, 0] + beta * v_start * abs(v_start) * dt)
+            kf.x += b_acc * float(beta * v * abs(v))
         self._bound_covariance()
         self.primary.since_accept_s += dt
         self.secondary.since_accept_s += dt
@@ -286,15 +293,27 @@ class HeaveObserver:
             stats.rejected += 1
             stats.consecutive_rejects += 1
             return False
-        innovation = y - float((h @ self.kf.x)[0, 0])
-        s = float((h @ self.kf.P @ h.T)[0, 0]) + r
+        kf = self.kf
+        p, x = kf.P, kf.x
+        if h is self._h_primary:  # y = x₀: P Hᵀ is P's first column, no products needed
+            innovation = y - float(x[0, 0])
+            pht = p[:, :1]
+            s = float(p[0, 0]) + r
+        elif h is _H_ALTITUDE:  # y = x₃ − x₀
+            innovation = y - float(x[3, 0] - x[0, 0])
+            pht = p[:, 3:4] - p[:, :1]
+            s = float(p[3, 3] + p[0, 0] - 2.0 * p[0, 3]) + r
+        else:
+            innovation = y - float((h @ x)[0, 0])
+            pht = p @ h.T
+            s = float((h @ pht)[0, 0]) + r
         nis = innovation * innovation / s
         self.last_nis = nis
         if nis > self.settings.gate_sigma**2:
             stats.rejected += 1
             stats.consecutive_rejects += 1
             return False
-        self.kf.update_scalar(innovation, s, h)
+        kf.update_scalar(innovation, s, h, pht)
         stats.accepted += 1
         stats.consecutive_rejects = 0
         stats.since_accept_s = 0.0
@@ -313,9 +332,7 @@ class HeaveObserver:
             self.reset(y)
             self.primary.accepted += 1
             return True
-        h = np.zeros((1, self.kf.dim_x))
-        h[0, 0] = 1.0
-        ok = self._gated_update(y, h, self._noise_primary() ** 2, self.primary)
+        ok = self._gated_update(y, self._h_primary, self._noise_primary() ** 2, self.primary)
         if ok and self.layout == "altitude":
             self.jump = None
         elif math.isfinite(y) and self._restart_confirmed(y):
@@ -372,8 +389,7 @@ class HeaveObserver:
         if not self.floor_initialised:
             self._restart_floor(float(self.kf.x[0, 0]) + h_meas)
             return True
-        h = np.array([[-1.0, 0.0, 0.0, 1.0, 0.0]])
-        if self._gated_update(h_meas, h, r, self.secondary):
+        if self._gated_update(h_meas, _H_ALTITUDE, r, self.secondary):
             j = self.jump
             if j is not None and j.deeper:  # the gate widened while coasting: still the limit
                 cap = j.limit(self.settings.floor_max_rate_mps, self._t())
