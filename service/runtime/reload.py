@@ -72,6 +72,7 @@ REFUSED: tuple[tuple[str, str], ...] = (
     ("recorder", "recording files are open; restart to apply"),
     ("identification", "the online identifier is set up at start; restart to apply"),
     ("service.state_dir", "persisted state is opened at start; restart to apply"),
+    ("formation.enabled", "the formation link is opened at start; restart to apply"),
 )
 
 # Keys (or prefixes) whose new values the running service takes at once.
@@ -83,6 +84,7 @@ SAFE: tuple[str, ...] = (
     "mavlink.telemetry_hz",  # NAMED_VALUE_FLOAT rate (the GCS services re-read it per tick)
     "mavlink.setpoint_timeout_s",  # stale setpoint stream (read per message; FTH_SP_TMO)
     "service.log_level",
+    "formation",             # leader, offset, frame, limits: read every tick (not `enabled`)
 )
 
 
