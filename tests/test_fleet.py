@@ -38,3 +38,14 @@ def test_schedule_publishes_each_period_and_at_once_on_a_new_target() -> None:
     quiet = Schedule(1.0, on_change=False)
     sent = [t / 20 for t in range(60) if quiet.now_due(t / 20, plan(2.0 if t < 30 else 3.0))]
     assert sent == [0.0, 1.0, 2.0]
+
+
+def test_an_altitude_formation_keeps_its_altitude_over_its_own_floor() -> None:
+    # v0 in depth mode over a 12 m floor; v1 flies 1 m higher above its 15 m floor than v0
+    # is above its own, v2 1 m higher again above an 18 m floor: the depth plan mirrored
+    spec = FleetSpec(points=POINTS, duration_s=60.0, radio=Radio(1.0, 0.2, 0.2),
+                     floors=(12.0, 15.0, 18.0))
+    run = fly(spec)
+    rms, worst = run.rms_max(15.0)
+    assert rms < 0.05 and worst < 0.35, (rms, worst)
+    assert "formation: following v0" in run.events[1]

@@ -19,7 +19,7 @@ from config.types import Measurement, Mode, Setpoint
 from service.core.formation import LeaderState, Schedule
 from service.core.tick import ControlCore, TickInputs
 from service.offline.closed_loop import advance_world
-from sim.world import DepthSensor, Plant
+from sim.world import Altimeter, DepthSensor, Plant, SeaFloor
 
 
 @dataclass(frozen=True)
@@ -46,6 +46,7 @@ class FleetSpec:
     engage_s: float = 5.0  # the fleet engages here (the observers have settled)
     seed: int = 1
     settings: Settings = field(default_factory=Settings)
+    floors: tuple[float, ...] = ()  # each vehicle's flat floor depth: altitude formation
 
 
 @dataclass
@@ -54,7 +55,8 @@ class FleetRun:
 
     t: np.ndarray
     depth: np.ndarray  # (ticks, vehicles)
-    errors: np.ndarray  # (ticks, followers): true follower − (true leader + offset)
+    errors: np.ndarray  # (ticks, followers): true follower − (true leader + offset), in the
+    #                     formation's frame (altitudes over each one's floor with `floors`)
     reference: np.ndarray  # (ticks, vehicles): each core's reference r
     events: list[list[str]]
 
@@ -77,7 +79,8 @@ def fleet_settings(spec: FleetSpec) -> list[Settings]:
         form = replace(base.formation, enabled=True, fleet=names,
                        leader=0 if k == 0 else (1 if spec.star else k),
                        offset_m=spec.offsets[k - 1] if k else 0.0,
-                       prediction=spec.prediction)
+                       prediction=spec.prediction,
+                       frame="altitude" if spec.floors else "depth")
         out.append(replace(base, vehicle=replace(base.vehicle, name=name), reference=ref,
                            formation=form))
     return out
@@ -93,8 +96,14 @@ def fly(spec: FleetSpec) -> FleetRun:
     depth0 = [z0 + sum(spec.offsets[:k]) if not spec.star else z0 + (spec.offsets[k - 1]
                                                                      if k else 0.0)
               for k in range(n)]
-    plants = [Plant(s0.vehicle.model, s0.vehicle.thrusters, z0=z) for z in depth0]
+    if spec.floors:  # altitude offsets: start each follower where its offset puts it
+        depth0 = [spec.floors[k] - (spec.floors[0] - z0) - sum(spec.offsets[:k])
+                  for k in range(n)]
+    plants = [Plant(s0.vehicle.model, s0.vehicle.thrusters, z0=z,
+                    floor=SeaFloor(depth=spec.floors[k]) if spec.floors else None)
+              for k, z in enumerate(depth0)]
     sensors = [DepthSensor() for _ in range(n)]
+    sounders = [Altimeter(rate_hz=5.0) if spec.floors else None for _ in range(n)]
     cores = [ControlCore(s) for s in settings]
     for k, core in enumerate(cores):
         core.set_mode(0.0, Mode.DEPTH_PRECISE if k == 0 else Mode.FORMATION)
@@ -118,10 +127,15 @@ def fly(spec: FleetSpec) -> FleetRun:
             cores[0].set_setpoint(now, Setpoint("depth", points.pop(0)[1]))
         for k, core in enumerate(cores):
             pending: list[Measurement] = []
-            for te in advance_world(plants[k], [sensors[k]], now, rpm[k]):
+            sounder = sounders[k]
+            clocked = [sensors[k]] if sounder is None else [sensors[k], sounder]
+            for te in advance_world(plants[k], clocked, now, rpm[k]):
                 y = sensors[k].sample(te, plants[k], rng)
                 if y is not None:
                     pending.append(Measurement(te, "depth", y, math.isfinite(y)))
+                h = sounder.sample(te, plants[k], rng) if sounder is not None else None
+                if h is not None:
+                    pending.append(Measurement(te, "altitude", h, math.isfinite(h)))
             if k and in_flight[k]:
                 due = [m for t, m in in_flight[k] if t <= now + 1e-9]
                 in_flight[k] = [(t, m) for t, m in in_flight[k] if t > now + 1e-9]
@@ -144,6 +158,7 @@ def fly(spec: FleetSpec) -> FleetRun:
                 seq[k] += 1
         t_out[i] = now
         z_out[i] = [p.z for p in plants]
-    err = np.stack([z_out[:, f] - z_out[:, leader_of[f]] - spec.offsets[f - 1]
+    regulated = z_out if not spec.floors else np.asarray(spec.floors)[None, :] - z_out
+    err = np.stack([regulated[:, f] - regulated[:, leader_of[f]] - spec.offsets[f - 1]
                     for f in range(1, n)], axis=1)
     return FleetRun(t_out, z_out, err, r_out, events)
