@@ -41,7 +41,7 @@ the vehicle or the operator's screen chatter:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from config.settings import SafetySettings
 from config.types import Estimate, Frame, Reason
@@ -193,7 +193,7 @@ class Envelope:
         if not view.engaged or est is None:
             if not view.engaged:
                 self.reset()
-            return self._directive(Directive(reasons=self.latched()))
+            return Directive(reasons=self.latched(), notices=self._take_notices())
         target = self._gcs_target(view)
         thrust = self._surface(est)
         c_target, restart = self._clearance(view, est, target)
@@ -211,14 +211,18 @@ class Envelope:
             cap, at_floor_stop = self._floor_guard(view, est, target)  # stop above the floor
             if cap is not None:
                 hi = max(lo, min(hi, cap))
-        return self._directive(Directive(
+        return Directive(
             reasons=self.latched() | (Reason.OVERSPEED if self._overspeed else 0),
             target=target, thrust=thrust, thrust_lo=lo, thrust_hi=hi,
-            restart_reference=restart, at_floor_stop=at_floor_stop))
+            restart_reference=restart, at_floor_stop=at_floor_stop,
+            notices=self._take_notices())
 
-    def _directive(self, d: Directive) -> Directive:
+    def _take_notices(self) -> tuple[Notice, ...]:
+        """The notices of this tick (and forget them); most ticks have none."""
+        if not self._notices:
+            return ()
         notices, self._notices = tuple(self._notices), []
-        return replace(d, notices=notices)
+        return notices
 
     def _surface(self, est: Estimate) -> float | None:
         """Max-depth rule: the climb thrust while surfacing, 0 (neutral) after it, or None."""
