@@ -25,12 +25,14 @@ FLOOR_M = 12.0  # the altitude runs fly over a flat floor this deep
 
 
 def _step(base: Scenario, frame: str, start: float, target: float) -> Scenario:
-    """A step from a hold at `start` to `target` (depth m) at 10 s, in `frame`."""
+    """A step from a hold at `start` to `target` (depth m) at 10 s, in `frame`, judged over
+    the 10 s after it (the quick steps' cadence: a step's overshoot is its transient's, not
+    the hold noise of the next half minute)."""
     if frame == "depth":
-        return replace(base, name=f"step {start:g}→{target:g}", duration_s=40.0, z0=start,
+        return replace(base, name=f"step {start:g}→{target:g}", duration_s=20.0, z0=start,
                        points=((0.0, start), (10.0, target)))
     return replace(base, name=f"step {start:g}→{target:g}", frame="altitude",
-                   controller="altitude", duration_s=40.0, z0=start,
+                   controller="altitude", duration_s=20.0, z0=start,
                    points=((0.0, FLOOR_M - start), (10.0, FLOOR_M - target)),
                    floor=SeaFloor(depth=FLOOR_M), altimeter=Altimeter(rate_hz=5.0,
                                                                       noise_m=0.02))
@@ -92,7 +94,8 @@ def table(seeds: int) -> str:
     for ctl in ("precise", "altitude", "simple"):
         for a, b in ((2.0, 3.0), (3.0, 2.0), (2.0, 6.0), (6.0, 2.0)):
             st, os_, sat = step_row(base, ctl, a, b, seeds)
-            lines.append(f"| {ctl} | {a:g} → {b:g} m | {st:.2f} | {os_:.2f} | {sat:.3f} |")
+            settle = f"{st:.2f}" if math.isfinite(st) else "> 10 (not in the window)"
+            lines.append(f"| {ctl} | {a:g} → {b:g} m | {settle} | {os_:.2f} | {sat:.3f} |")
     lines += ["", "| controller | quick steps RMS cm (≤ 2) | hold σ cm (≤ 1) "
               "| command σ % rpm (≤ 4) |", "|---|---|---|---|"]
     for ctl in ("precise", "simple"):
@@ -102,13 +105,12 @@ def table(seeds: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main() -> None:
-    """Print the table."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seeds", type=int, default=3, help="seeds per case (default 3)")
-    args = p.parse_args()
-    print(table(args.seeds), end="")
+def main(seeds: int = 3) -> str:
+    """The tracking section as Markdown (benchmarks/run.py calls this)."""
+    return "## Tracking at the physical limit\n\n" + table(seeds)
 
 
 if __name__ == "__main__":
-    main()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=3, help="seeds per case (default 3)")
+    print(main(parser.parse_args().seeds), end="")
