@@ -41,6 +41,9 @@ FAULT_AT = 20.0  # SITL seconds: every rig is engaged and settled well before th
 RUN_FOR = FAULT_AT + 14.0  # SITL seconds each rig lives
 NEUTRAL_PCT = 0.5  # |rpm %| at or below this is neutral
 START_DEADLINE_S = 90.0  # wall seconds for every process to come up on a loaded machine
+RIGS_AT_ONCE = 6  # `run_all`: pairs alive at once (17 starting together on 2 cores missed
+# any start budget: minutes of imports, then real-time pacing on starved cores)
+START_CEILING_S = 600.0  # `run_all`: a rig not ready this long after its own start is broken
 
 
 @dataclass
@@ -318,6 +321,35 @@ def _toml(v: object) -> str:
     return repr(v)
 
 
+
+
+def run_all(rigs: Mapping[str, Rig], until: float, at_once: int = RIGS_AT_ONCE) -> None:
+    """Run every rig for `until` SITL seconds, at most `at_once` alive at a time, each closed
+    once its timeline is done (what it saw stays readable). A rig's start is its own
+    predicates — the service's autopilot line, then the SITL's "ready on" — not a budget
+    shared with every other start; START_CEILING_S from its own start only catches a hang."""
+    waiting, live = list(rigs.values()), list[Rig]()
+    started: dict[str, float] = {}
+    try:
+        while waiting or live:
+            while waiting and len(live) < at_once:
+                rig = waiting.pop(0)
+                rig.start()
+                started[rig.row.name] = time.monotonic()
+                live.append(rig)
+            for rig in list(live):
+                if rig.poll_ready():  # a process that died fails here
+                    if rig.t() >= until:
+                        rig.close()
+                        live.remove(rig)
+                elif time.monotonic() - started[rig.row.name] > START_CEILING_S:
+                    raise AssertionError(f"{rig.row.name}: not ready {START_CEILING_S:g} s "
+                                         f"after its start: {rig.log('service')[-1000:]}"
+                                         f"{rig.log('sitl')[-1000:]}")
+            time.sleep(0.2)  # (the predicates above are polled: nothing is asserted on time)
+    finally:
+        for rig in live:
+            rig.close()
 
 
 @contextlib.contextmanager

@@ -1,18 +1,16 @@
 """One end-to-end test per row of the fault table in docs/safety.md.
 
 Each row is a real `fathom sitl` (with `--fault` injection, or a scripted action on the wire)
-and a real `fathom run`, as processes on loopback (`tests/fault_rig.py`). Every rig runs at
-once (module fixture, real time), each on its own timeline in SITL seconds; then each test
+and a real `fathom run`, as processes on loopback (`tests/fault_rig.py`). The rigs run a few
+at a time (module fixture, real time), each on its own timeline in SITL seconds; then each test
 asserts its row on what was recorded: the reaction, the STATUSTEXT the operator saw, and that
 nothing unsafe reached the thrusters (the rpm % the SITL reports acting on its thrusters).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import pytest
-from fault_rig import FAULT_AT, NEUTRAL_PCT, RUN_FOR, Rig, Row, running
+from fault_rig import FAULT_AT, NEUTRAL_PCT, RUN_FOR, Rig, Row, run_all
 
 from protocol.mavlink.dialect import (
     MAV_FRAME_GLOBAL_TERRAIN_ALT,
@@ -57,12 +55,13 @@ ROWS = [
 
 
 @pytest.fixture(scope="module")
-def rigs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Rig]]:
-    """Every row's rig, started together and run for RUN_FOR SITL seconds."""
+def rigs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Rig]:
+    """Every row's rig run for RUN_FOR SITL seconds, a few at a time (`run_all`: each starts
+    on its own predicates, so a loaded machine makes the run longer, not red)."""
     tmp = tmp_path_factory.mktemp("faults")
     all_rigs = {row.name: Rig(row, tmp) for row in ROWS}
-    with running(all_rigs, RUN_FOR):
-        yield all_rigs
+    run_all(all_rigs, RUN_FOR)
+    return all_rigs
 
 
 # -- depth sensor ------------------------------------------------------------------------------
