@@ -97,3 +97,20 @@ def test_the_quiet_hold_trade_is_printed() -> None:
     quiet = [d.hold, *(h for _f, h in d.quieter)]
     assert all(a.command_std_n > b.command_std_n for a, b in itertools.pairwise(quiet))
     assert quiet[-1].force_peak_m > quiet[0].force_peak_m
+
+
+def test_gains_report_the_capability_and_the_reference_limits_it_gives() -> None:
+    """fathom gains' capability block: the vehicle's figures, and the [reference] fractions
+    turned into limits per direction (absolute limits both ways when no fraction is set)."""
+    from service.offline.design import capability_report, render_capability
+
+    shipped = capability_report(Settings())
+    assert round(shipped["speed_down_mps"], 3) == 0.816
+    assert round(shipped["rest_to_rest_4m_down_s"], 2) == 5.43
+    assert shipped["reference_speed_up_mps"] == shipped["reference_speed_down_mps"] == 0.4
+    frac = capability_report(with_overrides(Settings(), {"reference.speed_fraction": 0.9,
+                                                         "reference.accel_fraction": 0.9}))
+    assert abs(frac["reference_speed_down_mps"] - 0.9 * frac["speed_down_mps"]) < 1e-12
+    assert abs(frac["reference_accel_up_mps2"] - 0.9 * frac["accel_up_mps2"]) < 1e-12
+    text = render_capability(frac)
+    assert "terminal speed" in text and "bang-bang down" in text and "0.734" in text

@@ -25,6 +25,7 @@ from config.capability import capability, rest_to_rest_s
 from config.load import load, with_overrides
 from config.settings import CONTROLLERS, LqrWeights, PreciseGains, Settings
 from config.vehicle import HeaveModel
+from service.core.reference import reference_limits
 from service.offline.hold_noise import HoldNoise, hold_noise
 from service.offline.toml_edit import update_file
 from service.paths import first_problem
@@ -168,18 +169,17 @@ REST_TO_REST_M = (1.0, 2.0, 4.0)  # the bang-bang distances `fathom gains` shows
 def capability_report(settings: Settings) -> dict[str, float]:
     """The configured vehicle's heave capability (config/capability.py) and the reference's
     limits at rest as configured: what the `[reference]` fractions are fractions of."""
-    m, th, ref = settings.vehicle.model, settings.vehicle.thrusters, settings.reference
+    m, th = settings.vehicle.model, settings.vehicle.thrusters
     cap = capability(m, th)
     out = {"speed_down_mps": cap.speed_down, "speed_up_mps": cap.speed_up,
            "accel_down_mps2": cap.accel_down, "accel_up_mps2": cap.accel_up}
     for d in REST_TO_REST_M:
         out[f"rest_to_rest_{d:g}m_down_s"] = rest_to_rest_s(m, th, d)
         out[f"rest_to_rest_{d:g}m_up_s"] = rest_to_rest_s(m, th, d, down=False)
-    fv, fa = ref.speed_fraction, ref.accel_fraction
-    out["reference_speed_down_mps"] = fv * cap.speed_down if fv > 0 else ref.max_speed_mps
-    out["reference_speed_up_mps"] = fv * cap.speed_up if fv > 0 else ref.max_speed_mps
-    out["reference_accel_down_mps2"] = fa * cap.accel_down if fa > 0 else ref.max_accel_mps2
-    out["reference_accel_up_mps2"] = fa * cap.accel_up if fa > 0 else ref.max_accel_mps2
+    lim = reference_limits(settings, "depth")  # the reference's own: r grows down
+    out["reference_speed_down_mps"], out["reference_speed_up_mps"] = lim.speed_pos, lim.speed_neg
+    out["reference_accel_down_mps2"] = lim.accel_pos
+    out["reference_accel_up_mps2"] = lim.accel_neg
     return out
 
 
