@@ -73,8 +73,11 @@ def advance_world(plant: Plant, sensors: Sequence[Clocked], now: float,
     """Step the plant to `now` under `rpm`, stopping at every sensor event on the way; yields
     each instant (the last one is `now`) for the caller to sample its sensors at."""
     while True:
-        due = [e for e in (x.next_event_t() for x in sensors) if e is not None]
-        te = min(due) if due else now
+        te = math.inf  # the earliest sensor event (a plain loop: this runs twice a tick)
+        for x in sensors:
+            e = x.next_event_t()
+            if e is not None and e < te:
+                te = e
         if te > now + 1e-9:
             te = now
         if te > plant.t + 1e-12:
