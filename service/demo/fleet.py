@@ -56,7 +56,7 @@ MODE_PRECISE, MODE_FORMATION = 2, 4
 # (fraction of the duration, leader depth m): the leader's profile of depth steps
 PROFILE = ((0.0, 2.0), (0.3, 3.0), (0.55, 2.0), (0.75, 3.5))
 LEADER_FRACTION = 0.9  # the leader's reference limits, of the followers' (docs/formation.md)
-JOIN_FRACTION = 0.25  # the offsets are judged from here (the fleet has dived and joined)
+JOINED_M = 0.05  # a follower's offsets are judged from when it first came this close
 VIEW_PERIOD_S = 15.0
 
 
@@ -99,19 +99,23 @@ def open_router() -> tuple[zenoh.Session, str]:
     return session, bound[0]
 
 
-def summary(t: list[float], depths: dict[str, list[float]], after: float) -> list[str]:
-    """Each follower's true offset error from its leader, RMS and max, from `after` on."""
-    names = list(depths)
-    lines = ["| follower | leader | offset | RMS error | max error |", "|---|---|---|---|---|"]
-    for lead, fol in itertools.pairwise(names):
-        err = [b - a - OFFSET_M for tt, a, b in zip(t, depths[lead], depths[fol], strict=True)
-               if tt >= after and math.isfinite(a) and math.isfinite(b)]
-        if not err:
-            lines.append(f"| {fol} | {lead} | {OFFSET_M:g} m | — | — |")
+def summary(t: list[float], depths: dict[str, list[float]]) -> list[str]:
+    """Each follower's true offset error from its leader, RMS and max, from when it first
+    reached its offset (within JOINED_M: the dive from the surface is not formation)."""
+    lines = ["| follower | leader | offset | joined at | RMS error | max error |",
+             "|---|---|---|---|---|---|"]
+    for lead, fol in itertools.pairwise(depths):
+        err = [(tt, b - a - OFFSET_M) for tt, a, b in zip(t, depths[lead], depths[fol],
+                                                          strict=True)
+               if math.isfinite(a) and math.isfinite(b)]
+        start = next((i for i, (_, e) in enumerate(err) if abs(e) < JOINED_M), None)
+        if start is None:
+            lines.append(f"| {fol} | {lead} | {OFFSET_M:g} m | never | — | — |")
             continue
-        rms = math.sqrt(sum(e * e for e in err) / len(err))
-        lines.append(f"| {fol} | {lead} | {OFFSET_M:g} m | {100 * rms:.1f} cm | "
-                     f"{100 * max(abs(e) for e in err):.1f} cm |")
+        kept = [e for _, e in err[start:]]
+        rms = math.sqrt(sum(e * e for e in kept) / len(kept))
+        lines.append(f"| {fol} | {lead} | {OFFSET_M:g} m | {err[start][0]:.0f} s | "
+                     f"{100 * rms:.1f} cm | {100 * max(abs(e) for e in kept):.1f} cm |")
     return lines
 
 
@@ -251,9 +255,9 @@ async def fly_fleet(args: argparse.Namespace, out: Path) -> int:
                 await _stop(m.sitl)
     times = [s[0] for s in samples]
     depths = {m.name: [s[1][i] for s in samples] for i, m in enumerate(members)}
-    print(f"\ntrue offset errors (the SITLs' truth, from {JOIN_FRACTION * duration:.0f} s on; "
-          "each radio 200 ms, 20 % resent):\n")
-    print("\n".join(summary(times, depths, JOIN_FRACTION * duration)))
+    print("\ntrue offset errors (the SITLs' truth, from when each follower joined; each "
+          "radio 200 ms, 20 % resent):\n")
+    print("\n".join(summary(times, depths)))
     names = list(depths)
     errors = {f"{b}−{a}": [y - x - OFFSET_M for x, y in zip(depths[a], depths[b], strict=True)]
               for a, b in itertools.pairwise(names)}
