@@ -35,6 +35,9 @@ class ObserverSettings:
     drag_input: bool = flag(True, "feed the quadratic drag β ż|ż| into the prediction "
                                   "(the precise-following variant)")
     depth_noise_m: float = num(0.03, 1e-4, 10.0, "depth cell noise (1σ)", "m")
+    depth_latency_s: float = num(0.0, 0.0, 1.0, "how much older than its arrival a depth "
+                                 "sample is (the autopilot's filter, the link): it is fused "
+                                 "as of then, the model run back over the lag", "s")
     altitude_noise_m: float = num(0.10, 1e-3, 10.0, "echo sounder noise (1σ)", "m")
     process_accel: float = num(0.02, 1e-6, 100.0,
                                "unmodelled heave acceleration spectral density", "m²/s³")

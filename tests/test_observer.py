@@ -202,3 +202,32 @@ def test_the_filter_is_filterpys_kalman_filter_written_out() -> None:
         assert np.allclose(ours.x, ref.x, rtol=0.0, atol=1e-12)
         assert np.allclose(ours.P, ref.P, rtol=1e-9, atol=1e-12)
         assert abs(ours.mahalanobis - ref.mahalanobis) < 1e-9
+
+
+def test_a_late_depth_sample_is_fused_as_of_its_own_time() -> None:
+    """A depth cell 0.2 s late (the autopilot's filter and link): told the latency, the
+    observer fuses each sample as of when it was taken, and a 1 m step at 90 % of the
+    capability overshoots as little as with a prompt sensor — judged from the world's
+    truth; not told, the late readings read as a vehicle behind where it is."""
+    from dataclasses import replace
+
+    from config.settings import ReferenceSettings, Settings
+    from service.offline import closed_loop, metrics
+    from sim.scenarios import Scenario
+    from sim.world import DepthSensor
+
+    base = Settings()
+    fast = replace(base, reference=ReferenceSettings(speed_fraction=0.9, accel_fraction=0.9,
+                                                     smoothing_s=0.3))
+
+    def overshoot(latency: float, told: float) -> float:
+        s = replace(fast, observer=replace(fast.observer, depth_latency_s=told))
+        sc = Scenario("late", duration_s=20.0, z0=2.0, points=((0.0, 2.0), (10.0, 3.0)),
+                      depth_sensor=DepthSensor(rate_hz=5.0, latency_s=latency))
+        run = closed_loop.run(sc, "precise", s)
+        step = metrics.steps(run)[-1]
+        return 100.0 * metrics.overshoot(run, step)
+
+    prompt, late, told = overshoot(0.0, 0.0), overshoot(0.2, 0.0), overshoot(0.2, 0.2)
+    assert late > 2.0 * prompt + 1.0  # the lag costs overshoot
+    assert told <= prompt + 1.0 < late  # compensated, nearly gone (0.9 % against 0.5 %)

@@ -319,8 +319,13 @@ class HeaveObserver:
         stats.since_accept_s = 0.0
         return True
 
-    def update_primary(self, y: float) -> bool:
+    def update_primary(self, y: float, lag_s: float = 0.0, thrust: float = 0.0) -> bool:
         """Depth sample (altitude sample for the altitude layout); False when gated out.
+
+        A sample `lag_s` older than the filter is fused as of its own time: the measurement
+        is of x(t − lag) = F(−lag) x(t) + B(−lag) T, the model run back under the thrust
+        held meanwhile (the same zero-order hold, negative period), so a late depth reading
+        is not mistaken for where the vehicle is now.
 
         After `max_rejects` consecutive rejections the filter restarts on the sample: it is
         then the filter, not the sensor, that was wrong, and `resets` tells the caller.
@@ -332,7 +337,12 @@ class HeaveObserver:
             self.reset(y)
             self.primary.accepted += 1
             return True
-        ok = self._gated_update(y, self._h_primary, self._noise_primary() ** 2, self.primary)
+        h, y_now = self._h_primary, y
+        if lag_s >= DT_QUANTUM_S:
+            f_back, b_back, _b, _q = self.period(-lag_s)
+            h = h @ f_back
+            y_now = y - float(b_back[0, 0]) * thrust
+        ok = self._gated_update(y_now, h, self._noise_primary() ** 2, self.primary)
         if ok and self.layout == "altitude":
             self.jump = None
         elif math.isfinite(y) and self._restart_confirmed(y):
@@ -489,11 +499,15 @@ class Observer:
         return True
 
     def add_depth(self, t: float, z: float, thrust: float) -> bool:
-        """Feed one depth sample taken at t; False when gated out or too late."""
+        """Feed one depth sample that arrived at t (taken `depth_latency_s` before; one that
+        arrives after the filter's time is fused as of its own); False when gated out or too
+        late."""
         if not self._at(self.depth, t, thrust):
             self.depth.primary.late_dropped += 1
             return False
-        return self.depth.update_primary(z)
+        d = self.depth
+        lag = (d.t if d.t is not None else t) - (t - self.settings.depth_latency_s)
+        return d.update_primary(z, lag, thrust)
 
     def add_altitude(self, t: float, h: float, thrust: float) -> bool:
         """Feed one altimeter sample taken at t; False when gated out or too late."""
