@@ -9,6 +9,7 @@ for the same simulated time over Fathom's (> 1: Fathom is faster).
 
 from __future__ import annotations
 
+import math
 import os
 import resource
 import statistics
@@ -16,6 +17,7 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
+from unittest import mock
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -23,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import peer_control
 
 from config.settings import Settings
+from service.core.tick import ControlCore, TickInputs, TickOutput
 from service.offline import closed_loop, montecarlo
 from sim import scenarios
 
@@ -43,6 +46,43 @@ def speed(name: str, controller: str | None = None, repeats: int = 7) -> tuple[f
         walls.append(time.perf_counter() - w0)
         cpus.append(time.process_time() - c0)
     return statistics.median(walls), statistics.median(cpus)
+
+
+def world_cost(name: str, repeats: int = 15) -> float:
+    """Best CPU time (s) of one 120 s run of `name` without the core's cost: the run is
+    recorded once, then replayed with `ControlCore.tick` handing back the recorded outputs
+    (and `engaged` the recorded flag), so the world flies the same trajectory and what is
+    timed is the plant, the sensors and the closed loop's own bookkeeping."""
+    sc = replace(scenarios.get(name), duration_s=120.0)
+    real_tick, real_engaged = ControlCore.tick, ControlCore.engaged
+    outputs: list[TickOutput] = []
+    engaged: list[bool] = []
+
+    def recording(core: ControlCore, inputs: TickInputs) -> TickOutput:
+        out = real_tick(core, inputs)
+        outputs.append(out)
+        engaged.append(core.state.engaged)
+        return out
+
+    with mock.patch.object(ControlCore, "tick", recording):
+        closed_loop.run(sc, None, Settings(), seed=3)
+    done = [0]  # ticks replayed in the current run
+
+    def replay(core: ControlCore, inputs: TickInputs) -> TickOutput:
+        done[0] += 1
+        return outputs[done[0] - 1]
+
+    flag = property(lambda core: engaged[done[0] - 1] if done[0] else False)
+    best = math.inf
+    for _ in range(repeats):
+        done[0] = 0
+        with mock.patch.object(ControlCore, "tick", replay), \
+                mock.patch.object(ControlCore, "engaged", flag):
+            start = time.process_time()
+            closed_loop.run(sc, None, Settings(), seed=3)
+            best = min(best, time.process_time() - start)
+    assert ControlCore.tick is real_tick and ControlCore.engaged is real_engaged
+    return best
 
 
 def monte_carlo(n: int, name: str = "quick-steps-noise") -> tuple[float, float, float]:
@@ -70,21 +110,22 @@ def main(runs: int = 1000) -> str:
             "costs on an idle core; wall time also counts the time other processes held the "
             f"core. The peer (python-control nlsys, RK45) took {peer * 1e3:.0f} ms CPU per "
             f"{peer_control.DURATION_S:.0f} s in this run.", "",
-            "| what | wall time | CPU time | × real time (wall / CPU) | peer ÷ Fathom (CPU) |",
-            "|---|---|---|---|---|"]
+            "| what | wall time | CPU time | × real time (wall / CPU) | peer ÷ Fathom (CPU) "
+            "| of it world and loop (core replayed), best of 15 |", "|---|---|---|---|---|---|"]
     for name in SCENARIOS:
         sc = scenarios.get(name)
         wall, cpu = speed(name)
+        world = world_cost(name)
         rows.append(f"| 120 s `{name}` ({sc.controller}), median of 7 | {wall * 1e3:.0f} ms "
                     f"| {cpu * 1e3:.0f} ms | {120.0 / wall:.0f}× / {120.0 / cpu:.0f}× "
-                    f"| {peer / cpu:.2f} |")
+                    f"| {peer / cpu:.2f} | {world * 1e3:.1f} ms |")
     wall, cpu, stable = monte_carlo(runs)
     peer_wall = runs * peer / cores  # the peer's CPU for the same runs, spread on the cores
     rows.append(f"| `--montecarlo {runs}` of 120 s `quick-steps-noise` (precise), {cores} "
                 f"processes, stable {100 * stable:.1f} % | {wall:.1f} s | {cpu:.1f} s "
                 f"(= {cpu / cores:.1f} s on {cores} idle cores) | "
                 f"{runs * 120.0 / wall:.0f}× / {runs * 120.0 / cpu:.0f}× per core "
-                f"| {peer_wall / wall:.2f} (wall: {peer_wall:.1f} s of peer CPU per core) |")
+                f"| {peer_wall / wall:.2f} (wall: {peer_wall:.1f} s of peer CPU per core) | — |")
     return "\n".join(rows) + "\n"
 
 
