@@ -12,19 +12,17 @@ moves a2's offset and a3 keeps its own.
 from __future__ import annotations
 
 import contextlib
-import os
+import math
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-import zenoh
 from runtime_harness import Gcs, Proc, sitl_command, start_service, start_sitl, wait_for
 
-from config.settings import TelemetrySettings
 from protocol.mavlink.dialect import MAV_FRAME_LOCAL_NED
-from protocol.zenoh_session import listening, session_config
+from service.demo.fleet import last_depth, open_router
 
 FLEET = ("a1", "a2", "a3")
 OFFSET = 1.0
@@ -44,26 +42,11 @@ class Vehicle:
     service: Proc | None = None
 
 
-def last_depth(truth: Path) -> float | None:
-    """The SITL's newest true depth (the tail of its truth CSV)."""
-    try:
-        with truth.open("rb") as fh:
-            fh.seek(max(fh.seek(0, os.SEEK_END) - 2048, 0))
-            lines = fh.read().decode(errors="replace").splitlines()
-    except OSError:
-        return None
-    for line in reversed(lines[1:-1] or lines[-1:]):
-        parts = line.split(",")
-        with contextlib.suppress(ValueError, IndexError):
-            return float(parts[1])
-    return None
-
-
 def depths(fleet: list[Vehicle]) -> list[float]:
     """The three true depths now."""
     out = [last_depth(v.truth) for v in fleet]
-    assert all(d is not None for d in out)
-    return [float(d) for d in out if d is not None]
+    assert all(math.isfinite(d) for d in out), out
+    return out
 
 
 def errors(fleet: list[Vehicle]) -> tuple[float, float]:
@@ -84,11 +67,9 @@ def run(v: Vehicle, router: str, leader: int, tmp: Path) -> Proc:
 
 @contextlib.contextmanager
 def router() -> Iterator[str]:
-    """A zenoh router on a loopback port the OS picks; its endpoint."""
-    session = zenoh.open(session_config(TelemetrySettings(mode="router",
-                                                          listen=("tcp/127.0.0.1:0",))))
+    """The demo's zenoh router (loopback, a port the OS picks); its endpoint."""
+    session, endpoint = open_router()
     try:
-        [endpoint] = [e for e in listening(session) if e.startswith("tcp/127.0.0.1")]
         yield endpoint
     finally:
         session.close()  # type: ignore[no-untyped-call]
