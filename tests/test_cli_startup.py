@@ -17,20 +17,23 @@ ROOT = Path(__file__).resolve().parent.parent
 HEAVY = ("numpy", "scipy", "matplotlib", "zenoh", "pymavlink", "mavsdk", "filterpy", "control")
 
 
-def _imported(argv: list[str]) -> set[str]:
-    """The top-level packages `python -m service ARGV` imported (from `-X importtime`)."""
-    proc = subprocess.run([sys.executable, "-X", "importtime", "-m", "service", *argv],
+def _imported(args: list[str]) -> tuple[set[str], str]:
+    """The top-level packages `python -X importtime ARGS` imported, and what it printed."""
+    proc = subprocess.run([sys.executable, "-X", "importtime", *args],
                           cwd=ROOT, capture_output=True, text=True, timeout=60, check=False)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "usage: fathom" in proc.stdout
     return {line.split("|")[-1].strip().split(".")[0]
-            for line in proc.stderr.splitlines() if line.startswith("import time:")}
+            for line in proc.stderr.splitlines() if line.startswith("import time:")}, proc.stdout
 
 
 @pytest.mark.parametrize("command", [None, *cli.COMMANDS])
 def test_help_imports_none_of_the_heavy_libraries(command: str | None) -> None:
+    """Beyond what this interpreter imports at start (a site hook may load anything)."""
     argv = ["--help"] if command is None else [command, "--help"]
-    heavy = sorted(_imported(argv) & set(HEAVY))
+    start, _ = _imported(["-c", "pass"])
+    imported, printed = _imported(["-m", "service", *argv])
+    assert printed.startswith("usage: fathom")
+    heavy = sorted((imported - start) & set(HEAVY))
     assert heavy == [], f"fathom {' '.join(argv)} imported {heavy}"
 
 
