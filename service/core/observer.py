@@ -112,8 +112,8 @@ class GaussianState:
 
     def predict(self, f: Matrix, b: Matrix, u: float, q: Matrix) -> None:
         """x ← F x + B u, P ← F P Fᵀ + Q (filterpy's `KalmanFilter.predict`, same algebra)."""
-        self.x = f @ self.x + b * u
-        self.P = f @ self.P @ f.T + q
+        self.x = np.dot(f, self.x) + b * u  # np.dot: less call overhead than @ on 5×5
+        self.P = np.dot(np.dot(f, self.P), f.T) + q
 
     def update_scalar(self, innovation: float, s: float, h: Matrix,
                       pht: Matrix | None = None) -> None:
@@ -124,7 +124,7 @@ class GaussianState:
             pht = self.P @ h.T
         k = pht / s
         self.x = self.x + k * innovation
-        self.P = self.P - k @ pht.T
+        self.P = self.P - np.dot(k, pht.T)
         self.y, self.S, self.K = innovation, s, k
 
     @property
@@ -193,6 +193,7 @@ class HeaveObserver:
         self._h_primary = np.zeros((1, n))  # y = position
         self._h_primary[0, 0] = 1.0
         self._p_max = np.array([1e4, 4.0, 4.0, 1e6, 1.0][:n])
+        self._p_max_list: list[float] = self._p_max.tolist()
         self.t: float | None = None  # filter time
         self.initialised = False
         self.floor_initialised = False
@@ -262,6 +263,8 @@ class HeaveObserver:
         """Scale rows/columns whose variance exceeds its bound (keeps P positive definite)."""
         p = self.kf.P
         diag = p.diagonal()
+        if not any(v > m for v, m in zip(diag.tolist(), self._p_max_list, strict=True)):
+            return  # the common case, decided in plain floats (cheaper than numpy's)
         if (diag > self._p_max).any():
             d = np.sqrt(np.minimum(1.0, self._p_max / np.maximum(diag, 1e-300)))
             self.kf.P = p * np.outer(d, d)
