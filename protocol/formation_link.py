@@ -10,7 +10,6 @@ telemetry publisher's session holds the vehicle's listening endpoints.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import threading
 import time
@@ -29,7 +28,7 @@ from protocol.telemetry_schema import (
     key,
     vehicle_of,
 )
-from protocol.zenoh_session import session_config
+from protocol.zenoh_session import release, session_config
 
 log = logging.getLogger("fathom.formation")
 
@@ -136,8 +135,7 @@ class FormationLink:
             sub = session.declare_subscriber(f"{KEY_PREFIX}/*/formation", self._on_sample)
         except Exception as exc:
             log.warning("formation declarations failed (retrying): %s", exc)
-            with contextlib.suppress(Exception):
-                session.close()  # type: ignore[no-untyped-call]
+            release(session, ())
             return None
         self._session, self._entities = session, [pub, sub]
         log.info("formation link up: fathom/%s/formation (connect %s)", self._vehicle,
@@ -160,11 +158,6 @@ class FormationLink:
         self.stats.heard += 1
 
     def _teardown(self) -> None:
-        for e in self._entities:
-            with contextlib.suppress(Exception):
-                e.undeclare()
-        self._entities = []
-        if self._session is not None:
-            with contextlib.suppress(Exception):
-                self._session.close()  # type: ignore[no-untyped-call]
-            self._session = None
+        session, entities = self._session, self._entities
+        self._session, self._entities = None, []
+        release(session, entities)

@@ -45,7 +45,7 @@ from protocol.telemetry_schema import (
     encode_record,
     key,
 )
-from protocol.zenoh_session import binds_port_zero, listening, session_config
+from protocol.zenoh_session import binds_port_zero, listening, release, session_config
 
 log = logging.getLogger("fathom.telemetry")
 
@@ -344,13 +344,7 @@ class TelemetryPublisher:
             self._telemetry_pub = self._ident_pub = self._event_pub = None
             self._entities = []
             session, self._session = self._session, None
-        for obj in (token, *entities):
-            if obj is not None:
-                with contextlib.suppress(Exception):
-                    obj.undeclare()
-        if session is not None:
-            with contextlib.suppress(Exception):
-                session.close()  # type: ignore[no-untyped-call]
+        release(session, (token, *entities))
 
     def status_payload(self) -> dict[str, object]:
         """What the status queryable answers: identity, config digest, uptime, health, counts."""

@@ -11,6 +11,7 @@ import contextlib
 import json
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -81,6 +82,18 @@ def session_config(t: TelemetrySettings, *, mode: str | None = None,
     if t.auth_dictionary_file:
         _put(conf, "transport/auth/usrpwd/dictionary_file", t.auth_dictionary_file)
     return conf
+
+
+def release(session: zenoh.Session | None, entities: Sequence[Any]) -> None:
+    """Undeclare `entities` in order (None ones skipped), then close `session`; whatever
+    zenoh raises on the way is ignored (closing must finish)."""
+    for obj in entities:
+        if obj is not None:
+            with contextlib.suppress(Exception):
+                obj.undeclare()
+    if session is not None:
+        with contextlib.suppress(Exception):
+            session.close()  # type: ignore[no-untyped-call]
 
 
 def binds_port_zero(endpoint: str) -> bool:

@@ -13,7 +13,6 @@ thread (where it would print a traceback and lose the sample's neighbours' handl
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import math
@@ -43,7 +42,7 @@ from protocol.telemetry_schema import (
     record_dict,
     vehicle_of,
 )
-from protocol.zenoh_session import listening, session_config
+from protocol.zenoh_session import listening, release, session_config
 from service.console.model import FleetView
 
 log = logging.getLogger("fathom.console")
@@ -141,14 +140,9 @@ class ConsoleSubscriber:
         """Undeclare everything and close the session."""
         self._closing.set()
         self._gap.set()
-        for e in self._entities:
-            with contextlib.suppress(Exception):
-                e.undeclare()
-        self._entities = []
-        if self._session is not None:
-            with contextlib.suppress(Exception):
-                self._session.close()  # type: ignore[no-untyped-call]
-            self._session = None
+        session, entities = self._session, self._entities
+        self._session, self._entities = None, []
+        release(session, entities)
 
     def query_status(self, timeout_s: float = 2.0) -> int:
         """Ask every vehicle's status queryable; the number of replies."""
