@@ -129,9 +129,12 @@ class CoreState:
     @property
     def frame(self) -> Frame:
         """The frame the current mode regulates (formation: its configured frame)."""
-        if self.mode is Mode.FORMATION:
+        mode = self.mode  # asked several times a tick: identity tests, no enum arithmetic
+        if mode is Mode.ALTITUDE:
+            return "altitude"
+        if mode is Mode.FORMATION:
             return self.settings.formation.regulated
-        return self.mode.frame
+        return "depth"
 
     def target(self) -> float | None:
         """The current target in the current frame."""
