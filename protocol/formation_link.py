@@ -28,7 +28,7 @@ from protocol.telemetry_schema import (
     key,
     vehicle_of,
 )
-from protocol.zenoh_session import release, session_config
+from protocol.zenoh_session import latest_value_publisher, release, session_config
 
 log = logging.getLogger("fathom.formation")
 
@@ -128,10 +128,8 @@ class FormationLink:
             log.warning("formation session did not open (retrying): %s", exc)
             return None
         try:
-            pub = session.declare_publisher(
-                key(self._vehicle, "formation"), encoding=zenoh.Encoding.APPLICATION_JSON,
-                congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA,
-                reliability=zenoh.Reliability.BEST_EFFORT, express=True)
+            pub = latest_value_publisher(session, key(self._vehicle, "formation"),
+                                         zenoh.Encoding.APPLICATION_JSON)
             sub = session.declare_subscriber(f"{KEY_PREFIX}/*/formation", self._on_sample)
         except Exception as exc:
             log.warning("formation declarations failed (retrying): %s", exc)

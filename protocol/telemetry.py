@@ -45,7 +45,13 @@ from protocol.telemetry_schema import (
     encode_record,
     key,
 )
-from protocol.zenoh_session import binds_port_zero, listening, release, session_config
+from protocol.zenoh_session import (
+    binds_port_zero,
+    latest_value_publisher,
+    listening,
+    release,
+    session_config,
+)
 
 log = logging.getLogger("fathom.telemetry")
 
@@ -285,10 +291,9 @@ class TelemetryPublisher:
             log.warning("zenoh session did not open (retrying): %s", exc)
             return False
         try:
-            telemetry_pub = session.declare_publisher(
-                key(self._vehicle, "telemetry"), encoding=zenoh.Encoding.APPLICATION_OCTET_STREAM,
-                congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA,
-                reliability=zenoh.Reliability.BEST_EFFORT, express=True)
+            telemetry_pub = latest_value_publisher(
+                session, key(self._vehicle, "telemetry"),
+                zenoh.Encoding.APPLICATION_OCTET_STREAM)
             ident_pub = self._declare_identification(session)
             event_pub = zext.declare_advanced_publisher(
                 session, key(self._vehicle, "events"), encoding=zenoh.Encoding.APPLICATION_JSON,
@@ -331,10 +336,8 @@ class TelemetryPublisher:
         online identifier is off: then nothing is ever declared or sent on that key."""
         if not self._ident_on:
             return None
-        return session.declare_publisher(
-            key(self._vehicle, "identification"), encoding=zenoh.Encoding.APPLICATION_JSON,
-            congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA,
-            reliability=zenoh.Reliability.BEST_EFFORT, express=True)
+        return latest_value_publisher(session, key(self._vehicle, "identification"),
+                                      zenoh.Encoding.APPLICATION_JSON)
 
     def _teardown(self) -> None:
         """Undeclare the liveliness token first (the console sees the vehicle leave), then all."""

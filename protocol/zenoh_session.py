@@ -84,6 +84,16 @@ def session_config(t: TelemetrySettings, *, mode: str | None = None,
     return conf
 
 
+def latest_value_publisher(session: zenoh.Session, key_expr: str,
+                           encoding: zenoh.Encoding) -> zenoh.Publisher:
+    """A publisher whose newest value is all that matters (records, estimates, formation
+    states): best effort, congestion DROP (a full queue drops rather than waits), priority
+    DATA, express."""
+    return session.declare_publisher(
+        key_expr, encoding=encoding, congestion_control=zenoh.CongestionControl.DROP,
+        priority=zenoh.Priority.DATA, reliability=zenoh.Reliability.BEST_EFFORT, express=True)
+
+
 def release(session: zenoh.Session | None, entities: Sequence[Any]) -> None:
     """Undeclare `entities` in order (None ones skipped), then close `session`; whatever
     zenoh raises on the way is ignored (closing must finish)."""
