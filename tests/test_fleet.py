@@ -4,7 +4,7 @@ formation states' schedule (every period, and at once on a new plan)."""
 
 from __future__ import annotations
 
-from service.core.formation import Plan, Schedule
+from service.core.formation import Schedule
 from service.offline.fleet import FleetSpec, Radio, fly
 from sim.scenarios import QUICK
 
@@ -27,16 +27,12 @@ def test_the_followers_join_from_where_they_are_and_say_so() -> None:
     assert abs(run.errors[-1]).max() < 0.05
 
 
-def plan(target: float) -> Plan:
-    return Plan(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, target, 0.4, 0.08, 1.0, 0.05)
-
-
 def test_schedule_publishes_each_period_and_at_once_on_a_new_target() -> None:
     s = Schedule(1.0)
-    sent = [t / 20 for t in range(60) if s.now_due(t / 20, plan(2.0 if t < 30 else 3.0))]
+    sent = [t / 20 for t in range(60) if s.now_due(t / 20, 2.0 if t < 30 else 3.0)]
     assert sent == [0.0, 1.0, 1.5, 1.75, 2.75]
     quiet = Schedule(1.0, on_change=False)
-    sent = [t / 20 for t in range(60) if quiet.now_due(t / 20, plan(2.0 if t < 30 else 3.0))]
+    sent = [t / 20 for t in range(60) if quiet.now_due(t / 20, 2.0 if t < 30 else 3.0)]
     assert sent == [0.0, 1.0, 2.0]
 
 

@@ -105,6 +105,8 @@ class FormationState:
     leader: LeaderState | None = None  # the newest message of the configured leader
     fresh: bool = False  # `leader` came since the last steer
     roll: ReferenceGenerator | None = None  # the desired trajectory, rolled on
+    desired: Plan | None = None  # the plan `roll` started from (the newest message's)
+    desired_for: tuple[float, str] = (0.0, "")  # the (offset, frame) `desired` was made for
     roll_t: float = 0.0  # the tick time `roll` stands at
     last_d: tuple[float, float, float] | None = None  # desired (y, ẏ, ÿ) at the last tick
     catchup: ReferenceGenerator | None = None  # own reference − desired, driven to zero
@@ -221,8 +223,11 @@ def _desired(f: FormationSettings, fs: FormationState, now: float,
     """The desired (y, ẏ, ÿ) at the previous tick and now, under the newest prediction."""
     lead = fs.leader
     assert lead is not None
-    plan = desired_plan(f, lead)
-    if fs.fresh or fs.roll is None:  # re-predict from the newest message
+    plan = fs.desired
+    if fs.fresh or fs.roll is None or plan is None or fs.desired_for != (f.offset_m, f.frame):
+        # re-predict from the newest message (or for a new offset or frame)
+        plan = fs.desired = desired_plan(f, lead)
+        fs.desired_for = (f.offset_m, f.frame)
         fs.roll, fs.fresh = generator_of(plan), False
         start = now - max(age(lead, now), 0.0)
         fs.roll_t, prev = roll_to(fs.roll, start, now - dt, plan.target, plan.dt)
@@ -325,13 +330,22 @@ def _catch_up(f: FormationSettings, lim: Limits, fs: FormationState, ref: Refere
     _from_output(ref)
 
 
-def published(f: FormationSettings, fs: FormationState, ref: ReferenceGenerator,
-              in_formation: bool, target: float | None, dt: float) -> Plan:
+def published(fs: FormationState, ref: ReferenceGenerator, in_formation: bool,
+              target: float | None, dt: float) -> Plan:
     """The plan this vehicle publishes: the desired trajectory it converges on while it
     follows (so a chain rolls its leader's plan on), else its own reference."""
-    if in_formation and fs.following and fs.roll is not None and fs.leader is not None:
-        return plan_of(fs.roll, desired_plan(f, fs.leader).target, dt)
+    if in_formation and fs.following and fs.roll is not None and fs.desired is not None:
+        return plan_of(fs.roll, fs.desired.target, dt)
     return plan_of(ref, ref.r if target is None or not math.isfinite(target) else target, dt)
+
+
+def plan_target(fs: FormationState, ref: ReferenceGenerator, in_formation: bool,
+                target: float | None) -> float:
+    """The target of the plan `published` would give, without building it (the publishing
+    schedule asks every tick)."""
+    if in_formation and fs.following and fs.roll is not None and fs.desired is not None:
+        return fs.desired.target
+    return ref.r if target is None or not math.isfinite(target) else target
 
 
 @dataclass
@@ -346,11 +360,11 @@ class Schedule:
     due: float = -math.inf
     target: float | None = None
 
-    def now_due(self, now: float, plan: Plan) -> bool:
-        """Whether to publish `plan` at `now` (and, if so, it counts as published)."""
+    def now_due(self, now: float, target: float) -> bool:
+        """Whether to publish at `now` the plan with `target` (if so, it counts as sent)."""
         changed = self.on_change and self.target is not None and (
-            abs(plan.target - self.target) > 1e-6)
-        self.target = plan.target
+            abs(target - self.target) > 1e-6)
+        self.target = target
         if changed:
             self.due = now + REPEAT_FRACTION * self.period
             return True

@@ -229,14 +229,25 @@ class ControlCore:
         return modes.end_manoeuvre(self.settings, self.state, now, why)
 
     # -- what callers read -------------------------------------------------------------------
+    def _own_target(self) -> float | None:
+        """The target of this vehicle's own reference (formation: its hold)."""
+        st = self.state
+        hold = st.formation.hold
+        return hold if st.mode is Mode.FORMATION and hold is not None else st.target()
+
+    def plan_target(self) -> float:
+        """The target of the plan `published` would give now, cheaply (asked every tick)."""
+        st = self.state
+        return formation.plan_target(st.formation, st.reference, st.mode is Mode.FORMATION,
+                                     self._own_target())
+
     def published(self, est: Estimate | None) -> formation.Published:
         """This vehicle's formation state after a tick whose estimate was `est`: its plan
         (the desired trajectory while it follows), flags, leaders and offset error."""
         st, f = self.state, self.settings.formation
         fs = st.formation
         in_formation = st.mode is Mode.FORMATION
-        target = fs.hold if in_formation and fs.hold is not None else st.target()
-        plan = formation.published(f, fs, st.reference, in_formation, target,
+        plan = formation.published(fs, st.reference, in_formation, self._own_target(),
                                    1.0 / self.settings.mavlink.tick_hz)
         error = None
         if in_formation and fs.following and fs.last_d is not None and est is not None:

@@ -148,8 +148,8 @@ def fly(spec: FleetSpec) -> FleetRun:
             if out.record.reference is not None:
                 r_out[i, k] = out.record.reference.r
             rpm[k] = out.command.rpm_pct if out.command.active else 0.0
-            pub = core.published(out.record.estimate)
-            if schedules[k].now_due(now, pub.plan):  # this vehicle's state on the radio
+            if schedules[k].now_due(now, core.plan_target()):  # its state on the radio
+                pub = core.published(out.record.estimate)
                 for f in range(1, n):
                     if leader_of[f] == k and rng.random() >= spec.radio.loss:
                         arrives = now + spec.radio.delay_s

@@ -67,10 +67,10 @@ class Formation(PluginBase):
             return None if heard is None or name is None else leader_state(name, heard)
 
         def publish(now: float, out: TickOutput) -> None:
-            state = host.core.published(out.record.estimate)
             schedule.period = 1.0 / host.settings.formation.publish_hz
-            if not schedule.now_due(now, state.plan):
+            if not schedule.now_due(now, host.core.plan_target()):
                 return
+            state = host.core.published(out.record.estimate)
             wall = time.time() - (host.now() - now)  # when the tick stood, on the wall clock
             link.offer(own_message(state, self._seq, wall, self._run))
             self._seq += 1
