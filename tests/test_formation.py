@@ -3,6 +3,7 @@ the hold and its reasons, chains and cycles, the bumpless rejoin, and the mode i
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
 from dataclasses import replace
@@ -122,7 +123,7 @@ def test_leader_lost_holds_says_why_and_rejoins_bumplessly() -> None:
     held = [r for t, r, b in zip(out["t"], out["r"], out["bits"], strict=True)
             if b & Reason.LEADER_LOST]
     assert held and max(held[len(held) // 2:]) - min(held[len(held) // 2:]) < 1e-6
-    steps = [abs(b - a) for a, b in zip(out["r"], out["r"][1:], strict=False)]
+    steps = [abs(b - a) for a, b in itertools.pairwise(out["r"])]
     assert max(steps) <= LIMITS.max_speed_mps * DT * 1.05  # no jump, leaving or rejoining
     late = [e for t, e in zip(out["t"], out["err"], strict=True) if t > 90.0]
     assert max(abs(e) for e in late) < 0.02
@@ -208,3 +209,25 @@ def test_core_in_formation_follows_the_leader_and_a_setpoint_leaves_it() -> None
     assert core.mode is Mode.FORMATION
     assert core.set_setpoint(70.0, Setpoint("depth", 3.0)) is None
     assert core.mode is not Mode.FORMATION
+
+
+def test_a_new_offset_is_re_predicted_at_once_and_joined_within_the_limits() -> None:
+    lead = ReferenceGenerator(LEAD_LIMITS)
+    lead.reset(2.0)
+    own = ReferenceGenerator(LIMITS)
+    own.reset(3.0)
+    fs = FormationState()
+    f = FORM
+    rs: list[float] = []
+    for k in range(1200):
+        now = k * DT
+        if k == 400:
+            f = replace(FORM, offset_m=2.0)  # FTH_FORM_OFFSET set in flight
+        if k % 20 == 0:
+            fs.take(message(lead, 2.0, k, now, 0.0), "a")
+        formation.steer(f, fs, own, now, DT, "b", clamp, lambda c, x, s: None)
+        rs.append(own.r)
+    assert fs.desired is not None and fs.desired.r == pytest.approx(4.0)
+    assert rs[-1] == pytest.approx(4.0, abs=1e-3)
+    steps = [abs(b - a) for a, b in itertools.pairwise(rs)]
+    assert max(steps) <= LIMITS.max_speed_mps * DT * 1.02
