@@ -28,7 +28,12 @@ from protocol.telemetry_schema import (
     key,
     vehicle_of,
 )
-from protocol.zenoh_session import latest_value_publisher, release, session_config
+from protocol.zenoh_session import (
+    latest_value_publisher,
+    put_counted,
+    release,
+    session_config,
+)
 
 log = logging.getLogger("fathom.formation")
 
@@ -114,12 +119,10 @@ class FormationLink:
             m, self._slot = self._slot, None
             if m is None:
                 continue
-            try:
-                pub.put(encode_formation(m))
+            if put_counted(pub, encode_formation(m), "formation", log):
                 self.stats.published += 1
-            except Exception as exc:  # zenoh raises ZError; never let the worker die
+            else:
                 self.stats.put_errors += 1
-                log.warning("formation put failed: %s", exc)
 
     def _open(self) -> zenoh.Publisher | None:
         try:

@@ -49,6 +49,7 @@ from protocol.zenoh_session import (
     binds_port_zero,
     latest_value_publisher,
     listening,
+    put_counted,
     release,
     session_config,
 )
@@ -241,12 +242,10 @@ class TelemetryPublisher:
         while not self._stop.wait(POLL_S):
             while self._records and not self._stop.is_set():
                 seq, sample = self._records.popleft()
-                try:
-                    pub.put(encode_record(sample, seq))
+                if put_counted(pub, encode_record(sample, seq), "telemetry", log):
                     self.stats.published += 1
-                except Exception as exc:  # zenoh raises ZError; never let the worker die
+                else:
                     self.stats.put_errors += 1
-                    log.warning("telemetry put failed: %s", exc)
             self._drain_identification()
 
     def _drain_identification(self) -> None:
@@ -254,12 +253,10 @@ class TelemetryPublisher:
         pub = self._ident_pub
         while pub is not None and self._ident and not self._stop.is_set():
             m = self._ident.popleft()
-            try:
-                pub.put(encode_identification(m))
+            if put_counted(pub, encode_identification(m), "identification", log):
                 self.stats.identification_published += 1
-            except Exception as exc:  # zenoh raises ZError; never let the worker die
+            else:
                 self.stats.put_errors += 1
-                log.warning("identification put failed: %s", exc)
 
     def _run_events(self) -> None:
         """Drain events in order; an event leaves the queue only once zenoh took it."""

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -92,6 +93,18 @@ def latest_value_publisher(session: zenoh.Session, key_expr: str,
     return session.declare_publisher(
         key_expr, encoding=encoding, congestion_control=zenoh.CongestionControl.DROP,
         priority=zenoh.Priority.DATA, reliability=zenoh.Reliability.BEST_EFFORT, express=True)
+
+
+def put_counted(pub: zenoh.Publisher, payload: bytes, what: str,
+                log: logging.Logger) -> bool:
+    """Put `payload`; a refusal (zenoh raises ZError) is logged and returns False, so a
+    worker thread never dies of one and its caller counts it."""
+    try:
+        pub.put(payload)
+    except Exception as exc:  # zenoh raises ZError; never let the worker die
+        log.warning("%s put failed: %s", what, exc)
+        return False
+    return True
 
 
 def release(session: zenoh.Session | None, entities: Sequence[Any]) -> None:

@@ -367,16 +367,25 @@ class DepthSensor(_Periodic[float]):
 
     def _measure(self, plant: Plant, rng: np.random.Generator) -> float | None:
         """One reading of the plant now (noise, quantisation, validity)."""
-        y = plant.z + self.bias_m
-        if self.noise_m > 0.0:
-            y += self.noise_m * float(rng.standard_normal())
+        y = _noisy(plant.z + self.bias_m, self.noise_m, rng)
         if self.spike_prob > 0.0 and rng.random() < self.spike_prob:
             y += self.spike_m * (1.0 if rng.random() < 0.5 else -1.0)
-        if self.quantum_m > 0.0:
-            y = self.quantum_m * round(y / self.quantum_m)
+        y = _quantised(y, self.quantum_m)
         if (self.nan_prob > 0.0 and rng.random() < self.nan_prob) or y > self.max_depth_m:
             y = math.nan
         return y
+
+
+
+def _noisy(y: float, sigma: float, rng: np.random.Generator) -> float:
+    """`y` plus Gaussian noise of σ `sigma` (no draw when it is zero, so a quiet sensor
+    leaves the random stream untouched)."""
+    return y + sigma * float(rng.standard_normal()) if sigma > 0.0 else y
+
+
+def _quantised(y: float, quantum: float) -> float:
+    """`y` rounded to the sensor's resolution `quantum` (unchanged when it is zero)."""
+    return quantum * round(y / quantum) if quantum > 0.0 else y
 
 
 @dataclass
@@ -400,11 +409,8 @@ class Altimeter(_Periodic[float]):
         if h is None:
             return None
         roll, pitch = plant.roll_pitch()
-        y = h / max(math.cos(roll) * math.cos(pitch), 1e-3)
-        if self.noise_m > 0.0:
-            y += self.noise_m * float(rng.standard_normal())
-        if self.quantum_m > 0.0:
-            y = self.quantum_m * round(y / self.quantum_m)
+        y = _quantised(_noisy(h / max(math.cos(roll) * math.cos(pitch), 1e-3),
+                              self.noise_m, rng), self.quantum_m)
         if not self.min_range_m <= y <= self.max_range_m or (
                 self.invalid_prob > 0.0 and rng.random() < self.invalid_prob):
             y = math.nan
