@@ -46,6 +46,7 @@ from service.runtime.scheduler import Scheduler
 from service.runtime.step import Step
 from service.runtime.supervisor import Supervisor
 from service.runtime.systemd import Watchdog
+from service.runtime.throttle_watch import ThrottleWatch
 from service.runtime.zenoh_telemetry import IdentificationTelemetry, Telemetry
 
 log = logging.getLogger("fathom.runtime")
@@ -55,7 +56,7 @@ def default_plugins() -> list[Plugin]:
     """The shipped features, in the order their tick hooks run."""
     ident = Identification()
     return [GroundStation(), Profile(), Telemetry(), ident, IdentificationTelemetry(ident),
-            Formation(), Watchdog()]
+            Formation(), ThrottleWatch(), Watchdog()]
 
 
 class Runtime:

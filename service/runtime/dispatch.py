@@ -28,6 +28,8 @@ class Dispatch:
     def __init__(self, host: Host) -> None:
         self.host = host
         self.handlers: dict[str, list[MessageHandler]] = {}
+        self.autopilot_handlers: dict[str, list[MessageHandler]] = {}
+        self.routed_handlers: dict[str, list[MessageHandler]] = {}
         self.handler_errors = 0
         self.gcs_last_heard: float | None = None
         self._tap: AutopilotTap | None = None
@@ -35,6 +37,15 @@ class Dispatch:
     def on_message(self, kind: str, handler: MessageHandler) -> None:
         """Serve messages of type `kind` ("*": all) from the ground-station link."""
         self.handlers.setdefault(kind, []).append(handler)
+
+    def on_autopilot_message(self, kind: str, handler: MessageHandler) -> None:
+        """Also hand the autopilot's own messages of type `kind` to `handler` (decoded)."""
+        self.autopilot_handlers.setdefault(kind, []).append(handler)
+
+    def on_any_autopilot_message(self, kind: str, handler: MessageHandler) -> None:
+        """Hand every message of type `kind` the autopilot link carries, whoever sent it
+        (the autopilot routes other parties' messages to us), to `handler`."""
+        self.routed_handlers.setdefault(kind, []).append(handler)
 
     def _record(self, msg: Any) -> None:
         if self.host.recorder is not None:
@@ -66,6 +77,13 @@ class Dispatch:
         kind = msg.get_type()
         if kind == host.inputs.decoder.depth_message:
             host.scheduler.depth_arrived.set()
+        for handler in self.routed_handlers.get(kind, ()):
+            handler(msg, now)
+        for handler in self.autopilot_handlers.get(kind, ()):
+            m = host.settings.mavlink
+            if (msg.get_srcSystem(), msg.get_srcComponent()) == \
+                    (m.system_id, m.autopilot_component_id):
+                handler(msg, now)
         guard = host.guard
         if kind in ("COMMAND_LONG", "COMMAND_INT"):
             link = host.autopilot
