@@ -189,6 +189,7 @@ class HeaveObserver:
         # the drag input is an acceleration on the velocity row: its own ZOH column
         self._acc = np.zeros((n, 1))
         self._acc[1, 0] = 1.0
+        self._thrust_accel = float(self._bc[1, 0])  # B = this × the acceleration column
         self._periods: dict[int, tuple[Matrix, Matrix, Matrix, Matrix]] = {}
         self._h_primary = np.zeros((1, n))  # y = position
         self._h_primary[0, 0] = 1.0
@@ -221,15 +222,20 @@ class HeaveObserver:
         """Advance the filter by dt seconds under thrust T (predict-only when no sample)."""
         if dt <= 0.0 or not self.initialised:
             return
-        f, b, b_acc, q = self.period(dt)
+        f, _b, b_acc, q = self.period(dt)
         kf = self.kf
-        v_start = kf.x[1, 0]
-        kf.predict(f, b, thrust, q)
+        x = kf.x
+        # the thrust is an acceleration on the velocity row (γT, −γT for altitude), so it and
+        # the drag enter through one input column: B = (±γ) B_acc
+        u = self._thrust_accel * thrust
         if self.drag_input:  # x_{k+1} += L(x_k): the drag β v|v| held over the period (SPEC §5)
-            # at the period's mean speed: the first-order speed after it is known from F, B
+            # at the period's mean speed; the speed after it, to first order, from F and B
+            v0 = float(x[1, 0])
+            v1 = float(f[1, 1]) * v0 + float(f[1, 2]) * float(x[2, 0]) + float(b_acc[1, 0]) * u
             beta = self.model.beta
-            v = 0.5 * (v_start + kf.x[1, 0] + beta * v_start * abs(v_start) * dt)
-            kf.x += b_acc * float(beta * v * abs(v))
+            v = 0.5 * (v0 + v1 + beta * v0 * abs(v0) * dt)
+            u += beta * v * abs(v)
+        kf.predict(f, b_acc, u, q)
         self._bound_covariance()
         self.primary.since_accept_s += dt
         self.secondary.since_accept_s += dt
