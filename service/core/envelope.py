@@ -107,6 +107,27 @@ def speed_thrust(model: HeaveModel, est: Estimate, w_want: float) -> float:
     return (a_want - model.alpha * w - model.beta * w * abs(w) - est.delta) / model.gamma
 
 
+def brake_thrust(model: HeaveModel, est: Estimate, gap: float, full_thrust: float,
+                 braking: bool) -> float | None:
+    """The surface and floor guards' braking curve: the thrust that stops the motion ŵ
+    within `gap` metres, or None while no braking is needed. Stopping within d from speed w
+    needs w²/2d; from the moment that is SURFACE_BRAKE_SHARE of what `full_thrust` (the
+    thrusters' limit against the motion) gives at rest, the thrust gives that deceleration
+    (drag and δ̂ included), which then stays constant (`braking`: already on the curve);
+    within SURFACE_NEAR_M of the stop no motion toward it at all."""
+    w = est.w
+    toward = 1.0 if w > 0.0 else -1.0  # +1 descending toward the floor, -1 rising
+    need = w * w / (2.0 * max(gap, SURFACE_NEAR_M))
+    if gap <= SURFACE_NEAR_M:  # at the stop: no motion toward it at all
+        need = max(need, abs(w) / SPEED_TAU_S)
+    elif not braking:
+        capability = -toward * (model.gamma * full_thrust + est.delta)
+        if need < SURFACE_BRAKE_SHARE * capability:
+            return None
+    return (-toward * need - model.alpha * w - model.beta * w * abs(w)
+            - est.delta) / model.gamma
+
+
 @dataclass
 class _Surfacing:
     active: bool = False
@@ -298,18 +319,11 @@ class Envelope:
         if depth is None or depth <= 0.0:  # no target, or the surface was asked for
             self._surface_braking = False
             return None
-        w = est.w
         stop = min(SURFACE_GUARD_M, 0.5 * depth)
-        need = w * w / (2.0 * max(est.z - stop, SURFACE_NEAR_M))
-        if est.z - stop <= SURFACE_NEAR_M:  # at the stop depth: no ascent at all
-            need = max(need, -w / SPEED_TAU_S)
-        elif not self._surface_braking:
-            capability = self.model.gamma * self.thrusters.t_max + est.delta
-            if need < SURFACE_BRAKE_SHARE * capability:
-                return None
-        self._surface_braking = True  # on the curve until the ascent has stopped
-        return (need - self.model.alpha * w - self.model.beta * w * abs(w)
-                - est.delta) / self.model.gamma
+        thrust = brake_thrust(self.model, est, est.z - stop, self.thrusters.t_max,
+                              self._surface_braking)
+        self._surface_braking = thrust is not None  # on the curve until the ascent stops
+        return thrust
 
     def _floor_guard(self, view: View, est: Estimate,
                      target: tuple[Frame, float] | None) -> tuple[float | None, bool]:
@@ -320,7 +334,7 @@ class Envelope:
         stopping there needs less than SURFACE_BRAKE_SHARE of what full upward thrust gives
         at rest), and whether the vehicle is at the stop altitude, where no descent is let
         through at all (an open-loop push, the manoeuvre, cannot creep on down). The surface
-        guard's braking curve, mirrored."""
+        guard's braking curve (`brake_thrust`), mirrored."""
         self._floor_braking &= est.w > 0.0
         floor = floor_depth(est)
         if floor is None or est.w <= 0.0:
@@ -332,17 +346,9 @@ class Envelope:
             wanted_h = wanted if frame == "altitude" else floor - wanted
             stop_h = max(s.min_altitude_m, min(stop_h, wanted_h))
         gap = floor - stop_h - est.z - w * FLOOR_LEAD_S
-        need = w * w / (2.0 * max(gap, SURFACE_NEAR_M))
-        at_stop = gap <= SURFACE_NEAR_M
-        if at_stop:  # at the stop altitude: no descent at all
-            need = max(need, w / SPEED_TAU_S)
-        elif not self._floor_braking:
-            capability = -(self.model.gamma * self.thrusters.t_min + est.delta)
-            if need < SURFACE_BRAKE_SHARE * capability:
-                return None, False
-        self._floor_braking = True  # on the curve until the descent has stopped
-        return (-need - self.model.alpha * w - self.model.beta * w * abs(w)
-                - est.delta) / self.model.gamma, at_stop
+        thrust = brake_thrust(self.model, est, gap, self.thrusters.t_min, self._floor_braking)
+        self._floor_braking = thrust is not None  # on the curve until the descent stops
+        return thrust, thrust is not None and gap <= SURFACE_NEAR_M
 
     def _speed_bounds(self, est: Estimate) -> tuple[float, float]:
         """Max-vertical-speed rule: thrust bounds that brake |ŵ| back to the limit."""
