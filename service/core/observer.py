@@ -182,6 +182,7 @@ class HeaveObserver:
         self.model = model
         self._settings = settings
         self.layout: Layout = layout
+        self._r_primary, self._gate2 = self._per_settings(settings)
         self.drag_input = settings.drag_input if drag_input is None else drag_input
         n = 5 if layout == "fused" else 3
         self.kf = GaussianState(n)
@@ -216,6 +217,13 @@ class HeaveObserver:
         if settings != self._settings:
             self._periods.clear()
         self._settings = settings
+        self._r_primary, self._gate2 = self._per_settings(settings)
+
+    def _per_settings(self, settings: ObserverSettings) -> tuple[float, float]:
+        """What every sample needs of the settings, computed when they change: the primary
+        measurement's variance R and the squared gate."""
+        noise = settings.altitude_noise_m if self.layout == "altitude" else settings.depth_noise_m
+        return noise**2, settings.gate_sigma**2
 
     # -- time update -------------------------------------------------------------------
     def predict(self, dt: float, thrust: float) -> None:
@@ -269,7 +277,7 @@ class HeaveObserver:
         """Scale rows/columns whose variance exceeds its bound (keeps P positive definite)."""
         p = self.kf.P
         diag = p.diagonal()
-        if not any(v > m for v, m in zip(diag.tolist(), self._p_max_list, strict=True)):
+        if not any(map(float.__gt__, diag.tolist(), self._p_max_list)):
             return  # the common case, decided in plain floats (cheaper than numpy's)
         if (diag > self._p_max).any():
             d = np.sqrt(np.minimum(1.0, self._p_max / np.maximum(diag, 1e-300)))
@@ -283,7 +291,7 @@ class HeaveObserver:
         x[0, 0] = value
         x[1, 0] = velocity
         x[2, 0] = self.model.delta
-        p = np.diag([self._noise_primary() ** 2, 0.1**2, 0.05**2, 1e4, 0.1][:n])
+        p = np.diag([self._r_primary, 0.1**2, 0.05**2, 1e4, 0.1][:n])
         if self.layout == "fused" and self.floor_initialised:
             x[3:, 0], p[3:, 3:] = self.kf.x[3:, 0], self.kf.P[3:, 3:]
         if self.initialised:
@@ -292,10 +300,6 @@ class HeaveObserver:
         self.initialised = True
         self.primary.consecutive_rejects = 0
         self.primary.since_accept_s = 0.0
-
-    def _noise_primary(self) -> float:
-        s = self.settings
-        return s.altitude_noise_m if self.layout == "altitude" else s.depth_noise_m
 
     def _gated_update(self, y: float, h: Matrix, r: float, stats: GateStats) -> bool:
         if not math.isfinite(y):
@@ -318,7 +322,7 @@ class HeaveObserver:
             s = float((h @ pht)[0, 0]) + r
         nis = innovation * innovation / s
         self.last_nis = nis
-        if nis > self.settings.gate_sigma**2:
+        if nis > self._gate2:
             stats.rejected += 1
             stats.consecutive_rejects += 1
             return False
@@ -351,7 +355,7 @@ class HeaveObserver:
             f_back, b_back, _b, _q = self.period(-lag_s)
             h = h @ f_back
             y_now = y - float(b_back[0, 0]) * thrust
-        ok = self._gated_update(y_now, h, self._noise_primary() ** 2, self.primary)
+        ok = self._gated_update(y_now, h, self._r_primary, self.primary)
         if ok and self.layout == "altitude":
             self.jump = None
         elif math.isfinite(y) and self._restart_confirmed(y):
