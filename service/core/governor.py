@@ -68,7 +68,8 @@ def decide(settings: Settings, state: CoreState, now: float, est: Estimate | Non
         state.drop_manoeuvre(now, "aborted: failsafe", 4)
         state.emit(now, "failsafe", "failsafe: " + ", ".join(Reason.names(state.latched)), 2)
     env = state.envelope.step(View(state.engaged, state.frame, state.target(), est, faults))
-    state.pending.extend(Event(now, n.code, n.text, n.severity) for n in env.notices)
+    if env.notices:  # most ticks have none: no generator built for them
+        state.pending.extend(Event(now, n.code, n.text, n.severity) for n in env.notices)
     return env
 
 

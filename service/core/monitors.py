@@ -10,6 +10,7 @@ the memory they need lives in `CoreState.monitors`. Pure: no clock, no I/O.
 from __future__ import annotations
 
 import math
+from operator import attrgetter
 
 from config.settings import SafetySettings, Settings
 from config.types import (
@@ -25,6 +26,7 @@ from service.core.state import CoreState
 NO_RETURN_FRACTION = 0.98  # altimeter readings this close to its range are no echo
 FROZEN_THRUST_FRACTION = 0.1  # thrust above this share of full scale "acts" on the depth
 AT_SURFACE_M = 0.05  # readings this shallow: a vehicle floating at the surface cannot rise
+_SAMPLE_TIME = attrgetter("t")  # the order samples are fed to the observer in
 
 
 def health_reasons(settings: SafetySettings, now: float, estimate: Estimate | None,
@@ -53,7 +55,7 @@ def ingest(settings: Settings, state: CoreState, now: float,
     floor = obs.floor_channel
     suspect = floor.floor_suspect
     no_return = NO_RETURN_FRACTION * settings.observer.altimeter_max_m
-    for m in sorted(measurements, key=lambda m: m.t):
+    for m in sorted(measurements, key=_SAMPLE_TIME):
         lo, hi = DEPTH_PLAUSIBLE if m.kind == "depth" else (ALTITUDE_PLAUSIBLE[0], no_return)
         ok = m.valid and math.isfinite(m.value) and lo <= m.value <= hi
         if m.kind == "depth":

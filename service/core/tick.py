@@ -100,6 +100,8 @@ def advance(settings: Settings, state: CoreState, inputs: TickInputs) -> TickOut
         reasons=command.reasons | state.latched,
         depth_rejected=obs.depth.primary.rejected,
         altitude_rejected=obs.altitude_stats.rejected)
+    if not state.pending:  # most ticks have no events
+        return TickOutput(command, record)
     events, state.pending = tuple(state.pending), []
     return TickOutput(command, record, events)
 
