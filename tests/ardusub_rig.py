@@ -40,6 +40,8 @@ MANUAL = 19  # ArduSub custom modes
 ALT_HOLD = 2
 NEUTRAL_PWM = 1500
 DEAD_BAND_PWM = 25  # ArduSub's SITL ESC: no thrust within ±25 µs of neutral
+RELATIVE_ALT = 6  # MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: the depth target ALT_HOLD takes
+Z_ONLY = 3579  # POSITION_TARGET_TYPEMASK: everything ignored but z
 EKF_ORIGIN_S = 60.0  # wall s for ArduSub's EKF origin on a loaded machine (~17 s idle)
 
 
@@ -119,7 +121,8 @@ class Seen:
 
 class Watch:
     """A second ground station on SERIAL1 (system 255): truth, outputs, and the third party
-    that arms, disarms, switches modes or holds the sticks (MANUAL_CONTROL)."""
+    that arms, disarms, switches modes, holds the sticks (MANUAL_CONTROL) or streams ALT_HOLD's
+depth target (SET_POSITION_TARGET_GLOBAL_INT)."""
 
     def __init__(self, ardusub: ArduSub, port: int | None = None) -> None:
         self.conn: Any = wait_for(lambda: _connect(port or ardusub.watch_port), 60.0,
@@ -128,6 +131,7 @@ class Watch:
         self.lock = threading.Lock()
         self.send_lock = threading.Lock()
         self.stick: int | None = None  # MANUAL_CONTROL z sent at 5 Hz while set
+        self.alt_hold_target: float | None = None  # ArduSub depth streamed at 5 Hz while set
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=fn, daemon=True)
                          for fn in (self._read, self._send)]
@@ -146,6 +150,10 @@ class Watch:
             stick = self.stick  # once: the test may clear it meanwhile
             if stick is not None:
                 self.send("manual_control", 1, 0, 0, stick, 0, 0)
+            target = self.alt_hold_target
+            if target is not None:  # ALT_HOLD follows a streamed target (its leash is short)
+                self.send("set_position_target_global_int", 0, 1, 1, RELATIVE_ALT, Z_ONLY,
+                          0, 0, -target, 0, 0, 0, 0, 0, 0, 0, 0)
             self._stop.wait(0.2)
 
     def _read(self) -> None:
