@@ -15,10 +15,12 @@ error to the commanded one.
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -61,15 +63,19 @@ def metrics(watch: Watch, t0: float, start: float, target: float) -> dict[str, f
             "cmd_sigma_pct": statistics.pstdev(u for _, u in tu) if len(tu) > 1 else None}
 
 
-def fly(name: str, watch: Watch, go: object) -> list[dict[str, float | None]]:
+def near(watch: Watch, depth: float) -> bool:
+    """The true depth is within START_BAND_M of `depth`."""
+    return abs((watch.depth() or 0.0) - depth) < START_BAND_M
+
+
+def fly(name: str, watch: Watch, go: Callable[[float], object]
+        ) -> list[dict[str, float | None]]:
     """The three steps, each from a settled start; `go(depth)` commands a depth."""
-    assert callable(go)
     rows = []
     for start, target in STEPS:
-        if abs((watch.depth() or 0.0) - start) > START_BAND_M:
+        if not near(watch, start):
             go(start)
-            wait_for(lambda s=start: abs((watch.depth() or 0.0) - s) < START_BAND_M, 60.0,
-                     f"{name} at {start:g} m")
+            wait_for(functools.partial(near, watch, start), 60.0, f"{name} at {start:g} m")
             time.sleep(5.0)
         t0 = time.monotonic()
         go(target)
