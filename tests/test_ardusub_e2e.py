@@ -136,6 +136,8 @@ def test_before_the_ekf_origin_engage_is_refused_saying_why(dive: Dive) -> None:
     wait_for(lambda: any("depth valid: EKF origin set" in t for t in dive.texts()),
              EKF_ORIGIN_S, "ArduSub's EKF origin")
     assert dive.watch.said("origin set"), "ArduSub never said its origin was set"
+    wait_for(lambda: "ready: depth from VFR_HUD" in dive.service.text(), 10.0, "READY")
+    assert "uncalibrated" not in dive.service.text()  # no surface pressure is in play
 
 
 def test_streams_parameters_and_the_depth_conversion(dive: Dive) -> None:

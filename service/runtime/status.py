@@ -119,10 +119,12 @@ def ready(host: Host) -> bool:
             host.inputs.decoder.last_depth_t is None:
         return False
     cal = host.calibration
-    text = (f"ready: surface {cal.hpa:.1f} hPa ({cal.source})" if cal.calibrated else
+    ours = host.settings.mavlink.depth_source == "pressure"  # else the autopilot's own depth
+    text = (f"ready: depth from {host.inputs.decoder.depth_message}" if not ours else
+            f"ready: surface {cal.hpa:.1f} hPa ({cal.source})" if cal.calibrated else
             "ready: depth uncalibrated (standard atmosphere)")
-    host.say(identity.fit(text), Severity.INFO if cal.calibrated else Severity.WARNING,
-             "ready")
+    host.say(identity.fit(text), Severity.INFO if cal.calibrated or not ours else
+             Severity.WARNING, "ready")
     host.notifier.ready(text)
     return True
 
