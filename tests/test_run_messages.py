@@ -24,11 +24,22 @@ def _importtime_line(line: str) -> bool:
 
 @pytest.mark.parametrize("command", ["run", "sitl"])
 @pytest.mark.parametrize("trigger", ["service.cli", "pymavlink"])
-def test_ctrl_c_during_the_imports_is_one_line_and_130(command: str, trigger: str) -> None:
+def test_ctrl_c_during_the_imports_is_one_line_and_130(command: str, trigger: str,
+                                                       tmp_path: Path) -> None:
     """SIGINT the moment `trigger` has been imported — the command line itself, or a module
     deep in the subcommand's imports (`-X importtime` says when, on stderr) — ends the
     process with exit 130 and the one line `fathom COMMAND: interrupted`."""
-    proc = subprocess.Popen([sys.executable, "-X", "importtime", "-m", "service", command],
+    # hermetic: nothing the machine runs on the default ports (an ArduSub on 5760, a
+    # Zenoh peer) or in the user's state directory can change what the process does
+    private = {
+        "run": ["--set", f"mavlink.autopilot_url=tcp:127.0.0.1:{free_port('tcp')}",
+                "--set", f"mavlink.gcs_url=udpout:127.0.0.1:{free_port('udp')}",
+                "--set", f"service.state_dir={tmp_path / 'state'}",
+                "--set", "telemetry.enabled=false"],
+        "sitl": ["--endpoint", "tcpin:127.0.0.1:0"],
+    }[command]
+    proc = subprocess.Popen([sys.executable, "-X", "importtime", "-m", "service", command,
+                             *private],
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             text=True)
     lines: list[str] = []
