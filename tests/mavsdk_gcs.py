@@ -1,7 +1,7 @@
 """A plain MAVSDK program commanding Fathom: no project import, only MAVSDK 4's blocking API
 as any third-party ground station would use it (LIBRARIES.md).
 
-Run as `python tests/mavsdk_gcs.py udpin://127.0.0.1:PORT`. It waits for system 1 with
+Run as `python tests/mavsdk_gcs.py udpout://127.0.0.1:PORT`. It waits for system 1 with
 component 191, then prints one line per step: the parameter count, a parameter set and read
 back, a refused set (out of bounds), and a COMMAND_LONG to 191 with its COMMAND_ACK result.
 """

@@ -18,7 +18,7 @@ pytestmark = pytest.mark.e2e
 
 def test_a_plain_mavsdk_program_sets_parameters_and_commands_191(vehicle: int) -> None:  # noqa: F811
     r = subprocess.run([sys.executable, str(ROOT / "tests" / "mavsdk_gcs.py"),
-                        f"udpin://127.0.0.1:{vehicle}"], cwd=ROOT, capture_output=True,
+                        f"udpout://127.0.0.1:{vehicle}"], cwd=ROOT, capture_output=True,
                        text=True, timeout=120)
     assert r.returncode == 0, r.stdout + r.stderr
     lines = r.stdout.strip().splitlines()
