@@ -27,12 +27,12 @@ import uuid
 from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
-from importlib import metadata
 from typing import Any
 
 import zenoh
 from zenoh import ext as zext
 
+import config
 from config.load import digest
 from config.settings import Settings
 from protocol.telemetry_schema import (
@@ -77,10 +77,7 @@ def next_due(t: float, due: float, period: float) -> float | None:
 
 def software_version() -> str:
     """The installed Fathom version (status queryable)."""
-    try:
-        return metadata.version("fathom")
-    except metadata.PackageNotFoundError:
-        return "0+unknown"
+    return config.__version__
 
 
 @dataclass
