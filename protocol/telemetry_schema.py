@@ -415,6 +415,8 @@ def identification_dict(m: IdentificationMessage) -> dict[str, object]:
 FORMATION_VERSION = 1  # fathom/<vehicle>/formation: versioned on its own
 PLAN_FIELDS = ("r", "r_dot", "r_ddot", "p", "p_dot", "p_ddot", "target", "max_speed_mps",
                "max_accel_mps2", "smoothing_s", "dt")  # the wire order of a plan
+LIMIT_FIELDS = ("speed_pos", "speed_neg", "accel_pos", "accel_neg", "brake_pos", "brake_neg",
+                "drag_linear", "drag_quad")  # the wire order of a plan's per-direction limits
 
 
 @dataclass(frozen=True, slots=True)
@@ -435,17 +437,37 @@ class FormationMessage:
     chain: tuple[str, ...] = ()  # the leaders upstream, nearest first
     error: float | None = None  # its own offset error (estimate − desired, m) while it follows
     run: str = ""  # the publisher's run id: seq restarts at 0 with each new run
+    # LIMIT_FIELDS in the plan's frame: what its reference really runs within per direction
+    # (None: an older publisher; max_speed_mps and max_accel_mps2 hold both ways)
+    limits: tuple[float, ...] | None = None
 
 
 def encode_formation(m: FormationMessage) -> bytes:
-    """Compact JSON: {"v", "r", "n", "w", "a", "p", "z", "f", "e", "x", "h", "l", "c", "o"}."""
-    return json.dumps({"v": FORMATION_VERSION, "r": m.run, "n": m.seq, "w": round(m.wall, 4),
-                       "a": m.frame_altitude, "p": [_sig(x) for x in m.plan],
-                       "z": _sig(m.z), "f": None if m.floor is None else _sig(m.floor),
-                       "e": m.engaged, "x": m.failsafe, "h": m.holding, "l": m.leader,
-                       "c": list(m.chain),
-                       "o": None if m.error is None else _sig(m.error)},
-                      separators=(",", ":"), ensure_ascii=False).encode()
+    """Compact JSON: {"v", "r", "n", "w", "a", "p", "z", "f", "e", "x", "h", "l", "c", "o"}
+    and "q" (the plan's per-direction limits) when known."""
+    d: dict[str, object] = {
+        "v": FORMATION_VERSION, "r": m.run, "n": m.seq, "w": round(m.wall, 4),
+        "a": m.frame_altitude, "p": [_sig(x) for x in m.plan],
+        "z": _sig(m.z), "f": None if m.floor is None else _sig(m.floor),
+        "e": m.engaged, "x": m.failsafe, "h": m.holding, "l": m.leader, "c": list(m.chain),
+        "o": None if m.error is None else _sig(m.error)}
+    if m.limits is not None:
+        d["q"] = [_sig(x) for x in m.limits]
+    return json.dumps(d, separators=(",", ":"), ensure_ascii=False).encode()
+
+
+def _limits(d: dict[str, object]) -> tuple[float, ...] | None:
+    """The optional "q" of a formation message: LIMIT_FIELDS, speeds and accelerations
+    positive, drag terms not negative (absent or null: an older publisher)."""
+    q = d.get("q")
+    if q is None:
+        return None
+    if not isinstance(q, list) or len(q) != len(LIMIT_FIELDS):
+        raise SchemaError(f"formation field 'q' must list {len(LIMIT_FIELDS)} numbers")
+    values = tuple(_bounded(x, "q", VALUE_MAX) for x in q)
+    if not all(v > 0.0 for v in values[:6]) or not all(v >= 0.0 for v in values[6:]):
+        raise SchemaError("formation plan limits must be positive", "range")
+    return values
 
 
 def _flag(d: dict[str, object], name: str) -> bool:
@@ -470,7 +492,9 @@ def formation_dict(m: FormationMessage) -> dict[str, object]:
             "z": _sig(m.z), "floor": None if m.floor is None else _sig(m.floor),
             "engaged": m.engaged, "failsafe": m.failsafe, "holding": m.holding,
             "leader": m.leader, "chain": list(m.chain),
-            "error": None if m.error is None else _sig(m.error)}
+            "error": None if m.error is None else _sig(m.error),
+            "limits": None if m.limits is None else dict(
+                zip(LIMIT_FIELDS, (_sig(x) for x in m.limits), strict=True))}
 
 
 def decode_formation(payload: bytes) -> FormationMessage:
@@ -493,4 +517,4 @@ def decode_formation(payload: bytes) -> FormationMessage:
         _num(d, "z", VALUE_MAX), None if floor is None else _bounded(floor, "f", VALUE_MAX),
         _flag(d, "e"), _int(d, "x", 0, SEQ_MAX), _flag(d, "h"), _text(d, "l", NAME_MAX),
         _names(d, "c", 16), None if err is None else _bounded(err, "o", VALUE_MAX),
-        _text(d, "r", RUN_MAX, default=""))
+        _text(d, "r", RUN_MAX, default=""), _limits(d))

@@ -14,7 +14,7 @@ from config.settings import FormationSettings, ReferenceSettings, Settings
 from config.types import Measurement, Mode, Reason, Setpoint
 from service.core import formation
 from service.core.formation import FormationState, LeaderState, Plan
-from service.core.reference import ReferenceGenerator
+from service.core.reference import ReferenceGenerator, reference_limits
 from service.core.tick import ControlCore, TickInputs
 
 DT = 0.05
@@ -113,6 +113,59 @@ def test_rolled_plan_is_the_leader_at_our_time() -> None:
     _, d = formation._desired(f, fs, 10.7, DT)
     assert d[0] == pytest.approx(lead.r, abs=1e-6)
     assert d[1] == pytest.approx(lead.r_dot, abs=1e-6)
+
+
+def _asymmetric_leader(frame: str) -> ReferenceGenerator:
+    """A leader whose reference runs on capability fractions (asymmetric up/down) of the
+    shipped vehicle, in `frame`."""
+    s = Settings()
+    s = replace(s, reference=replace(s.reference, speed_fraction=0.9, accel_fraction=0.9))
+    lead = ReferenceGenerator(s.reference, limits=reference_limits(s, frame))  # type: ignore[arg-type]
+    lim = lead.limits
+    assert lim is not None and lim.speed_pos != lim.speed_neg  # the case of issue #17
+    return lead
+
+
+@pytest.mark.parametrize(("frame", "start", "goal"), [
+    ("depth", 1.0, 5.0), ("depth", 5.0, 1.0), ("altitude", 2.0, 6.0), ("altitude", 6.0, 2.0)])
+def test_an_asymmetric_leader_is_predicted_as_its_own_reference_runs(
+        frame: str, start: float, goal: float) -> None:
+    lead = _asymmetric_leader(frame)
+    lead.reset(start)
+    for _ in range(10):  # mid-acceleration when the message leaves
+        lead.step(DT, goal)
+    msg = message(lead, goal, 1, received=10.0, delay=0.3, frame=frame, floor=12.0)
+    fs = FormationState()
+    f = replace(FORM, offset_m=0.0, frame=frame)
+    fs.take(msg, "a")
+    t = 10.0
+    for _ in range(round(0.3 / DT)):  # the leader flies on through the delay
+        lead.step(DT, goal)
+    worst = 0.0
+    for _ in range(round(8.0 / DT)):  # accelerating, cruising, braking, arrived
+        lead.step(DT, goal)
+        t += DT
+        _, d = formation._desired(f, fs, t, DT)
+        worst = max(worst, abs(d[0] - lead.r), abs(d[1] - lead.r_dot))
+    assert worst < 1e-6
+
+
+def test_an_asymmetric_depth_leader_is_predicted_in_altitude_over_its_floor() -> None:
+    lead = _asymmetric_leader("depth")
+    lead.reset(2.0)
+    for _ in range(10):
+        lead.step(DT, 6.0)
+    msg = message(lead, 6.0, 1, received=10.0, delay=0.0, floor=12.0)
+    fs = FormationState()
+    f = replace(FORM, offset_m=0.0, frame="altitude")
+    fs.take(msg, "a")
+    t = 10.0
+    for _ in range(round(6.0 / DT)):
+        lead.step(DT, 6.0)
+        t += DT
+        _, d = formation._desired(f, fs, t, DT)
+        assert d[0] == pytest.approx(12.0 - lead.r, abs=1e-6)
+        assert d[1] == pytest.approx(-lead.r_dot, abs=1e-6)
 
 
 def test_leader_lost_holds_says_why_and_rejoins_bumplessly() -> None:

@@ -15,6 +15,7 @@ from protocol.telemetry_schema import (
     decode_formation,
     encode_formation,
 )
+from service.core.reference import Limits
 from service.runtime.formation import leader_state
 
 PLAN = (2.0, 0.1, 0.01, 2.1, 0.12, 0.0, 3.0, 0.36, 0.072, 1.0, 0.05)
@@ -28,6 +29,20 @@ def test_round_trip_keeps_every_field() -> None:
     assert len(encode_formation(MSG)) < 300  # ~2 kbit/s at 1 Hz on the radio
 
 
+def test_per_direction_limits_round_trip_and_an_older_message_still_decodes() -> None:
+    lim = (0.73, 0.75, 1.56, 1.64, 1.64, 1.56, 0.05, 0.9)
+    msg = replace(MSG, limits=lim)
+    raw = encode_formation(msg)
+    assert decode_formation(raw) == msg
+    assert len(raw) < 360
+    lead = leader_state("a", Heard(decode_formation(raw), wall=MSG.wall, mono=1.0))
+    assert lead.plan.limits == Limits(*lim)
+    old = json.loads(encode_formation(MSG))
+    assert "q" not in old  # an older publisher's message: no limits, symmetric roll
+    assert leader_state("a", Heard(decode_formation(json.dumps(old).encode()), wall=MSG.wall,
+                                   mono=1.0)).plan.limits is None
+
+
 @pytest.mark.parametrize(("change", "reason"), [
     ({"v": 2}, "version"),
     ({"p": [1.0] * 10}, "field"),
@@ -35,6 +50,8 @@ def test_round_trip_keeps_every_field() -> None:
     ({"z": 1e400}, "range"),
     ({"e": 1}, "field"),
     ({"c": ["a"] * 17}, "field"),
+    ({"q": [1.0] * 7}, "field"),
+    ({"q": [1.0] * 5 + [0.0, 0.0, 0.0]}, "range"),
 ])
 def test_a_malformed_message_is_refused(change: dict[str, object], reason: str) -> None:
     d = json.loads(encode_formation(MSG))

@@ -46,12 +46,17 @@ class Plan:
     max_accel_mps2: float
     smoothing_s: float
     dt: float  # the publisher's tick period (s): the roll steps on it
+    # the per-direction limits the publisher's reference really runs within, in the plan's
+    # frame (None, from an older publisher: max_speed_mps and max_accel_mps2 both ways)
+    limits: Limits | None = None
 
     def mirrored(self, pivot: float) -> Plan:
-        """The same plan in the other frame: x → pivot − x, rates negated (h = f − z)."""
+        """The same plan in the other frame: x → pivot − x, rates negated (h = f − z), the
+        limits' directions swapped."""
         return replace(self, r=pivot - self.r, r_dot=-self.r_dot, r_ddot=-self.r_ddot,
                        p=pivot - self.p, p_dot=-self.p_dot, p_ddot=-self.p_ddot,
-                       target=pivot - self.target)
+                       target=pivot - self.target,
+                       limits=None if self.limits is None else self.limits.flipped())
 
     def shifted(self, offset: float) -> Plan:
         """The plan moved by `offset` (the follower's desired trajectory)."""
@@ -185,9 +190,10 @@ def unpredicted(f: FormationSettings, lead: LeaderState) -> float:
 
 
 def generator_of(plan: Plan) -> ReferenceGenerator:
-    """A reference generator in the plan's state with the plan's limits."""
+    """A reference generator in the plan's state with the plan's limits (per direction
+    when the publisher sent them, so an asymmetric leader is rolled as it runs)."""
     gen = ReferenceGenerator(ReferenceSettings(plan.max_speed_mps, plan.max_accel_mps2,
-                                               plan.smoothing_s))
+                                               plan.smoothing_s), limits=plan.limits)
     gen.r, gen.r_dot, gen.r_ddot = plan.r, plan.r_dot, plan.r_ddot
     gen.p, gen.p_dot, gen.p_ddot = plan.p, plan.p_dot, plan.p_ddot
     return gen
@@ -197,7 +203,7 @@ def plan_of(gen: ReferenceGenerator, target: float, dt: float) -> Plan:
     """The plan a generator stands at (what a vehicle publishes of its reference)."""
     s = gen.settings
     return Plan(gen.r, gen.r_dot, gen.r_ddot, gen.p, gen.p_dot, gen.p_ddot, target,
-                s.max_speed_mps, s.max_accel_mps2, s.smoothing_s, dt)
+                s.max_speed_mps, s.max_accel_mps2, s.smoothing_s, dt, gen.limits)
 
 
 def roll_to(gen: ReferenceGenerator, t0: float, t: float, target: float,

@@ -81,10 +81,17 @@ class Limits:
             lims = cls(sp, sn, ap, an, an, ap, fa * cap.drag_linear, fa * cap.drag_quad)
         else:
             lims = cls(sp, sn, a, a, a, a)
-        if frame == "altitude":  # r increasing is the vehicle going up
-            lims = cls(lims.speed_neg, lims.speed_pos, lims.accel_neg, lims.accel_pos,
-                       lims.brake_neg, lims.brake_pos, lims.drag_linear, lims.drag_quad)
-        return lims
+        return lims.flipped() if frame == "altitude" else lims  # altitude: r up is pos
+
+    def flipped(self) -> Limits:
+        """The same limits for r → −r (the other frame: depth grows down, altitude up)."""
+        return Limits(self.speed_neg, self.speed_pos, self.accel_neg, self.accel_pos,
+                      self.brake_neg, self.brake_pos, self.drag_linear, self.drag_quad)
+
+    def as_tuple(self) -> tuple[float, ...]:
+        """The fields in declaration order (the wire's order of a plan's limits)."""
+        return (self.speed_pos, self.speed_neg, self.accel_pos, self.accel_neg,
+                self.brake_pos, self.brake_neg, self.drag_linear, self.drag_quad)
 
     def speed(self, direction: float) -> float:
         """Top speed toward `direction` (its sign)."""

@@ -16,6 +16,7 @@ import uuid
 from protocol.formation_link import FormationLink, Heard
 from protocol.telemetry_schema import FormationMessage
 from service.core.formation import LeaderState, Plan, Published, Schedule
+from service.core.reference import Limits
 from service.core.tick import TickOutput
 from service.runtime.host import Host, PluginBase
 
@@ -24,9 +25,13 @@ def leader_state(name: str, heard: Heard) -> LeaderState:
     """The core's view of a fleet member's message: arrival on the tick clock, the delay
     (our wall clock at arrival − its stamp, skew included)."""
     m = heard.message
+    r, r_dot, r_ddot, p, p_dot, p_ddot, target, speed, accel, smoothing, dt = m.plan
+    plan = Plan(r, r_dot, r_ddot, p, p_dot, p_ddot, target, speed, accel, smoothing, dt,
+                None if m.limits is None else Limits(*m.limits))
     return LeaderState(
         vehicle=name, seq=m.seq, received=heard.mono, delay_s=heard.wall - m.wall,
-        frame="altitude" if m.frame_altitude else "depth", plan=Plan(*m.plan), z=m.z,
+        frame="altitude" if m.frame_altitude else "depth",
+        plan=plan, z=m.z,
         floor=m.floor, engaged=m.engaged, failsafe=m.failsafe, holding=m.holding,
         chain=m.chain)
 
@@ -39,7 +44,8 @@ def own_message(p: Published, seq: int, wall: float, run: str) -> FormationMessa
         plan=(plan.r, plan.r_dot, plan.r_ddot, plan.p, plan.p_dot, plan.p_ddot, plan.target,
               plan.max_speed_mps, plan.max_accel_mps2, plan.smoothing_s, plan.dt),
         z=p.z, floor=p.floor, engaged=p.engaged, failsafe=p.failsafe, holding=p.holding,
-        leader=p.leader, chain=p.chain, error=p.error, run=run)
+        leader=p.leader, chain=p.chain, error=p.error, run=run,
+        limits=None if plan.limits is None else plan.limits.as_tuple())
 
 
 class Formation(PluginBase):
