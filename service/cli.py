@@ -11,6 +11,7 @@ traceback).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -178,6 +179,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         command = next((a for a in args_list if a in COMMANDS), None)
         sys.stderr.write(f"fathom{' ' + command if command else ''}: interrupted\n")
         return 130
+    except BrokenPipeError:
+        # the reader closed our stdout (`fathom sim --list | head`): stop quietly, as a Unix
+        # tool killed by SIGPIPE does, and keep the interpreter's exit flush from raising again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 def _dispatch(args_list: list[str]) -> int:

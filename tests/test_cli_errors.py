@@ -102,3 +102,16 @@ def test_an_output_into_a_missing_folder_is_refused_not_created(argv: list[str],
     args = [a.format(out=out, log=log, tmp=tmp_path) for a in argv]
     one_line(fathom(*args), 2, f"fathom {argv[0]}: ", f"no folder {out.parent}")
     assert not (tmp_path / "no").exists() and not (tmp_path / "demo").exists()
+
+
+def test_a_reader_that_leaves_early_is_a_quiet_exit(tmp_path: Path) -> None:
+    """`fathom sim --list | head -1`: the reader closes the pipe before Fathom writes, and
+    Fathom stops without a word on stderr (no 'Broken pipe', no traceback), exit 141 as a
+    Unix tool killed by SIGPIPE."""
+    proc = subprocess.Popen([sys.executable, "-m", "service", "sim", "--list"], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()  # before the child has imported anything: its first write fails
+    err = proc.stderr.read()
+    assert proc.wait(timeout=60) == 141, err
+    assert err == ""

@@ -181,6 +181,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         return _run(args)
+    except BrokenPipeError:
+        raise  # the reader left (`| head`): the command line's own quiet exit
     except OSError as exc:
         sys.stderr.write(f"fathom sim: {exc.filename or ''}: {exc.strerror or exc}\n")
         return 1
