@@ -26,6 +26,7 @@ from typing import Any
 
 import pytest
 from conftest import wait_for
+from mavlink_peer import PeerLink
 
 from protocol.mavlink.dialect import (
     MAV_CMD_COMPONENT_ARM_DISARM,
@@ -80,16 +81,28 @@ class ArduSub:
         self.instance = free_instance()
         self.port = BASE_PORT + 10 * self.instance
         self.watch_port = self.port + 2
-        work = tmp / f"ardusub{self.instance}"
-        work.mkdir(parents=True, exist_ok=True)
+        self.work = tmp / f"ardusub{self.instance}"
+        self.work.mkdir(parents=True, exist_ok=True)
         self.log = tmp / f"ardusub{self.instance}.log"
-        env = dict(os.environ, ARDUSUB_WORKDIR=str(work))
-        self.popen = subprocess.Popen([str(launcher()), "-I", str(self.instance), *extra],
-                                      stdout=self.log.open("wb"), stderr=subprocess.STDOUT,
-                                      env=env, start_new_session=True)
-        wait_for(lambda: not _free(self.port) or self.popen.poll() is not None, 60.0,
+        self.extra = extra
+        self.popen = self._start()
+
+    def _start(self) -> subprocess.Popen[bytes]:
+        env = dict(os.environ, ARDUSUB_WORKDIR=str(self.work))
+        popen = subprocess.Popen([str(launcher()), "-I", str(self.instance), *self.extra],
+                                 stdout=self.log.open("ab"), stderr=subprocess.STDOUT,
+                                 env=env, start_new_session=True)
+        wait_for(lambda: not _free(self.port) or popen.poll() is not None, 60.0,
                  "ArduSub to listen")
-        assert self.popen.poll() is None, self.log.read_text(errors="replace")[-2000:]
+        assert popen.poll() is None, self.log.read_text(errors="replace")[-2000:]
+        return popen
+
+    def restart(self) -> None:
+        """Power-cycle it: stop the simulator and boot it again on the same instance, ports
+        and work folder (eeprom kept; run-ardusub wipes the parameters as at every boot)."""
+        self.stop()
+        wait_for(lambda: _free(self.port), 30.0, "ArduSub's port released")
+        self.popen = self._start()
 
     def url(self) -> str:
         """Fathom's autopilot link to it."""
@@ -119,24 +132,19 @@ class Seen:
     acks: list[tuple[float, int, int]] = field(default_factory=list)
 
 
-class Watch:
+class Watch(PeerLink):
     """A second ground station on SERIAL1 (system 255): truth, outputs, and the third party
     that arms, disarms, switches modes, holds the sticks (MANUAL_CONTROL) or streams ALT_HOLD's
 depth target (SET_POSITION_TARGET_GLOBAL_INT)."""
 
     def __init__(self, ardusub: ArduSub, port: int | None = None) -> None:
-        self.conn: Any = wait_for(lambda: _connect(port or ardusub.watch_port), 60.0,
-                                  "ArduSub's SERIAL1")
+        super().__init__(wait_for(lambda: _connect(port or ardusub.watch_port), 60.0,
+                                  "ArduSub's SERIAL1"))
         self.seen = Seen()
         self.lock = threading.Lock()
-        self.send_lock = threading.Lock()
         self.stick: int | None = None  # MANUAL_CONTROL z sent at 5 Hz while set
         self.alt_hold_target: float | None = None  # ArduSub depth streamed at 5 Hz while set
-        self._stop = threading.Event()
-        self._threads = [threading.Thread(target=fn, daemon=True)
-                         for fn in (self._read, self._send)]
-        for th in self._threads:
-            th.start()
+        self.start(self._read, self._send)
 
     def _send(self) -> None:
         next_rate = 0.0
@@ -157,13 +165,7 @@ depth target (SET_POSITION_TARGET_GLOBAL_INT)."""
             self._stop.wait(0.2)
 
     def _read(self) -> None:
-        while not self._stop.is_set():
-            try:
-                m = self.conn.recv_match(blocking=True, timeout=0.2)
-            except (OSError, ValueError):
-                continue
-            if m is None or m.get_srcSystem() != 1 or m.get_srcComponent() != 1:
-                continue
+        for m in self.received():
             kind, t = m.get_type(), time.monotonic()
             with self.lock:
                 s = self.seen
@@ -190,14 +192,7 @@ depth target (SET_POSITION_TARGET_GLOBAL_INT)."""
         since = time.monotonic()  # MANUAL in a heartbeat after the request, and one more, so
         wait_for(lambda: [m for t, _, m in self._beats(since)][-2:] == [MANUAL, MANUAL],
                  10.0, "MANUAL")  # Fathom's view has it too before it engages
-
-        def armed() -> bool:
-            if not self.armed():
-                self.send("command_long", 1, 1, MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                                1, 0, 0, 0, 0, 0, 0)
-                return False
-            return True
-        wait_for(armed, timeout, "ArduSub armed", step=1.0)
+        self.arm_until(self.armed, timeout, "ArduSub armed")
 
     def _beats(self, since: float) -> list[tuple[float, bool, int]]:
         with self.lock:
@@ -242,20 +237,6 @@ depth target (SET_POSITION_TARGET_GLOBAL_INT)."""
         """The autopilot's STATUSTEXTs containing `words`."""
         with self.lock:
             return [x for t, x in self.seen.texts if t >= since and words in x]
-
-    def send(self, name: str, *args: Any) -> None:
-        """One message out (`name`_send); the reader, the sender thread and the test share
-        the link, and pymavlink's encoder is not thread-safe."""
-        with self.send_lock:
-            getattr(self.conn.mav, f"{name}_send")(*args)
-
-    def close(self) -> None:
-        """Stop the threads and the socket."""
-        self._stop.set()
-        for th in self._threads:
-            th.join(2)
-        with contextlib.suppress(Exception):
-            self.conn.close()
 
 
 def _connect(port: int) -> Any:

@@ -18,12 +18,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from conftest import wait_for
+from mavlink_peer import PeerLink, command_acked
 
-from protocol.mavlink.dialect import (
-    MAV_CMD_COMPONENT_ARM_DISARM,
-    MAV_CMD_SET_MESSAGE_INTERVAL,
-    mavutil,
-)
+from protocol.mavlink.dialect import MAV_CMD_SET_MESSAGE_INTERVAL, mavutil
 
 SERVO_ID = 36  # SERVO_OUTPUT_RAW
 VFR_HUD_ID = 74
@@ -42,32 +39,22 @@ class Kind:
     pa_per_m: float  # the autopilot's own pressure → depth constant
 
 
-class Peer:
+class Peer(PeerLink):
     """A ground station on the autopilot link, recording everything it hears by type."""
 
     def __init__(self, url: str, kind: Kind, source_system: int = 255) -> None:
         self.kind, self.url = kind, url
         self.side_url = url  # where a second ground station connects (set by the fixture)
-        self.conn: Any = wait_for(lambda: _connect(url, source_system), 60.0, url)
+        super().__init__(wait_for(lambda: _connect(url, source_system), 60.0, url))
         self.msgs: dict[str, list[tuple[float, Any]]] = defaultdict(list)
         self.lock = threading.Lock()
-        self.send_lock = threading.Lock()
         self.stick: tuple[str, int] | None = None  # ("manual", z) or ("rc", pwm) at 5 Hz
-        self._stop = threading.Event()
-        self._threads = [threading.Thread(target=f, daemon=True) for f in (self._read,
-                                                                           self._send)]
-        for th in self._threads:
-            th.start()
+        self.start(self._read, self._send)
 
     def _read(self) -> None:
-        while not self._stop.is_set():
-            try:
-                m = self.conn.recv_match(blocking=True, timeout=0.2)
-            except (OSError, ValueError):
-                continue
-            if m is not None and m.get_srcComponent() == 1:
-                with self.lock:
-                    self.msgs[m.get_type()].append((time.monotonic(), m))
+        for m in self.received():
+            with self.lock:
+                self.msgs[m.get_type()].append((time.monotonic(), m))
 
     def _send(self) -> None:
         next_hb = 0.0
@@ -89,17 +76,9 @@ class Peer:
     # -- asking ----------------------------------------------------------------------------
     def command(self, cmd: int, *params: float, timeout: float = 10.0) -> int:
         """COMMAND_LONG to the autopilot and its ACK result (asked again each second)."""
-        p = [float(x) for x in params] + [0.0] * (7 - len(params))
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            t0 = time.monotonic()
-            self.send("command_long", 1, 1, cmd, 0, *p)
-            while time.monotonic() - t0 < 1.0:
-                got = [m for m in self.since("COMMAND_ACK", t0) if m.command == cmd]
-                if got:
-                    return int(got[0].result)
-                time.sleep(0.05)
-        raise AssertionError(f"{self.kind.name}: no COMMAND_ACK for {cmd}")
+        return command_acked(lambda c, p: self.send("command_long", 1, 1, c, 0, *p),
+                             lambda t0: self.since("COMMAND_ACK", t0), cmd, params, timeout,
+                             self.kind.name)
 
     def interval(self, msg_id: int, hz: float) -> int:
         """SET_MESSAGE_INTERVAL; the ACK result."""
@@ -122,14 +101,7 @@ class Peer:
         """MANUAL, neutral sticks, armed."""
         self.stick = ("manual", 500)
         self.send("set_mode", 1, 1, 19)
-
-        def armed() -> bool:
-            if self.armed():
-                return True
-            self.send("command_long", 1, 1, MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                            1, 0, 0, 0, 0, 0, 0)
-            return False
-        wait_for(armed, 30.0, "armed", step=1.0)
+        self.arm_until(self.armed, 30.0, "armed")
 
     # -- reading ---------------------------------------------------------------------------
     def since(self, kind: str, t0: float = 0.0) -> list[Any]:
@@ -167,19 +139,6 @@ class Peer:
         k = self.kind
         return [k.servo_sign * (int(getattr(m, k.servo)) - 1500) / 4.0
                 for m in self.since("SERVO_OUTPUT_RAW", t0)]
-
-    def send(self, name: str, *args: Any) -> None:
-        """One message out (`name`_send); the reader, the sender thread and the test share
-        the link, and pymavlink's encoder is not thread-safe."""
-        with self.send_lock:
-            getattr(self.conn.mav, f"{name}_send")(*args)
-
-    def close(self) -> None:
-        """Stop the threads, close the link."""
-        self._stop.set()
-        for th in self._threads:
-            th.join(2)
-        self.conn.close()
 
 
 def _connect(url: str, source_system: int) -> Any:

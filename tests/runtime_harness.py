@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from conftest import printed_port, wait_for
+from mavlink_peer import command_acked
 
 from protocol.mavlink.dialect import (
     MAV_AUTOPILOT_INVALID,
@@ -136,17 +137,10 @@ class Gcs:
     def command(self, cmd: int, *params: float, target: tuple[int, int] = (1, 191),
                 timeout: float = 15.0) -> int:
         """COMMAND_LONG and its ACK result (retried once a second)."""
-        p = [float(x) for x in params] + [0.0] * (7 - len(params))
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            t0 = time.monotonic()
-            self.conn.mav.command_long_send(target[0], target[1], cmd, 0, *p)
-            while time.monotonic() - t0 < 1.0:
-                acks = [a for a in self.got("COMMAND_ACK", t0) if a.command == cmd]
-                if acks:
-                    return int(acks[0].result)
-                time.sleep(0.02)
-        raise AssertionError(f"no COMMAND_ACK for command {cmd}")
+        return command_acked(
+            lambda c, p: self.conn.mav.command_long_send(target[0], target[1], c, 0, *p),
+            lambda t0: self.got("COMMAND_ACK", t0), cmd, params, timeout, "ground station",
+            poll=0.02)
 
     def engage(self, timeout: float = 10.0) -> None:
         """Engage, retrying while it is temporarily rejected (the service may not have seen
