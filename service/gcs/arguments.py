@@ -31,6 +31,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
     st = sub.add_parser("status", help="heartbeat, mode, engaged, live values")
     st.add_argument("--listen", type=float, default=2.0, help="seconds to listen (default 2)")
+    w = sub.add_parser("watch", help="stay connected (GCS heartbeat 1 Hz) so the service "
+                                     "does not report the ground station lost; print what "
+                                     "the vehicle says, until Ctrl-C/SIGTERM")
+    w.add_argument("--every", type=float, default=5.0, metavar="S",
+                   help="seconds between status lines (default 5)")
     sub.add_parser("engage", help="start the vertical controller")
     sub.add_parser("disengage", help="stop it and release the thrusters")
     d = sub.add_parser("depth", help="depth target (m, positive down)")

@@ -81,6 +81,10 @@ def _report(label: str, result: CommandResult) -> int:
     return 1
 
 
+def _say(line: str) -> None:
+    print(line, flush=True)  # a watch's lines must reach a pipe or a log as they happen
+
+
 def _print_status(heartbeat: str, values: dict[str, float], texts: list[str],
                   extra: str = "") -> None:
     print(f"vehicle: {heartbeat}{extra}")
@@ -92,10 +96,13 @@ def _print_status(heartbeat: str, values: dict[str, float], texts: list[str],
 
 async def _run(args: argparse.Namespace, key: bytes | None) -> int:
     from service.gcs.profile_file import load_profile
+    from service.gcs.watch import watch
 
     items = load_profile(args.file) if args.action == "profile" \
         and args.profile_action == "upload" else None
     async with PymavlinkClient(args.url, args.system_id, key, args.timeout) as client:
+        if args.action == "watch":  # it waits for the vehicle as long as it watches
+            return await watch(client, args.every, _say)
         await client.wait_vehicle()
         cmd = _command_of(args)
         if cmd is not None:
@@ -164,6 +171,10 @@ def run(args: argparse.Namespace) -> int:
     if args.backend == "mavsdk":
         sys.stderr.write("fathom gcs: --backend mavsdk: MAVSDK is no longer a backend (every "
                          "action uses the one client, which also signs); use auto\n")
+        return 2
+    if args.action == "watch" and not args.every > 0:
+        sys.stderr.write(f"fathom gcs watch: --every {args.every:g}: need a positive number "
+                         "of seconds\n")
         return 2
     if args.action == "manoeuvre" and args.manoeuvre_action == "start" \
             and not 0.0 < args.band[0] < args.band[1]:

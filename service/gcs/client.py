@@ -98,6 +98,9 @@ class PymavlinkClient:
         self._heartbeat_task: asyncio.Task[None] | None = None
         self._heard = asyncio.Event()
         self._chunks: dict[int, dict[int, str]] = {}
+        self.heartbeats_heard = 0  # the component's HEARTBEATs so far (a watch counts them)
+        self.last_heard = 0.0  # monotonic time of the latest one
+        self.on_text: Callable[[str], None] | None = None  # each whole STATUSTEXT, as it comes
 
     # -- session ---------------------------------------------------------------------------
     async def __aenter__(self) -> PymavlinkClient:
@@ -137,6 +140,8 @@ class PymavlinkClient:
         snap = self.snapshot
         if kind == "HEARTBEAT":
             snap.heartbeat = msg
+            self.heartbeats_heard += 1
+            self.last_heard = time.monotonic()
             self._heard.set()
         elif kind == "NAMED_VALUE_FLOAT":
             snap.values[msg.name] = msg.value
@@ -144,6 +149,8 @@ class PymavlinkClient:
             text = self._assemble(msg)
             if text is not None:
                 snap.texts.append(text)
+                if self.on_text is not None:
+                    self.on_text(text)
         elif kind == "MISSION_CURRENT":
             snap.mission_current = msg
         for match, fut in list(self._waiters):
