@@ -231,3 +231,17 @@ def test_a_late_depth_sample_is_fused_as_of_its_own_time() -> None:
     prompt, late, told = overshoot(0.0, 0.0), overshoot(0.2, 0.0), overshoot(0.2, 0.2)
     assert late > 2.0 * prompt + 1.0  # the lag costs overshoot
     assert told <= prompt + 1.0 < late  # compensated, nearly gone (0.9 % against 0.5 %)
+
+
+def test_a_transition_without_the_heave_structure_is_refused() -> None:
+    """The float predict multiplies only F's heave-structure entries: a dense F is an error,
+    not a silently wrong filter."""
+    from service.core.observer import Transition, process_noise
+
+    f, b = discretise(*continuous_model(MODEL, "fused"), 0.1)
+    q = process_noise(SETTINGS, "fused", 0.1)
+    Transition.of(f, b / b[1, 0], q)  # the observer's own: accepted
+    dense = f.copy()
+    dense[2, 0] = 0.5
+    with pytest.raises(ValueError, match="structure"):
+        Transition.of(dense, b / b[1, 0], q)

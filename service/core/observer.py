@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -98,34 +98,138 @@ def process_noise(settings: ObserverSettings, layout: Layout, dt: float) -> Matr
     return q
 
 
+class Transition(NamedTuple):
+    """One period's F, B (of an acceleration) and Q as the few floats their structure leaves:
+    F is [[1, a, b], [0, c, d], [0, 0, 1]] on the heave block and [[1, e], [0, 1]] on the
+    floor block, Q is the heave pair's 2×2 block and a diagonal; zeros are not multiplied."""
+
+    a: float
+    b: float
+    c: float
+    d: float
+    e: float
+    b0: float
+    b1: float
+    q00: float
+    q01: float
+    q11: float
+    q22: float
+    q33: float
+    q44: float
+
+    @classmethod
+    def of(cls, f: Matrix, b_acc: Matrix, q: Matrix) -> Transition:
+        """The floats of (F, B, Q); ValueError when they do not have the heave structure."""
+        n = f.shape[0]
+        pattern = np.eye(n)
+        pattern[0, 1] = pattern[0, 2] = pattern[1, 2] = 1.0
+        qpat = np.eye(n)
+        qpat[0, 1] = qpat[1, 0] = 1.0
+        bpat = np.zeros((n, 1))
+        bpat[:2, 0] = 1.0
+        if n == 5:
+            pattern[3, 4] = 1.0
+        if (np.any(f[pattern == 0.0] != 0.0) or np.any(q[qpat == 0.0] != 0.0)
+                or np.any(b_acc[bpat == 0.0] != 0.0) or f[0, 0] != 1.0 or f[2, 2] != 1.0):
+            raise ValueError("the transition has not the heave observer's structure")
+        floor = (float(f[3, 4]), float(q[3, 3]), float(q[4, 4])) if n == 5 else (0.0, 0.0, 0.0)
+        return cls(float(f[0, 1]), float(f[0, 2]), float(f[1, 1]), float(f[1, 2]), floor[0],
+                   float(b_acc[0, 0]), float(b_acc[1, 0]), float(q[0, 0]), float(q[0, 1]),
+                   float(q[1, 1]), float(q[2, 2]), floor[1], floor[2])
+
+
 class GaussianState:
     """A linear-Gaussian filter's state x (n×1) and covariance P (n×n), with the diagnostics
-    of its last scalar update (innovation y, its variance S, the gain K)."""
+    of its last scalar update (innovation y, its variance S, the gain K).
+
+    Held as Python floats (`xs`, `ps` rows): at n ≤ 5 a numpy call costs more than the
+    arithmetic, and the heave structure of F (`Transition`) leaves few products. `x`, `P`
+    and `K` are numpy copies for readers."""
 
     def __init__(self, dim_x: int) -> None:
         self.dim_x = dim_x
-        self.x: Matrix = np.zeros((dim_x, 1))
-        self.P: Matrix = np.eye(dim_x)
+        self.xs: list[float] = [0.0] * dim_x
+        self.ps: list[list[float]] = np.eye(dim_x).tolist()
         self.y = 0.0
         self.S = 0.0
-        self.K: Matrix = np.zeros((dim_x, 1))
+        self.ks: list[float] = [0.0] * dim_x
+
+    @property
+    def x(self) -> Matrix:
+        """The state as an n×1 array (a copy)."""
+        return np.array(self.xs).reshape(self.dim_x, 1)
+
+    @x.setter
+    def x(self, x: Matrix) -> None:
+        self.xs = [float(v) for v in np.asarray(x, dtype=float).reshape(-1)]
+
+    @property
+    def P(self) -> Matrix:
+        """The covariance as an n×n array (a copy)."""
+        return np.array(self.ps)
+
+    @P.setter
+    def P(self, p: Matrix) -> None:
+        self.ps = np.asarray(p, dtype=float).tolist()
+
+    @property
+    def K(self) -> Matrix:
+        """The last update's gain as an n×1 array (a copy)."""
+        return np.array(self.ks).reshape(self.dim_x, 1)
 
     def predict(self, f: Matrix, b: Matrix, u: float, q: Matrix) -> None:
-        """x ← F x + B u, P ← F P Fᵀ + Q (filterpy's `KalmanFilter.predict`, same algebra)."""
-        self.x = np.dot(f, self.x) + b * u  # np.dot: less call overhead than @ on 5×5
-        self.P = np.dot(np.dot(f, self.P), f.T) + q
+        """x ← F x + B u, P ← F P Fᵀ + Q (filterpy's `KalmanFilter.predict`, same algebra)
+        for any B whose input reaches the heave pair only (the thrust's, the drag's)."""
+        scale = float(b[1, 0]) if b[1, 0] != 0.0 else 1.0
+        self.step(Transition.of(f, b / scale, q), u * scale)
+
+    def step(self, t: Transition, u: float) -> None:
+        """`predict` over a period's `Transition`: written out over F's nonzero entries."""
+        a, b, c, d, e = t.a, t.b, t.c, t.d, t.e
+        xs, p = self.xs, self.ps
+        x0, x1, x2 = xs[0], xs[1], xs[2]
+        xs[0] = x0 + a * x1 + b * x2 + t.b0 * u
+        xs[1] = c * x1 + d * x2 + t.b1 * u
+        r0, r1, r2 = p[0], p[1], p[2]
+        m0 = [v0 + a * v1 + b * v2 for v0, v1, v2 in zip(r0, r1, r2, strict=True)]  # rows of F P
+        m1 = [c * v1 + d * v2 for v1, v2 in zip(r1, r2, strict=True)]
+        m2 = r2
+        n00 = m0[0] + a * m0[1] + b * m0[2] + t.q00
+        n01 = c * m0[1] + d * m0[2] + t.q01
+        n02 = m0[2]
+        n11 = c * m1[1] + d * m1[2] + t.q11
+        n12 = m1[2]
+        n22 = m2[2] + t.q22
+        if self.dim_x == 3:
+            self.ps = [[n00, n01, n02], [n01, n11, n12], [n02, n12, n22]]
+            return
+        x3 = xs[3]
+        xs[3] = x3 + e * xs[4]
+        r3, r4 = p[3], p[4]
+        n03, n04 = m0[3] + e * m0[4], m0[4]
+        n13, n14 = m1[3] + e * m1[4], m1[4]
+        n23, n24 = m2[3] + e * m2[4], m2[4]
+        m33, m34 = r3[3] + e * r4[3], r3[4] + e * r4[4]
+        n33 = m33 + e * m34 + t.q33
+        n34 = m34
+        n44 = r4[4] + t.q44
+        self.ps = [[n00, n01, n02, n03, n04], [n01, n11, n12, n13, n14],
+                   [n02, n12, n22, n23, n24], [n03, n13, n23, n33, n34],
+                   [n04, n14, n24, n34, n44]]
 
     def update_scalar(self, innovation: float, s: float, h: Matrix,
-                      pht: Matrix | None = None) -> None:
+                      pht: list[float] | None = None) -> None:
         """Kalman update for one scalar measurement y = H x + v, innovation and S given (and
         P Hᵀ, when the caller already formed it for S): K = P Hᵀ / S, P⁺ = P − K S Kᵀ, which
         is P − (P Hᵀ)(P Hᵀ)ᵀ / S — symmetric as P is, no re-symmetrising needed."""
         if pht is None:
-            pht = self.P @ h.T
-        k = pht / s
-        self.x = self.x + k * innovation
-        self.P = self.P - np.dot(k, pht.T)
-        self.y, self.S, self.K = innovation, s, k
+            hs = np.asarray(h, dtype=float).reshape(-1).tolist()
+            pht = [sum(pv * hv for pv, hv in zip(row, hs, strict=True)) for row in self.ps]
+        k = [v / s for v in pht]
+        self.xs = [xv + kv * innovation for xv, kv in zip(self.xs, k, strict=True)]
+        self.ps = [[pv - kv * hv for pv, hv in zip(row, pht, strict=True)]
+                   for row, kv in zip(self.ps, k, strict=True)]
+        self.y, self.S, self.ks = innovation, s, k
 
     @property
     def mahalanobis(self) -> float:
@@ -191,11 +295,10 @@ class HeaveObserver:
         self._acc = np.zeros((n, 1))
         self._acc[1, 0] = 1.0
         self._thrust_accel = float(self._bc[1, 0])  # B = this × the acceleration column
-        self._periods: dict[int, tuple[Matrix, Matrix, Matrix, Matrix]] = {}
+        self._periods: dict[int, tuple[Matrix, Matrix, Matrix, Matrix, Transition]] = {}
         self._h_primary = np.zeros((1, n))  # y = position
         self._h_primary[0, 0] = 1.0
-        self._p_max = np.array([1e4, 4.0, 4.0, 1e6, 1.0][:n])
-        self._p_max_list: list[float] = self._p_max.tolist()
+        self._p_max: list[float] = [1e4, 4.0, 4.0, 1e6, 1.0][:n]
         self.t: float | None = None  # filter time
         self.initialised = False
         self.floor_initialised = False
@@ -230,20 +333,19 @@ class HeaveObserver:
         """Advance the filter by dt seconds under thrust T (predict-only when no sample)."""
         if dt <= 0.0 or not self.initialised:
             return
-        f, _b, b_acc, q = self.period(dt)
+        step = self._period(dt)[4]
         kf = self.kf
-        x = kf.x
         # the thrust is an acceleration on the velocity row (γT, −γT for altitude), so it and
         # the drag enter through one input column: B = (±γ) B_acc
         u = self._thrust_accel * thrust
         if self.drag_input:  # x_{k+1} += L(x_k): the drag β v|v| held over the period (SPEC §5)
             # at the period's mean speed; the speed after it, to first order, from F and B
-            v0 = float(x[1, 0])
-            v1 = float(f[1, 1]) * v0 + float(f[1, 2]) * float(x[2, 0]) + float(b_acc[1, 0]) * u
+            v0 = kf.xs[1]
+            v1 = step.c * v0 + step.d * kf.xs[2] + step.b1 * u
             beta = self.model.beta
             v = 0.5 * (v0 + v1 + beta * v0 * abs(v0) * dt)
             u += beta * v * abs(v)
-        kf.predict(f, b_acc, u, q)
+        kf.step(step, u)
         self._bound_covariance()
         self.primary.since_accept_s += dt
         self.secondary.since_accept_s += dt
@@ -251,6 +353,10 @@ class HeaveObserver:
     def period(self, dt: float) -> tuple[Matrix, Matrix, Matrix, Matrix]:
         """(F, B, B of an acceleration, Q) for a period dt, computed once per period: the
         tick's fixed period and the sample offsets recur, so the tick only looks them up."""
+        return self._period(dt)[:4]
+
+    def _period(self, dt: float) -> tuple[Matrix, Matrix, Matrix, Matrix, Transition]:
+        """`period` and its `Transition` (the floats the predict multiplies)."""
         key = round(dt / DT_QUANTUM_S)
         found = self._periods.get(key)
         if found is not None:
@@ -260,7 +366,8 @@ class HeaveObserver:
         dtq = key * DT_QUANTUM_S
         f, b = discretise(self._ac, self._bc, dtq)
         _f, b_acc = discretise(self._ac, self._acc, dtq)
-        found = (f, b, b_acc, process_noise(self.settings, self.layout, dtq))
+        q = process_noise(self.settings, self.layout, dtq)
+        found = (f, b, b_acc, q, Transition.of(f, b_acc, q))
         self._periods[key] = found
         return found
 
@@ -275,13 +382,14 @@ class HeaveObserver:
 
     def _bound_covariance(self) -> None:
         """Scale rows/columns whose variance exceeds its bound (keeps P positive definite)."""
-        p = self.kf.P
-        diag = p.diagonal()
-        if not any(map(float.__gt__, diag.tolist(), self._p_max_list)):
-            return  # the common case, decided in plain floats (cheaper than numpy's)
-        if (diag > self._p_max).any():
-            d = np.sqrt(np.minimum(1.0, self._p_max / np.maximum(diag, 1e-300)))
-            self.kf.P = p * np.outer(d, d)
+        p = self.kf.ps
+        diag = [row[i] for i, row in enumerate(p)]
+        if not any(map(float.__gt__, diag, self._p_max)):
+            return  # the common case
+        d = [math.sqrt(min(1.0, m / max(v, 1e-300)))
+             for v, m in zip(diag, self._p_max, strict=True)]
+        self.kf.ps = [[pv * (di * dj) for pv, dj in zip(row, d, strict=True)]
+                      for row, di in zip(p, d, strict=True)]
 
     # -- measurement update ------------------------------------------------------------
     def reset(self, value: float, velocity: float = 0.0) -> None:
@@ -307,19 +415,20 @@ class HeaveObserver:
             stats.consecutive_rejects += 1
             return False
         kf = self.kf
-        p, x = kf.P, kf.x
+        p, x = kf.ps, kf.xs
         if h is self._h_primary:  # y = x₀: P Hᵀ is P's first column, no products needed
-            innovation = y - float(x[0, 0])
-            pht = p[:, :1]
-            s = float(p[0, 0]) + r
+            innovation = y - x[0]
+            pht = [row[0] for row in p]
+            s = p[0][0] + r
         elif h is _H_ALTITUDE:  # y = x₃ − x₀
-            innovation = y - float(x[3, 0] - x[0, 0])
-            pht = p[:, 3:4] - p[:, :1]
-            s = float(p[3, 3] + p[0, 0] - 2.0 * p[0, 3]) + r
+            innovation = y - (x[3] - x[0])
+            pht = [row[3] - row[0] for row in p]
+            s = p[3][3] + p[0][0] - 2.0 * p[0][3] + r
         else:
-            innovation = y - float((h @ x)[0, 0])
-            pht = p @ h.T
-            s = float((h @ pht)[0, 0]) + r
+            hs = h.reshape(-1).tolist()
+            innovation = y - sum(hv * xv for hv, xv in zip(hs, x, strict=True))
+            pht = [sum(pv * hv for pv, hv in zip(row, hs, strict=True)) for row in p]
+            s = sum(hv * v for hv, v in zip(hs, pht, strict=True)) + r
         nis = innovation * innovation / s
         self.last_nis = nis
         if nis > self._gate2:
@@ -359,8 +468,8 @@ class HeaveObserver:
         if ok and self.layout == "altitude":
             self.jump = None
         elif math.isfinite(y) and self._restart_confirmed(y):
-            before = float(self.kf.x[0, 0])
-            self.reset(y, float(self.kf.x[1, 0]))
+            before = self.kf.xs[0]
+            self.reset(y, self.kf.xs[1])
             self.primary.accepted += 1
             if self.layout == "altitude":
                 self.floor_resets += 1
@@ -374,7 +483,7 @@ class HeaveObserver:
         s = self.settings
         if self.layout != "altitude":
             return self.primary.consecutive_rejects >= s.max_rejects
-        j = self._track_jump(y, float(self.kf.x[0, 0]))
+        j = self._track_jump(y, self.kf.xs[0])
         return self._jump_agrees(j) and (not j.deeper
                                          or self._t() - j.since >= s.floor_confirm_s)
 
@@ -410,18 +519,18 @@ class HeaveObserver:
             return False
         r = self.settings.altitude_noise_m**2
         if not self.floor_initialised:
-            self._restart_floor(float(self.kf.x[0, 0]) + h_meas)
+            self._restart_floor(self.kf.xs[0] + h_meas)
             return True
         if self._gated_update(h_meas, _H_ALTITUDE, r, self.secondary):
             j = self.jump
             if j is not None and j.deeper:  # the gate widened while coasting: still the limit
                 cap = j.limit(self.settings.floor_max_rate_mps, self._t())
-                if float(self.kf.x[3, 0]) > cap:
-                    self.kf.x[3, 0] = cap
+                if self.kf.xs[3] > cap:
+                    self.kf.xs[3] = cap
                     return True
             self.jump = None
             return True
-        self._floor_jump(float(self.kf.x[0, 0]) + h_meas)
+        self._floor_jump(self.kf.xs[0] + h_meas)
         return False
 
     def _floor_jump(self, floor: float) -> None:
@@ -429,7 +538,7 @@ class HeaveObserver:
         once after `max_rejects` agreeing readings, deeper after `floor_confirm_s` of them and
         then no faster than `floor_max_rate_mps` from where the floor was believed."""
         s = self.settings
-        believed = float(self.kf.x[3, 0])
+        believed = self.kf.xs[3]
         j = self.jump
         if j is not None and j.confirmed and j.deeper and floor > believed:
             j.add(floor, s.max_rejects)
@@ -452,12 +561,12 @@ class HeaveObserver:
     def _restart_floor(self, floor: float) -> None:
         """(Re)start the floor state at `floor` (m), at rest, with the sounder's variance."""
         r = self.settings.altitude_noise_m**2
-        self.kf.x[3, 0] = floor
-        self.kf.x[4, 0] = 0.0
-        self.kf.P[3:, :] = 0.0
-        self.kf.P[:, 3:] = 0.0
-        self.kf.P[3, 3] = r + float(self.kf.P[0, 0])
-        self.kf.P[4, 4] = FLOOR_RATE_STD0**2
+        xs, p = self.kf.xs, self.kf.ps
+        xs[3], xs[4] = floor, 0.0
+        for row in p[:3]:
+            row[3] = row[4] = 0.0
+        p[3] = [0.0, 0.0, 0.0, r + p[0][0], 0.0]
+        p[4] = [0.0, 0.0, 0.0, 0.0, FLOOR_RATE_STD0**2]
         self.floor_initialised = True
         self.secondary.accepted += 1
         self.secondary.consecutive_rejects = 0
@@ -478,12 +587,12 @@ class HeaveObserver:
         return (self.initialised
                 and self.primary.since_accept_s <= s.max_coast_s
                 and self.primary.consecutive_rejects < s.max_rejects
-                and math.sqrt(float(self.kf.P[0, 0])) <= s.max_position_std_m)
+                and math.sqrt(self.kf.ps[0][0]) <= s.max_position_std_m)
 
     def state(self) -> tuple[float, float, float]:
         """(position, velocity, δ̂) of the primary frame."""
-        x = self.kf.x
-        return float(x[0, 0]), float(x[1, 0]), float(x[2, 0])
+        x = self.kf.xs
+        return x[0], x[1], x[2]
 
 
 class Observer:
@@ -547,14 +656,14 @@ class Observer:
         if not d.initialised:
             return None
         z, w, delta = d.state()
-        z_std = math.sqrt(float(d.kf.P[0, 0]))
+        z_std = math.sqrt(d.kf.ps[0][0])
         alt_ok = self.altitude_stats.since_accept_s <= self.settings.max_altitude_coast_s
         if self.alt is None:
             if not d.floor_initialised:
                 return Estimate(z, w, delta, z_std, d.healthy)
-            f = float(d.kf.x[3, 0])
-            p = d.kf.P
-            var_h = float(p[3, 3] + p[0, 0] - 2 * p[0, 3])
+            f = d.kf.xs[3]
+            p = d.kf.ps
+            var_h = p[3][3] + p[0][0] - 2 * p[0][3]
             return Estimate(z, w, delta, z_std, d.healthy, altitude=f - z,
                             altitude_std=math.sqrt(max(var_h, 0.0)),
                             altitude_healthy=alt_ok and d.healthy, floor=f)
@@ -563,12 +672,12 @@ class Observer:
             return Estimate(z, w, delta, z_std, d.healthy)
         h, _, _ = a.state()
         return Estimate(z, w, delta, z_std, d.healthy, altitude=h,
-                        altitude_std=math.sqrt(float(a.kf.P[0, 0])),
+                        altitude_std=math.sqrt(a.kf.ps[0][0]),
                         altitude_healthy=alt_ok and a.healthy, floor=h + z)
 
     def altitude_rate(self) -> float | None:
         """ḣ = ḟ − ż in the fused layout, the altitude filter's own otherwise."""
         if self.alt is None:
             d = self.depth
-            return float(d.kf.x[4, 0]) - d.state()[1] if d.floor_initialised else None
+            return d.kf.xs[4] - d.state()[1] if d.floor_initialised else None
         return self.alt.state()[1] if self.alt.initialised else None
