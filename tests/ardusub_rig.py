@@ -58,7 +58,10 @@ def launcher() -> Path:
 
 
 def _free(port: int) -> bool:
+    """Nobody listens on the port (SO_REUSEADDR, as ArduSub binds: a closed connection's
+    TIME_WAIT after a restart does not hold it)."""
     with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind(("127.0.0.1", port))
         except OSError:

@@ -117,11 +117,11 @@ def dive(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Dive]:
     ardusub = ArduSub(tmp)
     gcs = Gcs()
     service = Proc(_service_args(ardusub, gcs, tmp / "state"), tmp / "service.log")
-    watch = Watch(ardusub)  # SERIAL1 opens once Fathom is on SERIAL0
+    d = Dive(ardusub, Watch(ardusub), service, gcs)  # SERIAL1 opens once Fathom is on SERIAL0
     try:
-        yield Dive(ardusub, watch, service, gcs)
+        yield d
     finally:
-        watch.close()
+        d.watch.close()
         service.stop()
         gcs.close()
         ardusub.stop()
@@ -212,6 +212,49 @@ def test_another_ground_stations_stick_is_noticed_and_fathom_yields(
     finally:
         dive.watch.stick = None
     assert not any("failsafe" in t for t in dive.texts(since)), dive.texts(since)
+
+
+def test_ardusub_rebooted_under_fathom_fails_safe_and_does_not_reengage(dive: Dive) -> None:
+    """ArduSub power-cycled (the launcher stopped and started on the same instance) while
+    Fathom holds 2 m: Fathom fails safe (autopilot_disarmed: the new boot is disarmed;
+    autopilot_lost when the link stays down past `autopilot_timeout_s`), reconnects on its
+    own and says the autopilot rebooted, treats the new boot's VFR_HUD 0 as the placeholder
+    (refuses to engage, saying why) and stays released when ArduSub is armed again, the
+    thrusters neutral by the truth of the new boot."""
+    wait_for(lambda: any("depth valid: EKF origin set" in t for t in dive.texts()),
+             EKF_ORIGIN_S, "ArduSub's EKF origin")  # (also when this test runs alone)
+    dive.engage_armed()
+    dive.depth_to(2.0)
+    since = time.monotonic()
+    dive.watch.close()
+    dive.ardusub.restart()
+    failsafe = wait_for(lambda: [t for t in dive.texts(since) if "failsafe" in t], 15.0,
+                        "a failsafe")
+    assert any(x in t for t in failsafe for x in ("autopilot_lost", "autopilot_disarmed")), \
+        (failsafe, dive.texts(since))
+    wait_for(lambda: not dive.active(), 5.0, "Fathom released")
+    wait_for(lambda: any("autopilot back" in t or "autopilot rebooted" in t
+                         for t in dive.texts(since)), 60.0, "Fathom saying it rebooted")
+    dive.watch = Watch(dive.ardusub)  # SERIAL1 of the new boot (opens after Fathom's link)
+    wait_for(lambda: dive.watch.depths(since), 15.0, "the new boot's truth")
+    assert all(z < 0.5 for z in dive.watch.depths(since)), "a new boot starts at the surface"
+    wait_for(lambda: any("no EKF origin" in t for t in dive.texts(since)), 30.0,
+             "Fathom saying the new boot's zero is no depth")
+    dive.watch.arm()
+    dive.watch.stick = None
+    placeholder = dive.command(400, 1)
+    wait_for(lambda: any("depth valid: EKF origin set" in t for t in dive.texts(since)),
+             EKF_ORIGIN_S, "the new boot's EKF origin")
+    if placeholder == 1:  # TEMPORARILY_REJECTED, with the reason
+        assert any("cannot engage: autopilot depth 0" in t for t in dive.texts(since))
+    else:  # the origin came before the engage: no placeholder to refuse
+        assert placeholder == 0, placeholder
+        assert dive.command(400, 0) == 0
+    released = time.monotonic()
+    time.sleep(3.0)  # Fathom left alone on an armed ArduSub: a span to watch, not a wait
+    assert not dive.active(), "Fathom re-engaged on its own after the reboot"
+    dive.assert_neutral_after(released)
+    assert dive.watch.armed() and all(z < 0.5 for z in dive.watch.depths(released))
 
 
 def test_fathom_killed_mid_dive_the_thrusters_go_neutral(dive: Dive) -> None:
