@@ -190,32 +190,27 @@ class GaussianState:
         x0, x1, x2 = xs[0], xs[1], xs[2]
         xs[0] = x0 + a * x1 + b * x2 + t.b0 * u
         xs[1] = c * x1 + d * x2 + t.b1 * u
-        r0, r1, r2 = p[0], p[1], p[2]
-        m0 = [v0 + a * v1 + b * v2 for v0, v1, v2 in zip(r0, r1, r2, strict=True)]  # rows of F P
-        m1 = [c * v1 + d * v2 for v1, v2 in zip(r1, r2, strict=True)]
-        m2 = r2
-        n00 = m0[0] + a * m0[1] + b * m0[2] + t.q00
-        n01 = c * m0[1] + d * m0[2] + t.q01
-        n02 = m0[2]
-        n11 = c * m1[1] + d * m1[2] + t.q11
-        n12 = m1[2]
-        n22 = m2[2] + t.q22
+        r0, r1, r2 = p[0], p[1], p[2]  # F P's rows 0 and 1 (row 2 is P's), where needed
+        m01, m02 = r0[1] + a * r1[1] + b * r2[1], r0[2] + a * r1[2] + b * r2[2]
+        n00 = r0[0] + a * r1[0] + b * r2[0] + a * m01 + b * m02 + t.q00
+        n01 = c * m01 + d * m02 + t.q01
+        m12 = c * r1[2] + d * r2[2]
+        n11 = c * (c * r1[1] + d * r2[1]) + d * m12 + t.q11
+        n22 = r2[2] + t.q22
         if self.dim_x == 3:
-            self.ps = [[n00, n01, n02], [n01, n11, n12], [n02, n12, n22]]
+            self.ps = [[n00, n01, m02], [n01, n11, m12], [m02, m12, n22]]
             return
-        x3 = xs[3]
-        xs[3] = x3 + e * xs[4]
+        xs[3] += e * xs[4]
         r3, r4 = p[3], p[4]
-        n03, n04 = m0[3] + e * m0[4], m0[4]
-        n13, n14 = m1[3] + e * m1[4], m1[4]
-        n23, n24 = m2[3] + e * m2[4], m2[4]
-        m33, m34 = r3[3] + e * r4[3], r3[4] + e * r4[4]
-        n33 = m33 + e * m34 + t.q33
-        n34 = m34
+        m03, m04 = r0[3] + a * r1[3] + b * r2[3], r0[4] + a * r1[4] + b * r2[4]
+        m13, m14 = c * r1[3] + d * r2[3], c * r1[4] + d * r2[4]
+        n03, n13, n23 = m03 + e * m04, m13 + e * m14, r2[3] + e * r2[4]
+        m34 = r3[4] + e * r4[4]
+        n33 = r3[3] + e * r4[3] + e * m34 + t.q33
         n44 = r4[4] + t.q44
-        self.ps = [[n00, n01, n02, n03, n04], [n01, n11, n12, n13, n14],
-                   [n02, n12, n22, n23, n24], [n03, n13, n23, n33, n34],
-                   [n04, n14, n24, n34, n44]]
+        self.ps = [[n00, n01, m02, n03, m04], [n01, n11, m12, n13, m14],
+                   [m02, m12, n22, n23, r2[4]], [n03, n13, n23, n33, m34],
+                   [m04, m14, r2[4], m34, n44]]
 
     def update_scalar(self, innovation: float, s: float, h: Matrix,
                       pht: list[float] | None = None) -> None:
@@ -227,8 +222,13 @@ class GaussianState:
             pht = [sum(pv * hv for pv, hv in zip(row, hs, strict=True)) for row in self.ps]
         k = [v / s for v in pht]
         self.xs = [xv + kv * innovation for xv, kv in zip(self.xs, k, strict=True)]
-        self.ps = [[pv - kv * hv for pv, hv in zip(row, pht, strict=True)]
-                   for row, kv in zip(self.ps, k, strict=True)]
+        if self.dim_x == 5:  # the rows written out: no inner loop per row
+            g0, g1, g2, g3, g4 = pht
+            self.ps = [[v0 - kv * g0, v1 - kv * g1, v2 - kv * g2, v3 - kv * g3, v4 - kv * g4]
+                       for (v0, v1, v2, v3, v4), kv in zip(self.ps, k, strict=True)]
+        else:
+            self.ps = [[pv - kv * hv for pv, hv in zip(row, pht, strict=True)]
+                       for row, kv in zip(self.ps, k, strict=True)]
         self.y, self.S, self.ks = innovation, s, k
 
     @property
