@@ -19,6 +19,7 @@ The process noise is the closed form of `filterpy.common.Q_continuous_white_nois
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass, field
 from typing import Literal, NamedTuple
 
@@ -80,6 +81,7 @@ def discretise(ac: Matrix, bc: Matrix, dt: float) -> tuple[Matrix, Matrix]:
     return np.ascontiguousarray(e[:n, :n]), np.ascontiguousarray(e[:n, n:])
 
 
+_first = operator.itemgetter(0)  # a row's first entry (P's first column, row by row)
 _H_ALTITUDE = np.array([[-1.0, 0.0, 0.0, 1.0, 0.0]])  # fused layout: the sounder reads f − z
 DT_QUANTUM_S = 1e-6  # periods equal to this are one discretisation (fixed-rate ticks)
 DT_CACHE = 64  # discretisations kept per filter (ticks, samples between ticks)
@@ -220,13 +222,17 @@ class GaussianState:
         if pht is None:
             hs = np.asarray(h, dtype=float).reshape(-1).tolist()
             pht = [sum(pv * hv for pv, hv in zip(row, hs, strict=True)) for row in self.ps]
-        k = [v / s for v in pht]
-        self.xs = [xv + kv * innovation for xv, kv in zip(self.xs, k, strict=True)]
-        if self.dim_x == 5:  # the rows written out: no inner loop per row
+        if self.dim_x == 5:  # written out: no loop per entry
             g0, g1, g2, g3, g4 = pht
+            k = [g0 / s, g1 / s, g2 / s, g3 / s, g4 / s]
+            x0, x1, x2, x3, x4 = self.xs
+            self.xs = [x0 + k[0] * innovation, x1 + k[1] * innovation, x2 + k[2] * innovation,
+                       x3 + k[3] * innovation, x4 + k[4] * innovation]
             self.ps = [[v0 - kv * g0, v1 - kv * g1, v2 - kv * g2, v3 - kv * g3, v4 - kv * g4]
                        for (v0, v1, v2, v3, v4), kv in zip(self.ps, k, strict=True)]
         else:
+            k = [v / s for v in pht]
+            self.xs = [xv + kv * innovation for xv, kv in zip(self.xs, k, strict=True)]
             self.ps = [[pv - kv * hv for pv, hv in zip(row, pht, strict=True)]
                        for row, kv in zip(self.ps, k, strict=True)]
         self.y, self.S, self.ks = innovation, s, k
@@ -418,7 +424,7 @@ class HeaveObserver:
         p, x = kf.ps, kf.xs
         if h is self._h_primary:  # y = x₀: P Hᵀ is P's first column, no products needed
             innovation = y - x[0]
-            pht = [row[0] for row in p]
+            pht = list(map(_first, p))
             s = p[0][0] + r
         elif h is _H_ALTITUDE:  # y = x₃ − x₀
             innovation = y - (x[3] - x[0])
