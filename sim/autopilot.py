@@ -19,7 +19,12 @@ PARAM_REQUEST_READ / PARAM_REQUEST_LIST / PARAM_SET with PARAM_VALUE answers as 
 On request it streams SERVO_OUTPUT_RAW, servo 3 being the vertical thrusters' output: what
 identification should read, because it says when a command acted, not when it was sent.
 Like ArduPilot's MAVLink routing, a frame addressed to another component or system (a command
-to Fathom's 191, its ACK) is passed on whole to every client of its endpoint.
+to Fathom's 191, its ACK) is passed on whole to every client of its endpoint, and so is
+another system's pilot input that names no component (MANUAL_CONTROL; RC_CHANNELS_OVERRIDE
+to component 0): ArduPilot forwards those to the components of its system it has heard, so
+Fathom hears a second ground station's stick. RC_CHANNELS (2 Hz) reports the channels as
+overridden: channel 3 the pilot input that drives the thrusters now (the latest message
+wins), neutral when none does.
 
 The world is `sim.world.Plant` with a scenario's sea floor, disturbances and sensors
 (`sim.scenarios`), plus injected faults (`sim.faults`). Truth for tests, not sent by ArduSub:
@@ -76,12 +81,15 @@ VERSION_TEXT = "ArduSub V4.5.7 (fathom-sitl)"
 # EXTRA3 3 (DISTANCE_SENSOR), RAW_SENS 2 (SCALED_PRESSURE2); heartbeat 1 Hz. SERVO_OUTPUT_RAW
 # (ArduSub's RC_CHAN group) is off until asked for: servo 3 carries the vertical thrusters'
 # output, the rpm % acting on them, as PWM (neutral − u·span/100), stamped in boot µs.
+# RC_CHANNELS at 2 Hz, as ArduSub sends it (the channels after overrides).
 STREAM_DEFAULTS_HZ: dict[str, float] = {
     "HEARTBEAT": 1.0, "ATTITUDE": 10.0, "VFR_HUD": 10.0, "GLOBAL_POSITION_INT": 3.0,
-    "DISTANCE_SENSOR": 3.0, "SCALED_PRESSURE2": 2.0, "SERVO_OUTPUT_RAW": 0.0}
+    "DISTANCE_SENSOR": 3.0, "SCALED_PRESSURE2": 2.0, "SERVO_OUTPUT_RAW": 0.0,
+    "RC_CHANNELS": 2.0}
 STREAM_IDS: dict[int, str] = {getattr(mavlink2, f"MAVLINK_MSG_ID_{name}"): name
                               for name in STREAM_DEFAULTS_HZ}
 DEPTH_STREAMS = ("SCALED_PRESSURE2", "VFR_HUD", "GLOBAL_POSITION_INT")
+RC_CHANNEL_COUNT = 16                      # RC_CHANNELS.chancount, ArduSub's SITL radio
 
 FS_DISABLED, FS_WARN, FS_DISARM = 0, 1, 2  # ArduSub FS_PILOT_INPUT
 FS_TIMEOUT_DEFAULT_S = 3.0                 # ArduSub FS_PILOT_TIMEOUT default
@@ -284,13 +292,36 @@ class SitlAutopilot:
 
     def routes(self, msg: Any) -> bool:
         """Whether ArduPilot's MAVLink routing would pass this frame on to its other links:
-        one addressed to another component or system (e.g. a command to 191), signature
-        intact. Broadcasts are not passed on here."""
+        one addressed to another component or system (e.g. a command to 191), or another
+        system's pilot input naming no component, signature intact. Other broadcasts are not
+        passed on here."""
         target = getattr(msg, "target_system", None)
-        if not self.up or self.faults.link_cut(self.t) or not isinstance(target, int):
+        if not self.up or self.faults.link_cut(self.t):
+            return False
+        if msg.get_type() in ("MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE"):
+            return self._routes_pilot_input(msg)
+        if not isinstance(target, int):
             return False
         return not (target in (0, self.opt.system_id)
                     and getattr(msg, "target_component", 0) in (0, mavlink2.MAV_COMP_ID_AUTOPILOT1))
+
+    def _routes_pilot_input(self, msg: Any) -> bool:
+        """Another system's MANUAL_CONTROL (it has no component field) or RC override to
+        component 0, for our system: ArduPilot forwards it to our system's other components
+        (Fathom, 191). Our own system's input, or an override to component 1, stays here."""
+        manual = msg.get_type() == "MANUAL_CONTROL"
+        target = msg.target if manual else msg.target_system
+        component = 0 if manual else msg.target_component
+        return bool(target in (0, self.opt.system_id) and component == 0
+                    and msg.get_srcSystem() != self.opt.system_id)
+
+    def throttle_pwm(self) -> int:
+        """Channel 3 as RC_CHANNELS reports it: the pilot input driving it now (held
+        `input_hold_s`, until a release), else neutral."""
+        last = self.last_input_t
+        if last is None or not self.driven or self.t - last > self.input_hold_s:
+            return PWM_NEUTRAL
+        return round(PWM_NEUTRAL - self.pilot_u * PWM_SPAN / 100.0)
 
     def _from_gcs(self, msg: Any) -> bool:
         ok = bool(msg.get_srcSystem() == self.opt.gcs_sysid)
@@ -486,6 +517,10 @@ class SitlAutopilot:
             us = int((self.t - self.boot_t) * 1e6) & 0xFFFFFFFF
             self._out.append(mav.servo_output_raw_encode(us, 0, PWM_NEUTRAL, PWM_NEUTRAL,
                                                          pwm, PWM_NEUTRAL, 0, 0, 0, 0))
+        elif name == "RC_CHANNELS":
+            chans = [PWM_NEUTRAL] * RC_CHANNEL_COUNT + [0, 0]
+            chans[THROTTLE_CHANNEL - 1] = self.throttle_pwm()
+            self._out.append(mav.rc_channels_encode(ms, RC_CHANNEL_COUNT, *chans, 255))
         elif name == "ATTITUDE":
             if self.roll_pitch is None or f.silent("attitude", t):
                 return
