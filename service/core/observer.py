@@ -8,10 +8,12 @@ Three layouts share one discretisation and one gated update:
   moving vehicle, so a sloping floor does not read as heave)
 The drag input L = β ż|ż| Ts (precise-following variant) is optional.
 
-The filter itself is `GaussianState`, small and written out: the predict of filterpy's
-`KalmanFilter` and a scalar update (P⁺ = P − K S Kᵀ, symmetrised) without its per-call inverse
-and copies, since the gate, the drag input, the covariance bound and the floor restarts all act
-between them and filterpy's `x_prior`/`x_post`/`mahalanobis` would not describe that filter.
+The filter itself is `GaussianState`, small and written out in Python floats over the heave
+structure of F (`Transition`; at n ≤ 5 a numpy call costs more than its arithmetic): the
+predict of filterpy's `KalmanFilter` and a scalar update (P⁺ = P − K S Kᵀ) without its
+per-call inverse and copies, since the gate, the drag input, the covariance bound and the
+floor restarts all act between them and filterpy's `x_prior`/`x_post`/`mahalanobis` would
+not describe that filter.
 The process noise is the closed form of `filterpy.common.Q_continuous_white_noise` (equal to
 1e-13, tests/test_observer.py), which costs 65 µs a call against 3 µs here.
 """
