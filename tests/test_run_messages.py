@@ -18,6 +18,16 @@ from runtime_harness import start_service, start_sitl
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def _as_from_a_terminal() -> None:
+    """In the child before exec: SIGINT delivered and handled by default, as for a command
+    typed at a shell prompt — not whatever the test process inherited or earlier tests left
+    (an ignored or blocked SIGINT is inherited across exec, and the child would never see
+    the Ctrl-C this test sends)."""
+    signal.pthread_sigmask(signal.SIG_SETMASK, [])
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def _importtime_line(line: str) -> bool:
     return line.startswith("import time:")
 
@@ -41,7 +51,7 @@ def test_ctrl_c_during_the_imports_is_one_line_and_130(command: str, trigger: st
     proc = subprocess.Popen([sys.executable, "-X", "importtime", "-m", "service", command,
                              *private],
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True)
+                            text=True, preexec_fn=_as_from_a_terminal)
     lines: list[str] = []
 
     def read() -> None:
