@@ -117,21 +117,3 @@ def atomic_write(path: str | os.PathLike[str], data: str) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-
-
-def update_file(path: str | os.PathLike[str], overrides: Mapping[str, object]) -> Settings:
-    """Apply dotted overrides to a config file and rewrite it atomically (validated first)."""
-    p = Path(path)
-    try:
-        table = tomllib.loads(p.read_text(encoding="utf-8")) if p.exists() else {}
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
-    for dotted, value in overrides.items():
-        node = table
-        parts = dotted.split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = value
-    settings = from_table(table)
-    atomic_write(p, dumps(table) + "\n")
-    return settings

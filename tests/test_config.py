@@ -15,11 +15,11 @@ from config.load import (
     dumps,
     load,
     parse,
-    update_file,
     with_overrides,
 )
 from config.schema import ConfigError, to_table
 from config.settings import Settings
+from service.offline.toml_edit import update_file
 
 ROOT = Path(__file__).resolve().parents[1]
 

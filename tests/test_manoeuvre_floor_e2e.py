@@ -16,10 +16,11 @@ import pytest
 from conftest import wait_for
 from test_tick import Loop
 
-from config.load import DEFAULT_CONFIG, update_file, with_overrides
+from config.load import DEFAULT_CONFIG, with_overrides
 from config.settings import Settings
 from config.types import Setpoint
 from service.core.excitation import ExcitationPlan
+from service.offline.toml_edit import update_file
 
 SPEED = 5.0  # SITL seconds per wall second
 FLOOR_M = 6.0  # flat sea floor; the band's bottom (5.8 m) is 0.2 m above it

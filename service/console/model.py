@@ -19,6 +19,7 @@ import time
 from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from config.types import Mode, Reason
 from protocol.telemetry_schema import (
@@ -347,8 +348,7 @@ class FleetView:
             v = self._get(name, "identification", now)
             if v is None:
                 return
-            old = v.identification
-            if old is not None and old.run == m.run and m.seq <= old.seq:
+            if not _newer(m, v.identification):
                 return  # best effort may reorder; keep the newest of this run
             v.identification, v.identification_rx = m, now
             v.identification_count += 1
@@ -359,8 +359,7 @@ class FleetView:
             v = self._get(name, "formation", now)
             if v is None:
                 return
-            old = v.formation
-            if old is not None and old.run == m.run and m.seq <= old.seq:
+            if not _newer(m, v.formation):
                 return
             v.formation, v.formation_rx = m, now
 
@@ -461,3 +460,16 @@ def fair_tail(runs: Iterable[Iterable[tuple[int, EventMessage]]],
                 chosen.append(t[-1 - depth])
         depth += 1
     return [e for _, e in sorted(chosen, key=lambda x: x[0])]
+
+
+class _Sequenced(Protocol):
+    @property
+    def run(self) -> str: ...
+    @property
+    def seq(self) -> int: ...
+
+
+def _newer(m: _Sequenced, old: _Sequenced | None) -> bool:
+    """Whether a latest-value message is newer than the one kept: another run (a restarted
+    vehicle) or a later seq of the same run (best effort may reorder)."""
+    return old is None or old.run != m.run or m.seq > old.seq
