@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from config.load import DEFAULT_CONFIG, update_file
+from config.load import DEFAULT_CONFIG
+from service.offline.toml_edit import update_file
 
 ROOT = Path(__file__).resolve().parents[1]
 

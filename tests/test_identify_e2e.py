@@ -15,8 +15,9 @@ from pathlib import Path
 import pytest
 from conftest import stop_process
 
-from config.load import DEFAULT_CONFIG, update_file
+from config.load import DEFAULT_CONFIG
 from config.vehicle import HeaveModel
+from service.offline.toml_edit import update_file
 
 SPEED = 10.0  # SITL seconds per wall second (the SITL keeps its own fixed-step clock)
 TRIAL_S = 600.0

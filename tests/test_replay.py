@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 from core_flight import fly
 
-from config.load import DEFAULT_CONFIG, update_file, with_overrides
+from config.load import DEFAULT_CONFIG, with_overrides
 from config.settings import Settings
 from config.types import Setpoint
 from service.cli import main
 from service.core.tick import ControlCore
 from service.offline.replay import ReplayError, branches, read_ticks, replay
+from service.offline.toml_edit import update_file
 from service.runtime.ticklog import COLUMNS, row
 from sim.world import DepthSensor, Plant
 
