@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Literal
 
+from config.frozen import Frozen
+
 MeasurementKind = Literal["depth", "altitude"]
 Frame = Literal["depth", "altitude"]
 
@@ -35,7 +37,7 @@ class Severity(IntEnum):
 
 
 @dataclass(frozen=True)
-class Event:
+class Event(Frozen):
     """Something the operator must be told (STATUSTEXT, Zenoh event, journal)."""
 
     t: float
@@ -81,7 +83,7 @@ def formation_controller(frame: Frame) -> str:
 
 
 @dataclass(frozen=True)
-class Measurement:
+class Measurement(Frozen):
     """One sensor sample at time t (s, the caller's monotonic clock)."""
 
     t: float
@@ -97,7 +99,7 @@ def plausible(kind: MeasurementKind, value: float) -> bool:
 
 
 @dataclass(frozen=True)
-class AutopilotView:
+class AutopilotView(Frozen):
     """What is known of the autopilot (decoded from its heartbeat), with times on the caller's
     monotonic clock."""
 
@@ -107,7 +109,7 @@ class AutopilotView:
 
 
 @dataclass(frozen=True)
-class Setpoint:
+class Setpoint(Frozen):
     """What the operator asked for: a target value in a frame, optional speed feed-forward (no
     acceleration: the reference generator shapes r̈ itself; a stream's afz is refused at decode,
     protocol/mavlink/setpoints.py)."""
@@ -152,7 +154,7 @@ class Reason(IntEnum):
 
 
 @dataclass(frozen=True)
-class Command:
+class Command(Frozen):
     """What leaves the core for the thruster sink: rpm % or a release of the channel."""
 
     rpm_pct: float  # [-100, 100], positive down
@@ -162,7 +164,7 @@ class Command:
 
 
 @dataclass(frozen=True)
-class Estimate:
+class Estimate(Frozen):
     """The observer's view: depth frame always, altitude when the floor is known."""
 
     z: float  # depth (m)
@@ -177,7 +179,7 @@ class Estimate:
 
 
 @dataclass(frozen=True)
-class ReferenceState:
+class ReferenceState(Frozen):
     """Reference generator output in the controlled frame."""
 
     frame: Frame
@@ -188,7 +190,7 @@ class ReferenceState:
 
 
 @dataclass(frozen=True)
-class TelemetryRecord:
+class TelemetryRecord(Frozen):
     """Everything one tick knows, for telemetry, the recorder and tests."""
 
     t: float

@@ -15,6 +15,7 @@ from typing import TypeVar
 import numpy as np
 import numpy.typing as npt
 
+from config.frozen import Frozen
 from config.schema import num
 
 Speed = TypeVar("Speed", float, npt.NDArray[np.float64])  # one vehicle, or many at once
@@ -46,7 +47,7 @@ def heave_rk4_step(alpha: float, beta: float, z: Speed, w: Speed, h: float, f0: 
 
 
 @dataclass(frozen=True)
-class HeaveModel:
+class HeaveModel(Frozen):
     """z¨ = α ż + β ż|ż| + γ T + δ   (thesis eq. 3)."""
 
     alpha: float = num(-0.1300, -10.0, 0.0, "linear drag / (m + Ma), α", "1/s")
@@ -110,7 +111,7 @@ class HeaveModel:
 
 
 @dataclass(frozen=True)
-class ThrusterCurve:
+class ThrusterCurve(Frozen):
     """Command ↔ thrust of the vertical thrusters (thesis eq. 5 and its inverse, eq. 9).
 
     T(u) = up_a u² + up_b u for u < 0 (pushing up, T < 0), down_a u² + down_b u for u ≥ 0.

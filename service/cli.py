@@ -17,6 +17,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
+from config import __version__, native
 from config.schema import ConfigError
 
 
@@ -161,6 +162,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The top-level parser with `command`'s options; no implementation module is imported
     (`fathom … --help` stays fast)."""
     parser = _Parser(prog="fathom", description="Fathom: depth and altitude hold for AUVs.")
+    parser.add_argument("--version", action="version",
+                        version=f"fathom {__version__} (control core: {native.status()})",
+                        help="the version, and whether the control core runs compiled")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, cmd in COMMANDS.items():
         p = sub.add_parser(name, help=cmd.help, description=cmd.help)

@@ -25,7 +25,12 @@ FIRST_PARTY = frozenset(PRODUCT)
 # The wings of service/: shore applications that talk to the vehicle only over the wire.
 WINGS = ("service.gcs", "service.console", "service.demo")
 # What the pure control core may import from outside the standard library.
-CORE_THIRD_PARTY = frozenset({"numpy", "filterpy", "control"})
+CORE_THIRD_PARTY = frozenset({"numpy", "filterpy", "control", "mypy_extensions"})
+# mypy_extensions: `mypyc_attr`, a compile-time marker for mypyc (config/native.py), no-op in Python
+COMPILE_MARKER = "mypy_extensions"
+# config/native.py picks the compiled or the source modules of one fixed set: its finder loads
+# the very modules the import statements name, so it hides no edge
+IMPORT_MACHINERY = {"config.native": ("importlib.abc", "importlib.machinery", "importlib.util")}
 # Standard-library modules that mean I/O, a clock or a loop: never in the core.
 CORE_FORBIDDEN_STDLIB = frozenset({
     "asyncio", "time", "datetime", "socket", "select", "selectors", "threading",
@@ -114,7 +119,8 @@ def violations(imp: Import) -> list[str]:
     src, tgt = _part(imp.module), imp.target
     top = tgt.split(".")[0]
     out: list[str] = []
-    if top == "importlib" and not _under(tgt, "importlib.metadata"):
+    if top == "importlib" and not _under(tgt, "importlib.metadata") and \
+            tgt not in IMPORT_MACHINERY.get(imp.module, ()):
         # importlib.metadata reads package metadata (a version string); it hides no edge
         out.append("importlib in product code hides an import edge")
     if top in FIRST_PARTY and not _existing(tgt):
@@ -123,7 +129,7 @@ def violations(imp: Import) -> list[str]:
     if src == "config":
         if top in FIRST_PARTY and top != "config":
             out.append("config imports only the standard library and numpy")
-        if third and top != "numpy":
+        if third and top not in {"numpy", COMPILE_MARKER}:
             out.append("config imports only the standard library and numpy")
     elif src == "protocol":
         if top in FIRST_PARTY and top not in {"config", "protocol"}:

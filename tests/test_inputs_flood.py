@@ -63,22 +63,19 @@ def test_keep_scales_with_the_sensor_rate_per_tick() -> None:
 def test_the_observer_is_fed_the_bounded_batch(tmp_path: Path) -> None:
     rig = Rig(tmp_path)
     core = ControlCore(load(None))
-    fed: list[int] = []
-    add = core.state.observer.add_depth
-
-    def counting(t: float, z: float, thrust: float) -> bool:
-        fed[-1] += 1
-        return bool(add(t, z, thrust))
-
-    core.state.observer.add_depth = counting  # type: ignore[method-assign]
+    fed: list[int] = []  # depth samples the observer took in per tick (its own counters)
+    stats = core.state.observer.depth.primary
     t = 0.0
     for _ in range(30):
-        fed.append(0)
         for _ in range(500):
             t += 0.0002
             rig.pressure(t, 4.0)
-        out = core.tick(TickInputs(t, rig.inputs.buffer.take()))
-    assert max(fed) <= rig.inputs.buffer.keep_per_tick
+        batch = rig.inputs.buffer.take()
+        before = stats.accepted + stats.rejected + stats.late_dropped
+        out = core.tick(TickInputs(t, batch))
+        fed.append(stats.accepted + stats.rejected + stats.late_dropped - before)
+        assert fed[-1] == sum(1 for m in batch if m.kind == "depth")
+    assert 0 < max(fed) <= rig.inputs.buffer.keep_per_tick
     est = out.record.estimate
     assert est is not None and math.isclose(est.z, 4.0, abs_tol=0.05)
 

@@ -21,6 +21,9 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
+from mypy_extensions import mypyc_attr
+
+from config.frozen import Frozen
 from config.settings import PreciseGains, SimpleGains
 from config.types import Reason
 from config.vehicle import HeaveModel, ThrusterCurve
@@ -46,7 +49,7 @@ def guarded_rate(error_rate: float, own: float, unmet: float, antiwindup: float)
 
 
 @dataclass(frozen=True)
-class Feedback:
+class Feedback(Frozen):
     """What a controller needs each tick, in its own frame (depth or altitude)."""
 
     r: float  # filtered reference
@@ -58,6 +61,7 @@ class Feedback:
     t: float = 0.0  # the tick's time (s): open-loop controllers are functions of it
 
 
+@mypyc_attr(serializable=True, allow_interpreted_subclasses=True)
 class Controller(ABC):
     """An integral controller with bumpless transfer and anti-windup on the integral's share."""
 
@@ -104,6 +108,7 @@ class Controller(ABC):
         self.offset = thrust - self.law(fb, self.integral)
 
 
+@mypyc_attr(serializable=True, allow_interpreted_subclasses=True)
 class SimpleDepthController(Controller):
     """Controller A (thesis IV-A): T = −(kp e + ki ∫e + kd ż), e = z − r.
 
@@ -137,6 +142,7 @@ class SimpleDepthController(Controller):
         return 0.0 if self.gains.use_delta_estimate else fb.delta_hat / self.model.gamma
 
 
+@mypyc_attr(serializable=True, allow_interpreted_subclasses=True)
 class _PreciseBase(Controller):
     """B and C: feedback linearisation of the same heave model, written once.
 
@@ -194,6 +200,7 @@ class _PreciseBase(Controller):
         return 0.0 if self.gains.use_delta_estimate else self.sign * fb.delta_hat
 
 
+@mypyc_attr(serializable=True, allow_interpreted_subclasses=True)
 class PreciseDepthController(_PreciseBase):
     """Controller B (thesis eq. 14):
     T = (1/γ)(r̈ + kp (r − z) + kd (ṙ − ż) + ki ∫(r − z) − α ż − β ż|ż| − δ̂)."""
@@ -203,6 +210,7 @@ class PreciseDepthController(_PreciseBase):
     sign = -1.0
 
 
+@mypyc_attr(serializable=True, allow_interpreted_subclasses=True)
 class PreciseAltitudeController(_PreciseBase):
     """Controller C (thesis eq. 21), in the altitude frame h = f − z (ḣ = −ż):
     T = −(1/γ)(r̈ + kp (r − h) + kd (ṙ − ḣ) + ki ∫(r − h) − α ḣ − β ḣ|ḣ| + δ̂)."""
@@ -226,6 +234,7 @@ def make_controller(name: str, model: HeaveModel, gains: SimpleGains | PreciseGa
     raise ValueError(f"controller {name!r} with {type(gains).__name__}: no such controller")
 
 
+@mypyc_attr(serializable=True, allow_interpreted_subclasses=True)
 class ManoeuvreController(Controller):
     """The identification manoeuvre as one more controller: open-loop thrust from the
     excitation (rpm % through the thruster curve), while the closed-loop law it replaces is

@@ -43,6 +43,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from mypy_extensions import mypyc_attr
+
+from config.frozen import Frozen
 from config.settings import SafetySettings
 from config.types import Estimate, Frame, Reason
 from config.vehicle import HeaveModel, ThrusterCurve
@@ -59,7 +62,7 @@ FLOOR_MARGIN_SHARE = 0.5  # ... and stops this share of altitude_hysteresis abov
 
 
 @dataclass(frozen=True)
-class Notice:
+class Notice(Frozen):
     """Something the operator must be told; the tick turns it into an Event."""
 
     code: str
@@ -68,7 +71,7 @@ class Notice:
 
 
 @dataclass(frozen=True)
-class Directive:
+class Directive(Frozen):
     """What the envelope makes of one tick; fields left at their defaults change nothing."""
 
     reasons: int = 0  # Reason bits the envelope asserts this tick (latched ones included)
@@ -82,7 +85,7 @@ class Directive:
 
 
 @dataclass(frozen=True)
-class View:
+class View(Frozen):
     """The core's view of one tick, as the envelope needs it."""
 
     engaged: bool
@@ -128,12 +131,14 @@ def brake_thrust(model: HeaveModel, est: Estimate, gap: float, full_thrust: floa
             - est.delta) / model.gamma
 
 
+@mypyc_attr(serializable=True)
 @dataclass
 class _Surfacing:
     active: bool = False
     climbing: bool = False
 
 
+@mypyc_attr(serializable=True)
 @dataclass
 class _Clearance:
     active: bool = False
@@ -141,6 +146,7 @@ class _Clearance:
     depth_ceiling: float | None = None  # deepest depth that keeps the clearance (last valid)
 
 
+@mypyc_attr(serializable=True)
 @dataclass
 class _Gcs:
     lost: bool = False
@@ -148,6 +154,7 @@ class _Gcs:
     hold: tuple[Frame, float] | None = None
 
 
+@mypyc_attr(serializable=True)
 @dataclass
 class Envelope:
     """The envelope's latches; one instance lives in the ControlCore."""

@@ -15,6 +15,9 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
+from mypy_extensions import mypyc_attr
+
+from config.frozen import Frozen
 
 ExcitationKind = Literal["prbs", "chirp"]
 
@@ -23,7 +26,7 @@ GUARD_MIN_PCT = 25.0  # the band guard turns the vehicle with at least this comm
 
 
 @dataclass(frozen=True)
-class ExcitationPlan:
+class ExcitationPlan(Frozen):
     """What the manoeuvre does (rpm %, seconds, metres)."""
 
     kind: ExcitationKind = "prbs"
@@ -62,6 +65,7 @@ def band_refusal(plan: ExcitationPlan, max_depth_m: float, surface_margin_m: flo
     return None
 
 
+@mypyc_attr(serializable=True)
 @dataclass
 class Excitation:
     """The command generator: `command(t, depth)` → rpm % (positive down), `done(t)`."""

@@ -19,6 +19,9 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
+from mypy_extensions import mypyc_attr
+
+from config.frozen import Frozen
 from config.settings import FormationSettings, ReferenceSettings
 from config.types import Frame, Reason, Severity
 from service.core.reference import Limits, ReferenceGenerator
@@ -31,7 +34,7 @@ Clamp = Callable[[float], tuple[float, int]]  # the envelope's range for a targe
 
 
 @dataclass(frozen=True)
-class Plan:
+class Plan(Frozen):
     """A reference as a plan another vehicle can roll forward: output (r, ṙ, r̈), the
     time-optimal profile beneath it (p, ṗ, p̈), its target, its limits and tick period."""
 
@@ -65,7 +68,7 @@ class Plan:
 
 
 @dataclass(frozen=True)
-class LeaderState:
+class LeaderState(Frozen):
     """One formation message of the leader as the follower received it."""
 
     vehicle: str
@@ -83,7 +86,7 @@ class LeaderState:
 
 
 @dataclass(frozen=True)
-class Published:
+class Published(Frozen):
     """What this vehicle tells the fleet of itself (the caller stamps and sends it)."""
 
     frame: Frame
@@ -103,6 +106,7 @@ class Published:
                            self.floor, self.engaged, self.failsafe, self.holding, self.chain)
 
 
+@mypyc_attr(serializable=True)
 @dataclass
 class FormationState:
     """What formation mode remembers between ticks."""
@@ -354,6 +358,7 @@ def plan_target(fs: FormationState, ref: ReferenceGenerator, in_formation: bool,
     return ref.r if target is None or not math.isfinite(target) else target
 
 
+@mypyc_attr(serializable=True)
 @dataclass
 class Schedule:
     """When a vehicle publishes its formation state: every period, and at once when its

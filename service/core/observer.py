@@ -27,6 +27,7 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
+from mypy_extensions import mypyc_attr
 
 from config.settings import ObserverSettings
 from config.types import Estimate
@@ -142,6 +143,7 @@ class Transition(NamedTuple):
                    float(q[1, 1]), float(q[2, 2]), floor[1], floor[2])
 
 
+@mypyc_attr(serializable=True, allow_interpreted_subclasses=True)
 class GaussianState:
     """A linear-Gaussian filter's state x (n×1) and covariance P (n×n), with the diagnostics
     of its last scalar update (innovation y, its variance S, the gain K).
@@ -245,6 +247,7 @@ class GaussianState:
         return abs(self.y) / math.sqrt(self.S) if self.S > 0.0 else 0.0
 
 
+@mypyc_attr(serializable=True)
 @dataclass
 class FloorJump:
     """A run of altimeter readings that put the sea floor away from the believed one.
@@ -275,6 +278,7 @@ class FloorJump:
         return sorted(values)[len(values) // 2]
 
 
+@mypyc_attr(serializable=True)
 @dataclass
 class GateStats:
     """Counters of one measurement channel."""
@@ -286,6 +290,7 @@ class GateStats:
     since_accept_s: float = math.inf  # filter time since the last accepted sample
 
 
+@mypyc_attr(serializable=True, allow_interpreted_subclasses=True)
 class HeaveObserver:
     """One gated Kalman filter over a layout; its internals stay public for logging."""
 
@@ -603,6 +608,7 @@ class HeaveObserver:
         return x[0], x[1], x[2]
 
 
+@mypyc_attr(serializable=True, allow_interpreted_subclasses=True)
 class Observer:
     """The core's estimator: fused depth + floor, or the thesis's separate filters."""
 

@@ -17,6 +17,9 @@ from dataclasses import dataclass, field
 from enum import Enum
 from typing import Literal
 
+from mypy_extensions import mypyc_attr
+
+from config.frozen import Frozen
 from config.types import Frame, Mode, Reason, Setpoint, TelemetryRecord
 
 ON_TARGET = 1e-6  # m: the core's target is this item's value
@@ -34,7 +37,7 @@ class RunState(Enum):
 
 
 @dataclass(frozen=True)
-class FormationJoin:
+class FormationJoin(Frozen):
     """A formation item's request: formation mode behind `leader` (its position in
     `[formation].fleet`; None keeps the one configured) at `offset_m`."""
 
@@ -43,7 +46,7 @@ class FormationJoin:
 
 
 @dataclass(frozen=True)
-class ProfileItem:
+class ProfileItem(Frozen):
     """One step of a profile: go to `value` in `frame`, then hold it for `hold_s` (or, with
     `join`, follow the leader it names, then stay in formation for `hold_s`)."""
 
@@ -58,7 +61,7 @@ class ProfileItem:
 
 
 @dataclass(frozen=True)
-class Progress:
+class Progress(Frozen):
     """What the ground station is told: current item, reached items, state."""
 
     state: RunState
@@ -95,6 +98,7 @@ def _as_item(raw: ProfileItem | RawItem) -> ProfileItem:
     return ProfileItem(f, value, hold)
 
 
+@mypyc_attr(serializable=True)
 @dataclass
 class ProfileRunner:
     """Runs a loaded profile: `step()` each tick returns the setpoint to apply, if any."""

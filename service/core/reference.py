@@ -27,7 +27,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from mypy_extensions import mypyc_attr
+
 from config.capability import Capability, capability
+from config.frozen import Frozen
 from config.settings import ReferenceSettings, Settings
 from config.types import Frame
 
@@ -54,7 +57,7 @@ def braking_speed(distance: float, speed: float, a_max: float, dt: float) -> flo
 
 
 @dataclass(frozen=True)
-class Limits:
+class Limits(Frozen):
     """The reference's limits per direction of r (pos: r increasing, neg: decreasing)."""
 
     speed_pos: float
@@ -117,6 +120,7 @@ def reference_limits(settings: Settings, frame: Frame) -> Limits:
     return Limits.of(ref, cap, frame)
 
 
+@mypyc_attr(serializable=True)
 @dataclass
 class ReferenceGenerator:
     """Output (r, ṙ, r̈) and planned profile (p, ṗ, p̈); `step` moves one sample on."""

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 from config.settings import Settings
 from config.types import Event, Frame, Mode, formation_controller
@@ -29,6 +30,7 @@ from service.core.observer import Observer
 from service.core.reference import ReferenceGenerator, reference_limits
 
 
+@mypyc_attr(serializable=True)
 @dataclass
 class Targets:
     """The operator's targets."""
@@ -37,6 +39,7 @@ class Targets:
     altitude: float | None = None
 
 
+@mypyc_attr(serializable=True)
 @dataclass
 class DepthWatch:
     """The frozen-depth monitor: since the reading last changed, was thrust acting, and how
@@ -51,6 +54,7 @@ class DepthWatch:
     delta0: float = 0.0  # the observer's δ̂ when the reading last changed (m/s²)
 
 
+@mypyc_attr(serializable=True)
 @dataclass
 class AltWatch:
     """The frozen-altimeter monitor: the last reading and the depth estimate when it came."""
@@ -60,6 +64,7 @@ class AltWatch:
     frozen: bool = False
 
 
+@mypyc_attr(serializable=True)
 @dataclass
 class Monitors:
     """What the monitors remember: the sensor watches, the tick clock, the runtime's faults."""
@@ -73,6 +78,7 @@ class Monitors:
     faults: int = 0  # runtime-supplied Reason bits the last tick saw (GCS_LOST among them)
 
 
+@mypyc_attr(serializable=True)
 @dataclass(eq=False)
 class CoreState:
     """The control core's whole memory; `==` compares bit-exact snapshots."""
@@ -208,6 +214,15 @@ def _snap(value: object, seen: set[int]) -> Any:
     if id(value) in seen:
         return ("cycle", type(value).__name__)
     seen = seen | {id(value)}
-    attrs = vars(value) if hasattr(value, "__dict__") else {}
+    attrs = _attrs(value)
     return (type(value).__name__,
             tuple((k, _snap(v, seen)) for k, v in sorted(attrs.items())))
+
+
+def _attrs(value: object) -> dict[str, Any]:
+    """An instance's attributes: those a mypyc-compiled class lists in `__mypyc_attrs__`
+    (they live outside any `__dict__`; the unset ones left out), and its `__dict__`'s."""
+    names = getattr(type(value), "__mypyc_attrs__", ())
+    attrs = {n: getattr(value, n) for n in names if not n.startswith("__") and hasattr(value, n)}
+    attrs.update(getattr(value, "__dict__", {}))
+    return attrs

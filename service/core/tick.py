@@ -20,6 +20,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from mypy_extensions import mypyc_attr
+
+from config.frozen import Frozen
 from config.settings import Settings
 from config.types import (
     AutopilotView,
@@ -44,7 +47,7 @@ __all__ = ["ControlCore", "TickInputs", "TickOutput", "advance", "tick"]
 
 
 @dataclass(frozen=True)
-class TickInputs:
+class TickInputs(Frozen):
     """Everything one tick consumes."""
 
     now: float
@@ -56,7 +59,7 @@ class TickInputs:
 
 
 @dataclass(frozen=True)
-class TickOutput:
+class TickOutput(Frozen):
     """Everything one tick produces."""
 
     command: Command
@@ -173,6 +176,7 @@ def _reference(settings: Settings, state: CoreState, now: float, dt: float, env:
 
 
 # -- the object the callers drive --------------------------------------------------------------
+@mypyc_attr(native_class=False)  # a plain class: callers and tests may wrap its methods
 class ControlCore:
     """(settings, CoreState) with the operator requests and the tick as methods."""
 
