@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import signal
 import sys
 import time
@@ -116,7 +117,12 @@ def main() -> int:
     args = p.parse_args()
     result = asyncio.run(vehicle(args))
     Path(args.stats).write_text(json.dumps(result))
-    return 0
+    # the stats are written and the session closed: skip the interpreter's teardown, where a
+    # zenoh runtime thread still unwinding once aborted the process ("FATAL: exception not
+    # rethrown", SIGABRT) after its work was done
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 if __name__ == "__main__":
