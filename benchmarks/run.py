@@ -33,7 +33,14 @@ def machine() -> str:
     now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     return (f"{now}, {os.cpu_count()} cores, {cpu}, Python {platform.python_version()}, "
             f"{platform.system()} {platform.release()}, load average "
-            f"{os.getloadavg()[0]:.1f} at the start")
+            f"{os.getloadavg()[0]:.1f} at the start, control core {_core()}")
+
+
+def _core() -> str:
+    """Which control core the benchmarks run (config/native.py: compiled or pure Python)."""
+    sys.path.insert(0, str(HERE.parent))
+    from config import native
+    return native.status()
 
 
 def path_of(topic: str) -> Path:
