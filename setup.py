@@ -46,7 +46,9 @@ def extensions() -> list[Any]:
         return []
     paths = [str(native.source(m).relative_to(native.ROOT)) for m in native.COMPILED]
     try:
-        return list(mypycify(paths, group_name=native.GROUP, opt_level="3"))
+        # no debug info: it would carry the build folder's path, and deploy/install.sh names
+        # a release by its wheel's file hashes (the same source must give the same release)
+        return list(mypycify(paths, group_name=native.GROUP, opt_level="3", debug_level="0"))
     except (Exception, SystemExit) as exc:  # mypy refused the sources: they still run
         print(f"fathom: mypyc did not compile the core ({exc}); the pure-Python core runs "
               "instead", file=sys.stderr)

@@ -150,12 +150,13 @@ if [ -z "$WHEEL" ]; then
     say "building the wheel from $SRC"
     if [ "$DRY" = 1 ]; then
         printf '+ %s\n' "$PIP_PY -m pip wheel . --no-deps -w $WORK/dist (in a copy of $SRC)"
-        WHEEL="$WORK/dist/fathom-<version>-py3-none-any.whl"
+        WHEEL="$WORK/dist/fathom-<version>-<python>-<platform>.whl"
     else
         mkdir -p "$WORK/src" "$WORK/dist"
         tar -C "$SRC" --exclude=./.git --exclude=./build --exclude=./dist --exclude=./out \
             --exclude='*.egg-info' --exclude=__pycache__ --exclude=.venv --exclude=.pytest_cache \
-            --exclude=.mypy_cache --exclude=.ruff_cache --exclude=.hypothesis -cf - . \
+            --exclude=.mypy_cache --exclude=.ruff_cache --exclude=.hypothesis \
+            --exclude='*.so' --exclude=./config/native.json -cf - . \
             | tar -C "$WORK/src" -xf -
         (cd "$WORK/src" && "$PIP_PY" -m pip wheel . --no-deps -q -w "$WORK/dist")
         WHEEL=$(ls "$WORK"/dist/fathom-*.whl)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from config import native
 from config.load import load
 
 REPO = Path(__file__).resolve().parents[1]
@@ -97,11 +98,12 @@ def snapshot(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A frozen copy of the checkout: others edit the shared tree while these tests run, and
     the idempotence check needs two builds of the very same source."""
     dest = tmp_path_factory.mktemp("snapshot")
-    for name in ("pyproject.toml", "README.md", "constraints.txt", "config", "service",
-                 "protocol", "sim", "deploy", "docs/deploy.md"):
+    for name in ("pyproject.toml", "setup.py", "README.md", "constraints.txt", "config",
+                 "service", "protocol", "sim", "deploy", "docs/deploy.md"):
         src, to = REPO / name, dest / name
-        if src.is_dir():
-            shutil.copytree(src, to, ignore=shutil.ignore_patterns("__pycache__"))
+        if src.is_dir():  # the checkout's own compiled core stays out, as install.sh keeps it
+            shutil.copytree(src, to, ignore=shutil.ignore_patterns(
+                "__pycache__", "*.so", "native.json"))
         else:
             to.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, to)
@@ -150,6 +152,9 @@ def test_real_install_into_a_temporary_root(installed: tuple[Path, str],
     assert "--config" in help_text
     where = _sh(venv / "bin/python", "-c", "import service; print(service.__file__)").stdout
     assert Path(where.strip()).resolve().is_relative_to(release)  # the wheel's, not the checkout
+    if native.built():  # this machine compiles the core: so does the release's wheel
+        version = _sh(venv / "bin/fathom", "--version").stdout
+        assert version.strip().endswith("(control core: compiled (mypyc))"), version
     conf = root / "etc/fathom/fathom.toml"
     assert conf.read_text() == (snapshot / "deploy/fathom.toml.example").read_text()
     assert (conf.stat().st_mode & 0o777) == 0o640

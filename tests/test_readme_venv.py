@@ -54,7 +54,7 @@ def _fresh_clone(dest: Path) -> Path:
 
 
 @pytest.mark.e2e
-@pytest.mark.timeout(600)
+@pytest.mark.timeout(900)  # two installs, each compiling the core (README, "Compiled")
 def test_the_readme_commands_pass_in_a_fresh_venv(tmp_path: Path) -> None:
     venv, main, tests = two_commands(README.read_text(encoding="utf-8"))
     clone = _fresh_clone(tmp_path / "fathom")
@@ -66,7 +66,7 @@ def test_the_readme_commands_pass_in_a_fresh_venv(tmp_path: Path) -> None:
     env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep)
                                   if not (Path(p) / "activate").exists())  # not another venv
     result = subprocess.run(["bash", "-c", script], cwd=clone, env=env, capture_output=True,
-                            text=True, timeout=560)
+                            text=True, timeout=860)
     out = result.stdout + result.stderr
     assert result.returncode == 0, out[-6000:]
     assert (clone / ".venv/bin/fathom").exists(), "the venv holds the fathom command"
