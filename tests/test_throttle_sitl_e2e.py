@@ -91,8 +91,11 @@ def test_another_ground_stations_stick_makes_fathom_yield_and_say_who(
         assert gcs.heartbeat_191().system_status == MAV_STATE_ACTIVE
         since = time.monotonic()
         stick = Stick(port, send)
-        wait_for(lambda: any(said in t for t in gcs.texts(since)), 30,
-                 what=f"'{said}' (said: {gcs.texts(since)})")
+        # an override interleaved with ours shows in the 2 Hz RC_CHANNELS only when it lands
+        # after ours within the report's period: the two 10 Hz streams drift through each
+        # other, slowly when the machine is loaded (a CI run once took over 30 s)
+        wait_for(lambda: any(said in t for t in gcs.texts(since)), 90,
+                 what=f"'{said}'")
         wait_for(lambda: any("disengaged: throttle overridden" in t
                              for t in gcs.texts(since)), 10, what="the disengage")
         wait_for(lambda: (hb := gcs.heartbeat_191(time.monotonic() - 0.5)) is not None
