@@ -82,6 +82,14 @@ def test_a_source_edited_after_the_build_runs_as_source_not_stale_compiled(
     assert _probe(tmp_path)[0].startswith("pure Python: compiled, but native.json is missing")
 
 
+def test_a_tree_without_extensions_runs_the_sources_and_says_why(tmp_path: Path) -> None:
+    for part in ("config", "service"):  # as an install without a C compiler leaves it
+        shutil.copytree(ROOT / part, tmp_path / part, ignore=shutil.ignore_patterns(
+            "__pycache__", "*.so", "native.json"))
+    status, tick, _ = _probe(tmp_path)
+    assert status.startswith("pure Python: not compiled") and tick.endswith("tick.py")
+
+
 @compiled
 @pytest.mark.parametrize("name", ["quick-steps-noise", "terrain-steps"])
 def test_compiled_and_pure_cores_fly_a_catalog_run_bit_identically(name: str) -> None:
