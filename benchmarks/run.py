@@ -38,7 +38,6 @@ def machine() -> str:
 
 def _core() -> str:
     """Which control core the benchmarks run (config/native.py: compiled or pure Python)."""
-    sys.path.insert(0, str(HERE.parent))
     from config import native
     return native.status()
 

@@ -61,11 +61,12 @@ def built() -> list[Path]:
     return found
 
 
-def _pure_reason() -> str | None:
-    """Why the sources must run (None: the extensions are the sources, compiled)."""
+def _pure_reason(found: list[Path]) -> str | None:
+    """Why the sources must run, given the extensions `found` (None: they are the sources,
+    compiled)."""
     if os.environ.get(PURE_ENV, "") not in ("", "0"):
         return f"{PURE_ENV} is set"
-    if len(built()) < len(COMPILED):
+    if len(found) < len(COMPILED):
         return "not compiled (no C compiler at install, or FATHOM_PURE=1 when built)"
     try:
         made_from = json.loads(MANIFEST.read_text(encoding="utf-8"))["digest"]
@@ -89,16 +90,16 @@ class _SourceFinder(importlib.abc.MetaPathFinder):
 
 
 def choose() -> str:
-    """Pick the core once per process, before any module of the set loads; the choice."""
+    """Pick the core once per process, before any module of the set loads (config's
+    `__init__` calls this first, and every module of the set imports config); the choice."""
     global _status
     if _status is None:
-        reason = _pure_reason()
+        found = built()
+        reason = _pure_reason(found)
         if reason is None:
             _status = "compiled (mypyc)"
-        elif built() and any(m in sys.modules for m in COMPILED):
-            _status = f"compiled (mypyc), though {reason}"  # too late to choose
         else:
-            if built():
+            if found:  # extensions beside the sources would be imported first: go around them
                 sys.meta_path.insert(0, _SourceFinder())
             _status = f"pure Python: {reason}"
     return _status

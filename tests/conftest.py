@@ -11,6 +11,7 @@ from __future__ import annotations
 import re
 import socket
 import subprocess
+import threading
 import time
 from collections.abc import Callable, Iterator
 from typing import Literal, TypeVar
@@ -33,6 +34,26 @@ def wait_for(predicate: Callable[[], T], timeout: float, what: str = "condition"
         time.sleep(step)
         value = predicate()
     return value
+
+
+class Repeating:
+    """Calls `step()` every `period_s` on a daemon thread until `close()`: a background
+    talker on a link (a second ground station, a radio), started at once."""
+
+    def __init__(self, period_s: float, step: Callable[[], None]) -> None:
+        self.period_s, self.step = period_s, step
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while not self.stop.wait(self.period_s):
+            self.step()
+
+    def close(self) -> None:
+        """Stop calling `step` (waits up to 2 s for the thread)."""
+        self.stop.set()
+        self.thread.join(2)
 
 
 def free_port(kind: Literal["tcp", "udp"] = "tcp") -> int:

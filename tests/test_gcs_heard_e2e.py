@@ -10,13 +10,13 @@ vehicle do not count as the ground station. Its heartbeats back, the link is bac
 
 from __future__ import annotations
 
-import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import pytest
-from runtime_harness import Gcs, start_service, start_sitl, wait_for
+from conftest import Repeating, wait_for
+from runtime_harness import Gcs, start_service, start_sitl
 
 from protocol.mavlink.dialect import MAV_FRAME_LOCAL_NED
 from protocol.mavlink.dialect import mavlink2 as mavlink
@@ -30,24 +30,21 @@ TIMEOUT_S = 3.0
 
 class Talkers:
     """The radio's RADIO_STATUS (unsigned) and another vehicle's HEARTBEAT (signed with the
-    fleet's key) through the ground station's socket, until stopped."""
+    fleet's key) through the ground station's socket, every 0.5 s until closed."""
 
     def __init__(self, gcs: Gcs) -> None:
         self.radio = mavlink.MAVLink(None, srcSystem=51, srcComponent=68)
         self.vehicle = mavlink.MAVLink(None, srcSystem=2, srcComponent=1)
         enable_signing(self.vehicle, KEY, link_id=5)
         self.gcs, self.sent = gcs, 0
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
+        self.loop = Repeating(0.5, self._talk)
 
-    def _run(self) -> None:
-        while not self.stop.wait(0.5):
-            for mav, msg in ((self.radio, self.radio.radio_status_encode(
-                    200, 190, 50, 40, 30, 0, 0)), (self.vehicle, self.vehicle.heartbeat_encode(
-                    12, 3, 81 | 128, 19, 4))):
-                self.gcs.conn.write(msg.pack(mav))
-                self.sent += 1
+    def _talk(self) -> None:
+        for mav, msg in ((self.radio, self.radio.radio_status_encode(
+                200, 190, 50, 40, 30, 0, 0)), (self.vehicle, self.vehicle.heartbeat_encode(
+                12, 3, 81 | 128, 19, 4))):
+            self.gcs.conn.write(msg.pack(mav))
+            self.sent += 1
 
 
 class Heartbeats:
@@ -103,8 +100,7 @@ def test_gcs_lost_fires_although_a_radio_and_another_vehicle_keep_talking(tmp_pa
         wait_for(lambda: any("ground station back" in t for t in gcs.texts(t_lost)), 15,
                  what="ground station back")
     finally:
-        talkers.stop.set()
-        talkers.thread.join(2)
+        talkers.loop.close()
         gcs.close()
         svc.stop()
         sitl.stop()

@@ -11,15 +11,15 @@ way Fathom yields — disengages — and says who took the channel.
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import Repeating, wait_for
 from pymavlink import mavutil
-from runtime_harness import Gcs, start_service, start_sitl, wait_for
+from runtime_harness import Gcs, start_service, start_sitl
 
 from protocol.mavlink.dialect import (
     MAV_AUTOPILOT_INVALID,
@@ -33,31 +33,27 @@ pytestmark = pytest.mark.e2e
 
 class Stick:
     """A second ground station on the SITL's port sending `send(mav)` at 10 Hz, with its
-    heartbeat, until stopped."""
+    heartbeat, until closed."""
 
     def __init__(self, port: int, send: Callable[[Any], None]) -> None:
         self.conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255,
                                                source_component=190)
         self.send, self.sent = send, 0
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
+        self.loop = Repeating(0.1, self._push)
 
-    def _run(self) -> None:
-        while not self.stop.wait(0.1):
-            if self.sent % 10 == 0:
-                self.conn.mav.heartbeat_send(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0,
-                                             MAV_STATE_ACTIVE)
-            self.send(self.conn.mav)
-            self.sent += 1
-            for _ in range(100):  # drain what the SITL sent us (bounded: it keeps sending)
-                if self.conn.recv_match(blocking=False) is None:
-                    break
+    def _push(self) -> None:
+        if self.sent % 10 == 0:
+            self.conn.mav.heartbeat_send(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0,
+                                         MAV_STATE_ACTIVE)
+        self.send(self.conn.mav)
+        self.sent += 1
+        for _ in range(100):  # drain what the SITL sent us (bounded: it keeps sending)
+            if self.conn.recv_match(blocking=False) is None:
+                break
 
     def close(self) -> None:
         """Stop sending and disconnect."""
-        self.stop.set()
-        self.thread.join(2)
+        self.loop.close()
         self.conn.close()
 
 
