@@ -3,9 +3,10 @@
 shared with the autopilot (both behind one router port, `vehicle 1:191`). Every printed text
 the doc's MAVProxy section shows is awaited here, and the conventions are counted, not timed:
 FTP is NAKed at once (MAVProxy's ftp module prints no retry, says the open failed, and `param
-fetch` falls back to the parameter protocol), a refused set retried three times is said once,
-MAVProxy's broadcast 410 poll is not answered by Fathom. MAVProxy is not a project dependency:
-skipped without it."""
+fetch` falls back to the parameter protocol; whether that fetch or MAVProxy's own start-up
+fetch tries FTP first is a race, so `param ftp` tries it once more with debug on), a refused
+set retried three times is said once, MAVProxy's broadcast 410 poll is not answered by Fathom.
+MAVProxy is not a project dependency: skipped without it."""
 
 from __future__ import annotations
 
@@ -91,9 +92,13 @@ def test_the_ground_station_doc_in_mavproxy(rig: tuple[str, str], tmp_path: Path
             mp.expect("Detected vehicle 1:191")
         mp.sendline("ftp set debug 1")
         mp.sendline("param fetch")
-        mp.expect(re.escape("Requested parameter list (ftp)"))
+        # "(ftp)" when this fetch is MAVProxy's first FTP try; without it when MAVProxy's own
+        # once-a-second start-up fetch met the NAK first (a loaded machine): both are right
+        mp.expect(r"Requested parameter list( \(ftp\))?\r?\n")
         mp.expect(r"Received (\d+) parameters")
         assert int(mp.match.group(1)) == len(PARAMS)  # the doc's table, every row
+        mp.sendline("param ftp")  # FTP again, debug on, nothing else in flight: NAKed at once
+        mp.expect("ftp open failed")
         mp.sendline("param set FTH_P_KP 0.42")
         mp.expect("FTH_P_KP = 0.42")
         mp.sendline("param set FTH_MAX_DEPTH 9000")
@@ -134,7 +139,6 @@ def test_the_ground_station_doc_in_mavproxy(rig: tuple[str, str], tmp_path: Path
     out = (tmp_path / "mavproxy.log").read_text()
     assert "ftp open failed" in out  # the NAK arrived: MAVProxy's ftp module says so
     assert _said(out, "FTP: retry request") == 0 and "timed out" not in out
-    assert "Requested parameter list (ftp)" in out
     assert _said(out, "FTH_MAX_DEPTH=9000 refused: 0.1..6000") == 1  # three tries, said once
     assert _said(out, "command 410 unsupported") == 0  # its broadcast poll is not ours
     assert _said(out, "outside [0, 20] m") == 1  # only the 300 m asked for: the pause is fine
