@@ -94,7 +94,7 @@ def test_the_ground_station_doc_in_mavproxy(rig: tuple[str, str], tmp_path: Path
         mp.sendline("param fetch")
         # "(ftp)" when this fetch is MAVProxy's first FTP try; without it when MAVProxy's own
         # once-a-second start-up fetch met the NAK first (a loaded machine): both are right
-        mp.expect(r"Requested parameter list( \(ftp\))?\r?\n")
+        mp.expect([re.escape("Requested parameter list (ftp)"), r"Requested parameter list\r?\n"])
         mp.expect(r"Received (\d+) parameters")
         assert int(mp.match.group(1)) == len(PARAMS)  # the doc's table, every row
         mp.sendline("param ftp")  # FTP again, debug on, nothing else in flight: NAKed at once

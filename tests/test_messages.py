@@ -95,9 +95,22 @@ def test_heartbeat_armed_flag_and_autopilot_identity() -> None:
 
 
 def test_sensor_intervals_ask_the_configured_rate_for_the_source_attitude_and_range() -> None:
-    iv = mm.sensor_intervals_us(replace(S, sensor_rate_hz=20.0))
+    iv = mm.sensor_intervals_us(replace(S, sensor_rate_hz=20.0, sink="manual_control"))
     assert iv == {mm.MSG_ID["SCALED_PRESSURE2"]: 50_000, mm.MSG_ID["ATTITUDE"]: 50_000,
                   mm.MSG_ID["DISTANCE_SENSOR"]: 50_000}
+
+
+def test_the_rc_override_sink_asks_rc_channels_out_of_step_with_the_tick() -> None:
+    """7 Hz against the 10 Hz tick: seven reports sample seven instants of its period, where
+    ArduSub's 2 Hz (or 10 Hz) samples one, so an override interleaved with ours is seen."""
+    iv = mm.sensor_intervals_us(S)
+    assert iv[mm.MSG_ID["RC_CHANNELS"]] == 142_857 and S.tick_hz == 10.0
+    assert mm.report_phases(7.0, 10.0) == 7
+    assert mm.report_phases(2.0, 10.0) == mm.report_phases(10.0, 10.0) == 1
+    for tick in [t / 10 for t in range(10, 1001)]:  # the whole tick_hz range, 0.1 Hz apart
+        hz = mm.throttle_report_hz(tick)
+        assert mm.report_phases(hz, tick) >= mm.THROTTLE_REPORT_PHASES, (tick, hz)
+        assert hz <= 13.0  # a light stream on a serial link: at most 13 × 54 bytes/s
 
 
 def test_rc_override_touches_only_the_throttle_channel() -> None:

@@ -87,11 +87,13 @@ def test_another_ground_stations_stick_makes_fathom_yield_and_say_who(
         assert gcs.heartbeat_191().system_status == MAV_STATE_ACTIVE
         since = time.monotonic()
         stick = Stick(port, send)
-        # an override interleaved with ours shows in the 2 Hz RC_CHANNELS only when it lands
-        # after ours within the report's period: the two 10 Hz streams drift through each
-        # other, slowly when the machine is loaded (a CI run once took over 30 s)
-        wait_for(lambda: any(said in t for t in gcs.texts(since)), 90,
+        # the stick at Fathom's own 10 Hz, the hard case: a report shows whichever override
+        # came last, and Fathom asks RC_CHANNELS at 7 Hz so that successive reports sample
+        # seven instants of its period (at ArduSub's 2 Hz they sampled one, and this waited
+        # for the two streams to drift: over 90 s in a CI run)
+        wait_for(lambda: any(said in t for t in gcs.texts(since)), 30,
                  what=f"'{said}'")
+        print(f"yielded {time.monotonic() - since:.1f} s after the stick started")
         wait_for(lambda: any("disengaged: throttle overridden" in t
                              for t in gcs.texts(since)), 10, what="the disengage")
         wait_for(lambda: (hb := gcs.heartbeat_191(time.monotonic() - 0.5)) is not None

@@ -33,7 +33,16 @@ MSG_ID: dict[str, int] = {
     "DISTANCE_SENSOR": mavlink2.MAVLINK_MSG_ID_DISTANCE_SENSOR,
     "ATTITUDE": mavlink2.MAVLINK_MSG_ID_ATTITUDE,
     "SERVO_OUTPUT_RAW": mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+    "RC_CHANNELS": mavlink2.MAVLINK_MSG_ID_RC_CHANNELS,
 }
+# RC_CHANNELS for the throttle watch (rc_override sink): a report shows whichever override
+# came last, so reports in step with the tick sample one instant of its period forever, and a
+# second controller's override interleaved with ours is seen in all of them or in none. At a
+# rate whose period is a fraction (k + m/n, n ≥ 5) of the tick's, successive reports sample n
+# evenly spread instants of it: an override holding the channel for more than 1/n of each
+# period shows in one report in n or more. The candidates, first that fits.
+THROTTLE_REPORT_HZ = (7.0, 6.0, 9.0, 8.0, 11.0, 13.0)
+THROTTLE_REPORT_PHASES = 5  # at least this many distinct instants of the tick's period
 
 
 def _finite(x: Any) -> float | None:
@@ -138,8 +147,30 @@ def is_autopilot_heartbeat(msg: Any, settings: MavlinkSettings) -> bool:
             and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID)
 
 
+def report_phases(report_hz: float, tick_hz: float) -> int:
+    """How many distinct instants of the tick's period successive reports at `report_hz`
+    fall on (to 1 ms of the period): 1 when the two rates are in step."""
+    ratio = tick_hz / report_hz  # the report period in tick periods
+    seen = {round((k * ratio % 1.0) * 1000) % 1000 for k in range(64)}
+    return len(seen)
+
+
+def throttle_report_hz(tick_hz: float) -> float:
+    """The RC_CHANNELS rate for the throttle watch: the first of `THROTTLE_REPORT_HZ` whose
+    reports sample at least `THROTTLE_REPORT_PHASES` instants of the tick's period."""
+    for hz in THROTTLE_REPORT_HZ:
+        if report_phases(hz, tick_hz) >= THROTTLE_REPORT_PHASES:
+            return hz
+    return THROTTLE_REPORT_HZ[0]  # not reached for tick_hz in its range (tested)
+
+
 def sensor_intervals_us(settings: MavlinkSettings) -> dict[int, int]:
-    """Message id → interval (µs) to ask with MAV_CMD_SET_MESSAGE_INTERVAL at start/reboot."""
+    """Message id → interval (µs) to ask with MAV_CMD_SET_MESSAGE_INTERVAL at start/reboot:
+    the sensors at `sensor_rate_hz`, and with the rc_override sink RC_CHANNELS for the
+    throttle watch at `throttle_report_hz`."""
     interval = round(1e6 / settings.sensor_rate_hz)
     names = [DEPTH_MESSAGES[settings.depth_source], "ATTITUDE", "DISTANCE_SENSOR"]
-    return {MSG_ID[name]: interval for name in names}
+    out = {MSG_ID[name]: interval for name in names}
+    if settings.sink == "rc_override":
+        out[MSG_ID["RC_CHANNELS"]] = round(1e6 / throttle_report_hz(settings.tick_hz))
+    return out

@@ -9,6 +9,10 @@ autopilot reports (`RC_CHANNELS`, after overrides) with the PWMs Fathom sent ove
 on our channel (interleaved with ours, the latest message winning, or alone). Fathom then
 yields — it disengages (its thrusters released, the pilot keeps the vehicle) and says who
 took the channel: a neutral stick (`NEUTRAL_BAND_US` of neutral) or a pilot's throttle.
+A report shows whichever override came last, so Fathom asks RC_CHANNELS out of step with its
+tick (`messages.throttle_report_hz`, 7 Hz against 10 Hz): in step (ArduSub's 2 Hz) every
+report sampled the same instant of the tick's period, and an override interleaved with ours
+at our rate was seen in all of them or in none until the two streams drifted (over 90 s once).
 Staying engaged would leave two controllers on one channel and the integral winding up
 against a stick it cannot see. Only the rc_override sink is checked (docs/ground-station.md).
 
