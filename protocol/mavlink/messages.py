@@ -149,7 +149,7 @@ def is_autopilot_heartbeat(msg: Any, settings: MavlinkSettings) -> bool:
 
 def report_phases(report_hz: float, tick_hz: float) -> int:
     """How many distinct instants of the tick's period successive reports at `report_hz`
-    fall on (to 1 ms of the period): 1 when the two rates are in step."""
+    fall on (to a thousandth of the period): 1 when the two rates are in step."""
     ratio = tick_hz / report_hz  # the report period in tick periods
     seen = {round((k * ratio % 1.0) * 1000) % 1000 for k in range(64)}
     return len(seen)
