@@ -10,6 +10,7 @@ the floor comes from a downward `DISTANCE_SENSOR` (orientation 25, cm), tilt-com
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 from typing import Any
 
 from config.settings import MavlinkSettings
@@ -149,10 +150,9 @@ def is_autopilot_heartbeat(msg: Any, settings: MavlinkSettings) -> bool:
 
 def report_phases(report_hz: float, tick_hz: float) -> int:
     """How many distinct instants of the tick's period successive reports at `report_hz`
-    fall on (to a thousandth of the period): 1 when the two rates are in step."""
-    ratio = tick_hz / report_hz  # the report period in tick periods
-    seen = {round((k * ratio % 1.0) * 1000) % 1000 for k in range(64)}
-    return len(seen)
+    fall on: the denominator of the report period in tick periods (k + m/n → n; to a
+    thousandth), 1 when the two rates are in step."""
+    return Fraction(tick_hz / report_hz).limit_denominator(1000).denominator
 
 
 def throttle_report_hz(tick_hz: float) -> float:
